@@ -1,0 +1,149 @@
+//! Contact laws behind one interface (after LAMMPS GRANULAR: normal, damping and
+//! tangential sub-models). A law is a pure per-pair function: the pair's
+//! kinematics and its stored history in, the force and the new history out.
+//!
+//! Conventions: n is the unit vector from i to j; forces are those on i from j;
+//! the contact point sits at the centre of the overlap, li = Ri - delta/2 from i
+//! and lj = Rj - delta/2 from j (li + lj = |x_j - x_i|), which makes the
+//! tangential update objective under rigid rotation and conserves angular momentum.
+
+pub mod damping;
+pub mod normal;
+pub mod tangential;
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+pub use damping::NormalDamping;
+pub use normal::{HertzNormal, hertz};
+pub use tangential::{TangentialStep, TangentialVariant, mindlin_step};
+
+/// Memory of one contact between steps.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct ContactHistory {
+    /// Tangential force on i from j (N), in the tangent plane of the last step.
+    pub tangential: Vector3<f64>,
+    /// Overlap at the last evaluation (m); 0 when not touching.
+    pub delta: f64,
+}
+
+/// Geometry and relative motion of a touching pair.
+#[derive(Debug, Clone, Copy)]
+pub struct PairKinematics {
+    pub normal: Vector3<f64>,
+    pub delta: f64,
+    pub r_star: f64,
+    pub m_star: f64,
+    /// Lever arms from each centre to the contact point (m).
+    pub arm_i: f64,
+    pub arm_j: f64,
+    /// v_j - v_i (m/s).
+    pub dv: Vector3<f64>,
+    pub wi: Vector3<f64>,
+    pub wj: Vector3<f64>,
+}
+
+/// Force of one contact on particle i.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContactForce {
+    /// Normal force magnitude (N), positive repulsive; the force on i is -F n.
+    pub normal: f64,
+    /// Tangential force on i (N).
+    pub tangential: Vector3<f64>,
+    pub sliding: bool,
+    pub history: ContactHistory,
+}
+
+/// One contact law. `FRICTIONAL = false` tells the engine it may skip
+/// tangential history, torques and rotational integration altogether.
+pub trait ContactLaw: Sync + Send {
+    const FRICTIONAL: bool;
+    fn contact(&self, k: &PairKinematics, history: &ContactHistory, dt: f64) -> ContactForce;
+    /// Tangential stiffness at overlap `delta` for an imposed affine slip (N/m).
+    fn tangential_stiffness(&self, r_star: f64, delta: f64) -> f64;
+}
+
+/// Hertz normal law and optional normal dashpot, no friction.
+#[derive(Debug, Clone, Copy)]
+pub struct Frictionless {
+    pub e_star: f64,
+    pub damping: Option<NormalDamping>,
+}
+
+impl ContactLaw for Frictionless {
+    const FRICTIONAL: bool = false;
+
+    #[inline(always)]
+    fn contact(&self, k: &PairKinematics, _h: &ContactHistory, _dt: f64) -> ContactForce {
+        let hz = hertz(self.e_star, k.r_star, k.delta);
+        let damp = match self.damping {
+            Some(d) => d.force(k.m_star, hz.stiffness, k.dv.dot(&k.normal)),
+            None => 0.0,
+        };
+        ContactForce {
+            normal: hz.force + damp,
+            tangential: Vector3::zeros(),
+            sliding: false,
+            history: ContactHistory {
+                tangential: Vector3::zeros(),
+                delta: k.delta,
+            },
+        }
+    }
+
+    fn tangential_stiffness(&self, _r_star: f64, _delta: f64) -> f64 {
+        0.0
+    }
+}
+
+/// Hertz normal law, optional dashpot, Mindlin tangential spring with Coulomb
+/// sliding at `friction` x the elastic normal force.
+#[derive(Debug, Clone, Copy)]
+pub struct HertzMindlin {
+    pub e_star: f64,
+    pub g_star: f64,
+    pub friction: f64,
+    pub damping: Option<NormalDamping>,
+    pub variant: TangentialVariant,
+}
+
+impl ContactLaw for HertzMindlin {
+    const FRICTIONAL: bool = true;
+
+    #[inline(always)]
+    fn contact(&self, k: &PairKinematics, h: &ContactHistory, dt: f64) -> ContactForce {
+        let n = k.normal;
+        let hz = hertz(self.e_star, k.r_star, k.delta);
+        let damp = match self.damping {
+            Some(d) => d.force(k.m_star, hz.stiffness, k.dv.dot(&n)),
+            None => 0.0,
+        };
+        // velocity of j's material point relative to i's at the contact point
+        let vc = k.dv - (k.wi * k.arm_i + k.wj * k.arm_j).cross(&n);
+        let vt = vc - n * n.dot(&vc);
+        let t = mindlin_step(&TangentialStep {
+            force_old: h.tangential,
+            delta_old: h.delta,
+            delta: k.delta,
+            normal: n,
+            twist: 0.5 * (k.wi + k.wj).dot(&n) * dt,
+            slip: vt * dt,
+            stiffness: 8.0 * self.g_star * hz.contact_radius,
+            limit: self.friction * hz.force,
+            variant: self.variant,
+        });
+        ContactForce {
+            normal: hz.force + damp,
+            tangential: t.force,
+            sliding: t.sliding,
+            history: ContactHistory {
+                tangential: t.force,
+                delta: k.delta,
+            },
+        }
+    }
+
+    fn tangential_stiffness(&self, r_star: f64, delta: f64) -> f64 {
+        8.0 * self.g_star * (r_star * delta).sqrt()
+    }
+}

@@ -1,0 +1,57 @@
+//! Errors of the engine: every one names the value that caused it.
+
+use thiserror::Error;
+
+/// What can go wrong in the engine. Input errors name the parameter, the value
+/// and what is allowed; run-time errors say where (particle, pair) and when (step).
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum PhysicsError {
+    #[error("invalid {name} = {value}: {allowed}")]
+    InvalidParameter {
+        name: &'static str,
+        value: f64,
+        allowed: &'static str,
+    },
+    #[error("cell matrix is not invertible (det H = {det:e} m^3, cell lengths ~{scale:e} m)")]
+    SingularCell { det: f64, scale: f64 },
+    #[error(
+        "cell too small for the neighbour cutoff: perpendicular width {width:e} m < 2 x cutoff {cutoff:e} m"
+    )]
+    CellTooSmall { width: f64, cutoff: f64 },
+    #[error("non-finite {quantity} of particle {particle} at step {step}")]
+    NonFinite {
+        quantity: &'static str,
+        particle: usize,
+        step: u64,
+    },
+    #[error(
+        "simulation unstable at step {step}: overlap delta/R* = {ratio:.3e} between particles {i} and {j} exceeds the limit {limit:.3e} (time step too large, or strain step too large)"
+    )]
+    ExcessiveOverlap {
+        step: u64,
+        i: usize,
+        j: usize,
+        ratio: f64,
+        limit: f64,
+    },
+    #[error("particles {i} and {j} overlap at start by delta/R* = {ratio:.3e}")]
+    InitialOverlap { i: usize, j: usize, ratio: f64 },
+}
+
+/// Check that `value` lies in a range, otherwise an [`PhysicsError::InvalidParameter`].
+pub(crate) fn check(
+    name: &'static str,
+    value: f64,
+    ok: bool,
+    allowed: &'static str,
+) -> Result<(), PhysicsError> {
+    if ok && value.is_finite() {
+        Ok(())
+    } else {
+        Err(PhysicsError::InvalidParameter {
+            name,
+            value,
+            allowed,
+        })
+    }
+}

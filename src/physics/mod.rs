@@ -1,0 +1,26 @@
+//! The DEM engine, with no I/O: periodic deformable cell, material, contact
+//! laws, neighbour search, integrator, stress.
+
+pub mod cell;
+pub mod contact;
+pub mod error;
+pub mod material;
+pub mod neighbor;
+pub mod packing;
+pub mod par;
+pub mod particles;
+pub mod relax;
+pub mod rng;
+pub mod stress;
+pub mod system;
+
+pub use cell::Cell;
+pub use error::PhysicsError;
+pub use material::Material;
+pub use particles::Particles;
+pub use stress::Stress;
+pub use system::{EngineParams, System};
+
+/// Version of the physics: bump whenever a change alters results, so that
+/// content-addressed checkpoints computed before it are not reused.
+pub const PHYSICS_VERSION: u32 = 1;

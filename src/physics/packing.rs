@@ -1,0 +1,86 @@
+//! Packings: random non-overlapping spheres in a cube, and compression of a
+//! packing to a target pressure with FIRE and an isotropic servo.
+
+use super::cell::Cell;
+use super::error::{PhysicsError, check};
+use super::material::Material;
+use super::particles::Particles;
+use super::relax::{FireParams, PressureServo, RelaxCriteria, RelaxReport, fire};
+use super::rng::SplitMix64;
+use super::system::{EngineParams, System};
+use nalgebra::Vector3;
+use std::f64::consts::PI;
+
+/// `n` spheres of radius `radius` at random, non-overlapping positions in a
+/// cube sized for solid fraction `phi` (<= 0.3: random insertion jams above
+/// that). Deterministic for a seed.
+pub fn random_gas(
+    n: usize,
+    radius: f64,
+    phi: f64,
+    seed: u64,
+) -> Result<(Cell, Vec<Vector3<f64>>), PhysicsError> {
+    check("particle count", n as f64, n >= 2, "must be >= 2")?;
+    check("radius", radius, radius > 0.0, "must be > 0 m")?;
+    check("initial solid fraction", phi, phi > 0.0 && phi <= 0.3, "must lie in (0, 0.3]")?;
+    let length = (n as f64 * 4.0 / 3.0 * PI * radius.powi(3) / phi).cbrt();
+    let cell = Cell::cubic(length)?;
+    // grid of bins one diameter wide for the overlap test
+    let bins = ((length / (2.0 * radius)).floor() as usize).max(1);
+    let mut grid: Vec<Vec<u32>> = vec![Vec::new(); bins * bins * bins];
+    let bin = |s: &Vector3<f64>| -> [usize; 3] {
+        std::array::from_fn(|k| ((s[k] * bins as f64) as usize).min(bins - 1))
+    };
+    let flat = |b: [usize; 3]| (b[0] * bins + b[1]) * bins + b[2];
+    let mut rng = SplitMix64::new(seed);
+    let mut positions: Vec<Vector3<f64>> = Vec::with_capacity(n);
+    let mut attempts = 0u64;
+    while positions.len() < n {
+        attempts += 1;
+        if attempts > 1000 * n as u64 {
+            return Err(PhysicsError::InvalidParameter {
+                name: "initial solid fraction",
+                value: phi,
+                allowed: "too dense for random insertion",
+            });
+        }
+        let s = Vector3::new(rng.uniform(), rng.uniform(), rng.uniform());
+        let b = bin(&s);
+        let free = (0..27).all(|k| {
+            let o = [k / 9, (k / 3) % 3, k % 3];
+            let nb = std::array::from_fn(|d| (b[d] + bins + o[d] - 1) % bins);
+            grid[flat(nb)]
+                .iter()
+                .all(|&j| cell.branch(&s, &positions[j as usize]).norm() >= 2.0 * radius)
+        });
+        if free {
+            grid[flat(b)].push(positions.len() as u32);
+            positions.push(s);
+        }
+    }
+    Ok((cell, positions))
+}
+
+/// Build a system of random spheres and compress it isotropically to
+/// `pressure` (Pa) with friction `friction`, relaxed to `criteria`.
+pub fn compressed_packing(
+    n: usize,
+    radius: f64,
+    material: Material,
+    friction: f64,
+    pressure: f64,
+    params: EngineParams,
+    criteria: &RelaxCriteria,
+    seed: u64,
+) -> Result<(System, RelaxReport), PhysicsError> {
+    let (cell, positions) = random_gas(n, radius, 0.3, seed)?;
+    let particles = Particles::new(positions, vec![radius; n], &material)?;
+    let mut system = System::new(cell, particles, material, friction, params)?;
+    let servo = PressureServo {
+        pressure,
+        gain: 0.5,
+        max_strain: 2e-4,
+    };
+    let report = fire(&mut system, criteria, &FireParams::default(), Some(&servo))?;
+    Ok((system, report))
+}

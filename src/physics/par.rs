@@ -1,0 +1,42 @@
+//! Deterministic parallel reductions: work is cut into fixed-size chunks that do
+//! not depend on the thread count, and the partial results are combined in chunk
+//! order, so a sum is bit-identical on 1 or many threads.
+
+use rayon::prelude::*;
+
+/// Chunk length for reductions over particles or pairs.
+pub const CHUNK: usize = 1024;
+
+/// Sum `f(k)` over `0..n` in fixed chunks, combining partials in order.
+pub fn chunked_sum<T, F>(n: usize, zero: T, f: F) -> T
+where
+    T: Send + Sync + Copy + std::ops::Add<Output = T>,
+    F: Fn(usize) -> T + Sync,
+{
+    let partials: Vec<T> = (0..n.div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|c| {
+            let mut acc = zero;
+            for k in c * CHUNK..((c + 1) * CHUNK).min(n) {
+                acc = acc + f(k);
+            }
+            acc
+        })
+        .collect();
+    partials.into_iter().fold(zero, |a, b| a + b)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sum_is_bit_identical_across_pools() {
+        let f = |k: usize| ((k as f64) * 0.37).sin() * 1e-3 + 1e7 * ((k % 7) as f64);
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let four = rayon::ThreadPoolBuilder::new().num_threads(4).build().unwrap();
+        let a = one.install(|| chunked_sum(100_000, 0.0, f));
+        let b = four.install(|| chunked_sum(100_000, 0.0, f));
+        assert_eq!(a.to_bits(), b.to_bits());
+    }
+}

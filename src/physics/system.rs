@@ -1,0 +1,717 @@
+//! The engine (after rapier's pipeline object): one documented parameter
+//! struct and a `System` that owns the cell, the particles, the neighbour list
+//! and the contacts, and runs the steps: velocity-Verlet kick and drift,
+//! neighbour search when needed, contact forces, gather and kick.
+//!
+//! Parallel work is deterministic: each pair's force is a pure function of the
+//! state, and each particle sums its pairs in a fixed order, so results are
+//! bit-identical whatever the thread count.
+
+use super::cell::{Cell, wrap};
+use super::contact::{
+    ContactHistory, ContactLaw, Frictionless, HertzMindlin, NormalDamping, PairKinematics,
+    TangentialVariant, normal::hertz_energy,
+};
+use super::error::{PhysicsError, check};
+use super::material::{Material, effective_radius, effective_shear, effective_young};
+use super::neighbor::NeighborList;
+use super::par::{CHUNK, chunked_sum};
+use super::particles::Particles;
+use super::stress::Stress;
+use nalgebra::{Matrix3, Vector3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Numerical parameters of the engine. Physical ones (material, friction) are
+/// given to [`System::new`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EngineParams {
+    /// Time step as a fraction of the Rayleigh time of the smallest particle, in (0, 1].
+    pub time_step_fraction: f64,
+    /// Verlet skin as a fraction of the smallest radius, in (0, 1].
+    pub skin: f64,
+    /// Mindlin variant: rescale F_t on unloading (default) or not.
+    pub tangential: TangentialVariant,
+    /// Coefficient of restitution of a normal dashpot; None: no damping.
+    pub restitution: Option<f64>,
+    /// The run stops when any overlap exceeds this fraction of R*, in (0, 1).
+    pub max_overlap: f64,
+}
+
+impl Default for EngineParams {
+    fn default() -> Self {
+        Self {
+            time_step_fraction: 0.2,
+            skin: 0.1,
+            tangential: TangentialVariant::Rescale,
+            restitution: None,
+            max_overlap: 0.1,
+        }
+    }
+}
+
+impl EngineParams {
+    pub fn validate(&self) -> Result<(), PhysicsError> {
+        let f = self.time_step_fraction;
+        check(
+            "time_step_fraction",
+            f,
+            f > 0.0 && f <= 1.0,
+            "must lie in (0, 1]: above the Rayleigh time, explicit integration of dense Hertz packings is unstable",
+        )?;
+        check("skin", self.skin, self.skin > 0.0 && self.skin <= 1.0, "must lie in (0, 1] (fraction of the smallest radius)")?;
+        check(
+            "max_overlap",
+            self.max_overlap,
+            self.max_overlap > 0.0 && self.max_overlap < 1.0,
+            "must lie in (0, 1) (fraction of R*)",
+        )?;
+        if let Some(e) = self.restitution {
+            NormalDamping::from_restitution(e)?;
+        }
+        Ok(())
+    }
+}
+
+/// Latest evaluation of one pair of the neighbour list.
+#[derive(Debug, Clone, Copy, Default)]
+struct PairOutput {
+    /// Force on i from j (N).
+    force: Vector3<f64>,
+    /// Torques on i and on j (N m).
+    torque_i: Vector3<f64>,
+    torque_j: Vector3<f64>,
+    /// x_j - x_i (m).
+    branch: Vector3<f64>,
+    /// Normal force magnitude (N); 0 when not touching.
+    normal: f64,
+    sliding: bool,
+}
+
+/// A packing of spheres in a periodic cell, and the engine that moves it.
+#[derive(Debug, Clone)]
+pub struct System {
+    cell: Cell,
+    /// Particle state. Positions are scaled coordinates.
+    pub particles: Particles,
+    material: Material,
+    friction: f64,
+    params: EngineParams,
+    damping: Option<NormalDamping>,
+    e_star: f64,
+    g_star: f64,
+    dt: f64,
+    step: u64,
+    neighbors: NeighborList,
+    history: Vec<ContactHistory>,
+    output: Vec<PairOutput>,
+}
+
+impl System {
+    /// Set up a system and evaluate its initial forces.
+    pub fn new(
+        cell: Cell,
+        particles: Particles,
+        material: Material,
+        friction: f64,
+        params: EngineParams,
+    ) -> Result<Self, PhysicsError> {
+        material.validate()?;
+        params.validate()?;
+        check_friction(friction)?;
+        let r_min = particles.radius.iter().cloned().fold(f64::INFINITY, f64::min);
+        let mut system = Self {
+            cell,
+            material,
+            friction,
+            damping: params.restitution.map(NormalDamping::from_restitution).transpose()?,
+            e_star: effective_young(&material, &material),
+            g_star: effective_shear(&material, &material),
+            dt: params.time_step_fraction * material.rayleigh_time(r_min),
+            params,
+            step: 0,
+            neighbors: NeighborList::default(),
+            history: Vec::new(),
+            output: Vec::new(),
+            particles,
+        };
+        system.rebuild_neighbors()?;
+        system.evaluate(0.0, 0.0)?;
+        Ok(system)
+    }
+
+    pub fn cell(&self) -> &Cell {
+        &self.cell
+    }
+    pub fn material(&self) -> &Material {
+        &self.material
+    }
+    pub fn params(&self) -> &EngineParams {
+        &self.params
+    }
+    pub fn friction(&self) -> f64 {
+        self.friction
+    }
+    /// Time step (s).
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+    /// Steps taken so far.
+    pub fn steps(&self) -> u64 {
+        self.step
+    }
+    /// Neighbour-list builds so far.
+    pub fn neighbor_builds(&self) -> u64 {
+        self.neighbors.builds
+    }
+    /// Pairs in the neighbour list.
+    pub fn neighbor_pairs(&self) -> usize {
+        self.neighbors.len()
+    }
+    pub fn len(&self) -> usize {
+        self.particles.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.particles.is_empty()
+    }
+
+    /// Change the friction coefficient (mu = 0 selects the frictionless kernel:
+    /// no tangential history, no torques, no rotations).
+    pub fn set_friction(&mut self, friction: f64) -> Result<(), PhysicsError> {
+        check_friction(friction)?;
+        self.friction = friction;
+        if friction == 0.0 {
+            for h in &mut self.history {
+                h.tangential = Vector3::zeros();
+            }
+            self.particles.spin.iter_mut().for_each(|w| *w = Vector3::zeros());
+        }
+        self.evaluate(0.0, 0.0)
+    }
+
+    /// Change the time step (s) directly, e.g. for an adaptive minimiser.
+    /// Must stay within (0, t_R] of the smallest particle.
+    pub fn set_dt(&mut self, dt: f64) -> Result<(), PhysicsError> {
+        let r_min = self.particles.radius.iter().cloned().fold(f64::INFINITY, f64::min);
+        let t_r = self.material.rayleigh_time(r_min);
+        check("dt", dt, dt > 0.0 && dt <= t_r, "must lie in (0, t_R] s")?;
+        self.dt = dt;
+        Ok(())
+    }
+
+    pub fn frictional(&self) -> bool {
+        self.friction > 0.0
+    }
+
+    /// One velocity-Verlet step of length dt.
+    pub fn step(&mut self) -> Result<(), PhysicsError> {
+        let dt = self.dt;
+        let moved = self.kick_drift(dt);
+        if self.neighbors.needs_rebuild(&self.cell, moved) {
+            self.rebuild_neighbors()?;
+        }
+        self.step += 1;
+        self.evaluate(dt, dt)
+    }
+
+    /// `n` steps.
+    pub fn run(&mut self, n: u64) -> Result<(), PhysicsError> {
+        for _ in 0..n {
+            self.step()?;
+        }
+        Ok(())
+    }
+
+    /// Impose an affine strain increment dEps on the cell and every particle
+    /// (H <- (I + dEps) H, s fixed) and re-evaluate the forces. See [`Self::deform`].
+    pub fn apply_affine_strain(&mut self, deps: &Matrix3<f64>) -> Result<(), PhysicsError> {
+        self.deform(deps)?;
+        if self.neighbors.needs_rebuild(&self.cell, 0.0) {
+            self.rebuild_neighbors()?;
+        }
+        self.evaluate(0.0, 0.0)
+    }
+
+    /// Affine strain increment without re-evaluating forces (they are stale
+    /// until the next `step` or `refresh`; a minimiser that strains the cell
+    /// every iteration uses this). Each touching contact receives the affine
+    /// relative tangential displacement, dEps l_c projected on its tangent
+    /// plane: an incremental spring never sees it through the velocities, and
+    /// without it the shear stiffness comes out far too low.
+    pub fn deform(&mut self, deps: &Matrix3<f64>) -> Result<(), PhysicsError> {
+        let size = deps.norm();
+        check("strain increment norm", size, size < 0.1, "must be finite and < 0.1 per increment")?;
+        if self.frictional() {
+            let law = self.frictional_law();
+            let (nl, radius) = (&self.neighbors, &self.particles.radius);
+            self.history
+                .par_iter_mut()
+                .zip(self.output.par_iter())
+                .enumerate()
+                .for_each(|(p, (h, o))| {
+                    if h.delta > 0.0 {
+                        let l = o.branch;
+                        let n = l / l.norm();
+                        let du = deps * l;
+                        let slip = du - n * n.dot(&du);
+                        let r_star = pair_r_star(nl, radius, p);
+                        h.tangential += slip * law.tangential_stiffness(r_star, h.delta);
+                    }
+                });
+        }
+        self.cell.apply_strain(deps)
+    }
+
+    /// Affine (Voigt) bulk modulus of the normal contact springs,
+    /// K = (1/9V) sum_c k_n |l_c|^2 (Pa): an upper bound on the packing's
+    /// stiffness, used to size servo strain steps.
+    pub fn affine_bulk_modulus(&self) -> f64 {
+        let (nl, radius) = (&self.neighbors, &self.particles.radius);
+        let sum = chunked_sum(self.history.len(), 0.0, |p| {
+            let h = &self.history[p];
+            if h.delta <= 0.0 {
+                return 0.0;
+            }
+            let r_star = pair_r_star(nl, radius, p);
+            2.0 * self.e_star * (r_star * h.delta).sqrt() * self.output[p].branch.norm_squared()
+        });
+        sum / (9.0 * self.cell.volume())
+    }
+
+    /// Re-evaluate forces at the current state without moving anything
+    /// (no tangential increment).
+    pub fn refresh(&mut self) -> Result<(), PhysicsError> {
+        self.evaluate(0.0, 0.0)
+    }
+
+    /// Stress of the current state (after the last force evaluation).
+    pub fn stress(&self) -> Stress {
+        let v = self.cell.volume();
+        let sums = chunked_sum(self.output.len(), StressSums::default(), |p| {
+            let o = &self.output[p];
+            if o.normal == 0.0 && o.force == Vector3::zeros() {
+                return StressSums::default();
+            }
+            let l = o.branch;
+            let n = l / l.norm();
+            let fnorm = -n * o.normal;
+            let ft = o.force - fnorm;
+            StressSums(fnorm * l.transpose(), ft * l.transpose())
+        });
+        let p = &self.particles;
+        let kinetic = chunked_sum(p.len(), Matrix3::zeros(), |i| {
+            let v = p.velocity[i];
+            -(v * v.transpose()) / p.inv_mass[i]
+        });
+        Stress {
+            normal: sums.0 / v,
+            tangential: sums.1 / v,
+            kinetic: kinetic / v,
+        }
+    }
+
+    /// Kinetic energy, translational plus rotational (J).
+    pub fn kinetic_energy(&self) -> f64 {
+        let p = &self.particles;
+        chunked_sum(p.len(), 0.0, |i| {
+            0.5 * (p.velocity[i].norm_squared() / p.inv_mass[i]
+                + p.spin[i].norm_squared() / p.inv_inertia[i])
+        })
+    }
+
+    /// Elastic energy stored in the contacts: Hertz normal plus tangential springs (J).
+    pub fn elastic_energy(&self) -> f64 {
+        let frictional = self.frictional();
+        let law = self.frictional_law();
+        chunked_sum(self.history.len(), 0.0, |p| {
+            let h = &self.history[p];
+            if h.delta <= 0.0 {
+                return 0.0;
+            }
+            let r_star = pair_r_star(&self.neighbors, &self.particles.radius, p);
+            let mut e = hertz_energy(self.e_star, r_star, h.delta);
+            if frictional {
+                e += h.tangential.norm_squared()
+                    / (2.0 * law.tangential_stiffness(r_star, h.delta));
+            }
+            e
+        })
+    }
+
+    /// Heap bytes held by the particles, the neighbour list and the contacts.
+    pub fn memory_bytes(&self) -> usize {
+        use std::mem::size_of;
+        let p = &self.particles;
+        let v3 = size_of::<Vector3<f64>>();
+        let particles = (p.position.capacity()
+            + p.velocity.capacity()
+            + p.spin.capacity()
+            + p.force.capacity()
+            + p.torque.capacity())
+            * v3
+            + (p.radius.capacity() + p.inv_mass.capacity() + p.inv_inertia.capacity()) * 8;
+        let nl = &self.neighbors;
+        let list = (nl.pair_i.capacity()
+            + nl.pair_j.capacity()
+            + nl.first.capacity()
+            + nl.second.capacity()
+            + nl.second_pairs.capacity())
+            * 4
+            + nl.reference.capacity() * v3;
+        let contacts = self.history.capacity() * size_of::<ContactHistory>()
+            + self.output.capacity() * size_of::<PairOutput>();
+        particles + list + contacts
+    }
+
+    /// Touching pairs.
+    pub fn contact_count(&self) -> usize {
+        self.history.iter().filter(|h| h.delta > 0.0).count()
+    }
+
+    /// Touching pairs at the Coulomb limit.
+    pub fn sliding_count(&self) -> usize {
+        self.output.iter().filter(|o| o.sliding).count()
+    }
+
+    /// Contacts of each particle.
+    pub fn contacts_per_particle(&self) -> Vec<u32> {
+        let mut z = vec![0u32; self.len()];
+        for (p, h) in self.history.iter().enumerate() {
+            if h.delta > 0.0 {
+                z[self.neighbors.pair_i[p] as usize] += 1;
+                z[self.neighbors.pair_j[p] as usize] += 1;
+            }
+        }
+        z
+    }
+
+    /// Largest overlap relative to R* among the contacts.
+    pub fn max_overlap_ratio(&self) -> f64 {
+        self.history
+            .iter()
+            .enumerate()
+            .filter(|(_, h)| h.delta > 0.0)
+            .map(|(p, h)| h.delta / pair_r_star(&self.neighbors, &self.particles.radius, p))
+            .fold(0.0, f64::max)
+    }
+
+    /// Mean overlap over the contacts (m).
+    pub fn mean_overlap(&self) -> f64 {
+        let (sum, n) = self
+            .history
+            .iter()
+            .filter(|h| h.delta > 0.0)
+            .fold((0.0, 0usize), |(s, n), h| (s + h.delta, n + 1));
+        if n == 0 { 0.0 } else { sum / n as f64 }
+    }
+
+    /// Unbalanced-force ratio: mean |net force| over particles divided by the
+    /// mean |contact force| over contacts (0 when there are no contacts).
+    pub fn unbalanced_force_ratio(&self) -> f64 {
+        let p = &self.particles;
+        let net = chunked_sum(p.len(), 0.0, |i| p.force[i].norm());
+        let (contact, n) = chunked_sum(self.output.len(), Count(0.0, 0), |k| {
+            let o = &self.output[k];
+            if o.normal != 0.0 { Count(o.force.norm(), 1) } else { Count(0.0, 0) }
+        })
+        .into();
+        if n == 0 || contact == 0.0 {
+            0.0
+        } else {
+            (net / p.len() as f64) / (contact / n as f64)
+        }
+    }
+
+    /// Tangential force history and overlap of each touching contact, keyed by
+    /// particle pair (for checkpoints and tests).
+    pub fn contacts(&self) -> impl Iterator<Item = (u32, u32, ContactHistory)> + '_ {
+        self.history
+            .iter()
+            .enumerate()
+            .filter(|(_, h)| h.delta > 0.0)
+            .map(|(p, h)| (self.neighbors.pair_i[p], self.neighbors.pair_j[p], *h))
+    }
+
+    /// Force on i from j for every touching pair (i < j), with the branch vector.
+    pub fn contact_forces(&self) -> impl Iterator<Item = (u32, u32, Vector3<f64>, Vector3<f64>)> + '_ {
+        self.output
+            .iter()
+            .enumerate()
+            .filter(|(p, _)| self.history[*p].delta > 0.0)
+            .map(|(p, o)| (self.neighbors.pair_i[p], self.neighbors.pair_j[p], o.force, o.branch))
+    }
+
+    /// Restore tangential histories (e.g. from a checkpoint) for listed pairs.
+    pub fn set_contacts(&mut self, contacts: &[(u32, u32, ContactHistory)]) -> Result<(), PhysicsError> {
+        for (i, j, h) in contacts {
+            let (i, j) = (*i.min(j), *i.max(j));
+            let range = self.neighbors.first[i as usize] as usize..self.neighbors.first[i as usize + 1] as usize;
+            if let Ok(k) = self.neighbors.pair_j[range.clone()].binary_search(&j) {
+                self.history[range.start + k] = *h;
+            }
+        }
+        self.evaluate(0.0, 0.0)
+    }
+
+    fn frictional_law(&self) -> HertzMindlin {
+        HertzMindlin {
+            e_star: self.e_star,
+            g_star: self.g_star,
+            friction: self.friction,
+            damping: self.damping,
+            variant: self.params.tangential,
+        }
+    }
+
+    /// Contact forces (tangential increment over `slip_dt`), then gather them
+    /// onto the particles and kick velocities by `kick_dt / 2`.
+    fn evaluate(&mut self, slip_dt: f64, kick_dt: f64) -> Result<(), PhysicsError> {
+        if self.frictional() {
+            let law = self.frictional_law();
+            self.evaluate_pairs(&law, slip_dt)?;
+            self.gather_and_kick::<true>(kick_dt)
+        } else {
+            let law = Frictionless {
+                e_star: self.e_star,
+                damping: self.damping,
+            };
+            self.evaluate_pairs(&law, slip_dt)?;
+            self.gather_and_kick::<false>(kick_dt)
+        }
+    }
+
+    fn evaluate_pairs<L: ContactLaw>(&mut self, law: &L, dt: f64) -> Result<(), PhysicsError> {
+        let cell = &self.cell;
+        let p = &self.particles;
+        let nl = &self.neighbors;
+        let limit = self.params.max_overlap;
+        let worst = self
+            .history
+            .par_chunks_mut(CHUNK)
+            .zip(self.output.par_chunks_mut(CHUNK))
+            .enumerate()
+            .filter_map(|(c, (hs, os))| {
+                let mut bad = None;
+                for (k, (h, o)) in hs.iter_mut().zip(os.iter_mut()).enumerate() {
+                    let pair = c * CHUNK + k;
+                    let i = nl.pair_i[pair] as usize;
+                    let j = nl.pair_j[pair] as usize;
+                    let l = cell.branch(&p.position[i], &p.position[j]);
+                    let (ri, rj) = (p.radius[i], p.radius[j]);
+                    let rsum = ri + rj;
+                    let d2 = l.norm_squared();
+                    if d2 >= rsum * rsum {
+                        *h = ContactHistory::default();
+                        *o = PairOutput::default();
+                        continue;
+                    }
+                    let d = d2.sqrt();
+                    let n = l / d;
+                    let delta = rsum - d;
+                    let r_star = effective_radius(ri, rj);
+                    if bad.is_none() && !(delta <= limit * r_star) {
+                        bad = Some((pair, delta / r_star));
+                    }
+                    let kin = PairKinematics {
+                        normal: n,
+                        delta,
+                        r_star,
+                        m_star: 1.0 / (p.inv_mass[i] + p.inv_mass[j]),
+                        arm_i: ri - 0.5 * delta,
+                        arm_j: rj - 0.5 * delta,
+                        dv: p.velocity[j] - p.velocity[i],
+                        wi: p.spin[i],
+                        wj: p.spin[j],
+                    };
+                    let cf = law.contact(&kin, h, dt);
+                    *h = cf.history;
+                    o.force = cf.tangential - n * cf.normal;
+                    o.branch = l;
+                    o.normal = cf.normal;
+                    o.sliding = cf.sliding;
+                    if L::FRICTIONAL {
+                        let nxt = n.cross(&cf.tangential);
+                        o.torque_i = nxt * kin.arm_i;
+                        o.torque_j = nxt * kin.arm_j;
+                    }
+                }
+                bad
+            })
+            .min_by_key(|(pair, _)| *pair);
+        if let Some((pair, ratio)) = worst {
+            return Err(PhysicsError::ExcessiveOverlap {
+                step: self.step,
+                i: nl.pair_i[pair] as usize,
+                j: nl.pair_j[pair] as usize,
+                ratio,
+                limit,
+            });
+        }
+        Ok(())
+    }
+
+    fn gather_and_kick<const FRICTIONAL: bool>(&mut self, kick_dt: f64) -> Result<(), PhysicsError> {
+        let out = &self.output;
+        let nl = &self.neighbors;
+        let half = 0.5 * kick_dt;
+        let p = &mut self.particles;
+        let bad = (
+            p.force.par_iter_mut(),
+            p.torque.par_iter_mut(),
+            p.velocity.par_iter_mut(),
+            p.spin.par_iter_mut(),
+            p.inv_mass.par_iter(),
+            p.inv_inertia.par_iter(),
+        )
+            .into_par_iter()
+            .enumerate()
+            .with_min_len(256)
+            .filter_map(|(i, (f, t, v, w, &im, &ii))| {
+                let mut fi = Vector3::zeros();
+                let mut ti = Vector3::zeros();
+                for o in &out[nl.first[i] as usize..nl.first[i + 1] as usize] {
+                    fi += o.force;
+                    if FRICTIONAL {
+                        ti += o.torque_i;
+                    }
+                }
+                for &k in &nl.second_pairs[nl.second[i] as usize..nl.second[i + 1] as usize] {
+                    let o = &out[k as usize];
+                    fi -= o.force;
+                    if FRICTIONAL {
+                        ti += o.torque_j;
+                    }
+                }
+                *f = fi;
+                *t = ti;
+                *v += fi * (im * half);
+                if FRICTIONAL {
+                    *w += ti * (ii * half);
+                }
+                let finite = fi.iter().chain(v.iter()).chain(w.iter()).all(|x| x.is_finite());
+                (!finite).then_some(i)
+            })
+            .min();
+        match bad {
+            Some(i) => Err(PhysicsError::NonFinite {
+                quantity: "force or velocity",
+                particle: i,
+                step: self.step,
+            }),
+            None => Ok(()),
+        }
+    }
+
+    /// First half kick and drift; returns the largest displacement since the
+    /// last neighbour build, in metres, measured in the current cell.
+    fn kick_drift(&mut self, dt: f64) -> f64 {
+        let h = *self.cell.matrix();
+        let h_inv = *self.cell.inverse();
+        let half = 0.5 * dt;
+        let frictional = self.frictional();
+        let reference = &self.neighbors.reference;
+        let p = &mut self.particles;
+        let max2 = (
+            p.position.par_iter_mut(),
+            p.velocity.par_iter_mut(),
+            p.spin.par_iter_mut(),
+            p.force.par_iter(),
+            p.torque.par_iter(),
+            p.inv_mass.par_iter(),
+            p.inv_inertia.par_iter(),
+            reference.par_iter(),
+        )
+            .into_par_iter()
+            .with_min_len(256)
+            .map(|(s, v, w, f, t, &im, &ii, s0)| {
+                *v += f * (im * half);
+                if frictional {
+                    *w += t * (ii * half);
+                }
+                *s += h_inv * (*v * dt);
+                (h * (*s - s0)).norm_squared()
+            })
+            .reduce(|| 0.0, f64::max);
+        max2.sqrt()
+    }
+
+    /// Wrap positions, rebuild the neighbour list and carry each surviving
+    /// pair's history over (both lists are sorted by (i, j)).
+    fn rebuild_neighbors(&mut self) -> Result<(), PhysicsError> {
+        let p = &mut self.particles;
+        p.position.par_iter_mut().for_each(|s| *s = wrap(*s));
+        let skin = self.params.skin * p.radius.iter().cloned().fold(f64::INFINITY, f64::min);
+        let mut fresh = NeighborList::build(&self.cell, &p.position, &p.radius, skin)?;
+        fresh.builds = self.neighbors.builds + 1;
+        let old = &self.neighbors;
+        let mut history = vec![ContactHistory::default(); fresh.len()];
+        if !old.is_empty() {
+            for i in 0..p.len() {
+                let (a0, a1) = (old.first[i] as usize, old.first[i + 1] as usize);
+                let (b0, b1) = (fresh.first[i] as usize, fresh.first[i + 1] as usize);
+                let (mut a, mut b) = (a0, b0);
+                while a < a1 && b < b1 {
+                    match old.pair_j[a].cmp(&fresh.pair_j[b]) {
+                        std::cmp::Ordering::Less => a += 1,
+                        std::cmp::Ordering::Greater => b += 1,
+                        std::cmp::Ordering::Equal => {
+                            history[b] = self.history[a];
+                            a += 1;
+                            b += 1;
+                        }
+                    }
+                }
+            }
+        }
+        // outputs of surviving pairs are refreshed by the next evaluation, but the
+        // branch vectors are needed before it (affine strain), so carry them too
+        let mut output = vec![PairOutput::default(); fresh.len()];
+        for (b, h) in history.iter().enumerate() {
+            if h.delta > 0.0 {
+                let (i, j) = (fresh.pair_i[b] as usize, fresh.pair_j[b] as usize);
+                output[b].branch = self.cell.branch(&p.position[i], &p.position[j]);
+            }
+        }
+        self.neighbors = fresh;
+        self.history = history;
+        self.output = output;
+        Ok(())
+    }
+}
+
+/// R* of pair `p` of the neighbour list.
+#[inline]
+fn pair_r_star(nl: &NeighborList, radius: &[f64], p: usize) -> f64 {
+    effective_radius(radius[nl.pair_i[p] as usize], radius[nl.pair_j[p] as usize])
+}
+
+fn check_friction(mu: f64) -> Result<(), PhysicsError> {
+    check("friction", mu, mu >= 0.0, "must be >= 0 (0 selects the frictionless kernel)")
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct StressSums(Matrix3<f64>, Matrix3<f64>);
+
+impl std::ops::Add for StressSums {
+    type Output = Self;
+    fn add(self, o: Self) -> Self {
+        Self(self.0 + o.0, self.1 + o.1)
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Count(f64, usize);
+
+impl std::ops::Add for Count {
+    type Output = Self;
+    fn add(self, o: Self) -> Self {
+        Self(self.0 + o.0, self.1 + o.1)
+    }
+}
+
+impl From<Count> for (f64, usize) {
+    fn from(c: Count) -> Self {
+        (c.0, c.1)
+    }
+}
