@@ -2,7 +2,7 @@
 //! about 200 kPa, on 1 and 2 threads, printing one line per case that scripts
 //! can read.
 
-use crate::physics::packing::compressed_packing;
+use crate::physics::packing::{PackingSpec, compressed_packing};
 use crate::physics::relax::{FireParams, PressureServo, RelaxCriteria, fire};
 use crate::physics::{EngineParams, Material, System};
 use std::time::Instant;
@@ -41,23 +41,35 @@ impl std::fmt::Display for BenchResult {
 
 /// A dense glass packing of `n` spheres (R = 0.1 mm) at about `pressure`,
 /// compressed frictionless, then relaxed again with friction `friction`.
-pub fn dense_glass_packing(n: usize, pressure: f64, friction: f64, seed: u64) -> anyhow::Result<System> {
-    let criteria = RelaxCriteria {
-        unbalanced: 1e-3,
-        kinetic: 1e-4,
+pub fn dense_glass_packing(
+    n: usize,
+    pressure: f64,
+    friction: f64,
+    seed: u64,
+) -> anyhow::Result<System> {
+    // Frictionless compression creeps towards denser states for a long time
+    // under constant pressure; a timing packing needs only the right density
+    // and Z, so it stops early and the frictional relaxation finishes the job.
+    let loose = RelaxCriteria {
+        unbalanced: 2e-2,
+        kinetic: 1e-2,
         stress: 2e-2,
         max_iterations: 100_000,
     };
-    let (mut system, report) = compressed_packing(
+    let criteria = RelaxCriteria {
+        unbalanced: 1e-3,
+        kinetic: 1e-4,
+        ..loose
+    };
+    let spec = PackingSpec {
         n,
-        1e-4,
-        Material::GLASS,
-        0.0,
+        radius: 1e-4,
+        material: Material::GLASS,
+        friction: 0.0,
         pressure,
-        EngineParams::default(),
-        &criteria,
         seed,
-    )?;
+    };
+    let (mut system, report) = compressed_packing(&spec, EngineParams::default(), &loose)?;
     eprintln!(
         "packing N={n}: frictionless compression {} iterations, p={:.3e}, unbalanced={:.2e}",
         report.iterations, report.pressure, report.unbalanced
@@ -80,7 +92,9 @@ pub fn dense_glass_packing(n: usize, pressure: f64, friction: f64, seed: u64) ->
 
 /// Time `steps` velocity-Verlet steps of `system` on `threads` threads.
 pub fn time_steps(system: &System, threads: usize, steps: u64) -> anyhow::Result<BenchResult> {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?;
     let mut sys = system.clone();
     let (elapsed, builds) = pool.install(|| -> anyhow::Result<_> {
         sys.run(steps / 10 + 1)?;

@@ -3,7 +3,11 @@
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "shearband", version, about = "Shear-band prediction from DEM simulations of granular packings")]
+#[command(
+    name = "shearband",
+    version,
+    about = "Shear-band prediction from DEM simulations of granular packings"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -42,7 +46,14 @@ fn main() -> anyhow::Result<()> {
             pressure,
         } => {
             for &count in &n {
-                let system = shearband::bench::dense_glass_packing(count, pressure, friction, 1)?;
+                // run inside the pool: parallel regions then start without
+                // waking a pool thread from outside (a futex round trip each)
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(*threads.iter().max().unwrap_or(&1))
+                    .build()?;
+                let system = pool.install(|| {
+                    shearband::bench::dense_glass_packing(count, pressure, friction, 1)
+                })?;
                 for &t in &threads {
                     println!("{}", shearband::bench::time_steps(&system, t, steps)?);
                 }

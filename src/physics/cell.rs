@@ -17,10 +17,16 @@ impl Cell {
     pub fn new(h: Matrix3<f64>) -> Result<Self, PhysicsError> {
         let scale = h.column_iter().map(|c| c.norm()).fold(0.0, f64::max);
         let det = h.determinant();
-        if !det.is_finite() || !(scale > 0.0) || det.abs() <= 1e-9 * scale.powi(3) {
+        if !det.is_finite()
+            || !scale.is_finite()
+            || scale <= 0.0
+            || det.abs() <= 1e-9 * scale.powi(3)
+        {
             return Err(PhysicsError::SingularCell { det, scale });
         }
-        let h_inv = h.try_inverse().ok_or(PhysicsError::SingularCell { det, scale })?;
+        let h_inv = h
+            .try_inverse()
+            .ok_or(PhysicsError::SingularCell { det, scale })?;
         Ok(Self { h, h_inv })
     }
 
@@ -113,7 +119,10 @@ mod tests {
     #[test]
     fn singular_cell_is_rejected() {
         let h = Matrix3::new(1.0, 2.0, 3.0, 2.0, 4.0, 6.0, 0.0, 0.0, 1.0);
-        assert!(matches!(Cell::new(h), Err(PhysicsError::SingularCell { .. })));
+        assert!(matches!(
+            Cell::new(h),
+            Err(PhysicsError::SingularCell { .. })
+        ));
         assert!(Cell::cubic(0.0).is_err());
         assert!(Cell::cubic(f64::NAN).is_err());
     }
@@ -142,6 +151,9 @@ mod tests {
         let b = Vector3::new(0.95, 0.5, 0.05);
         let l = c.branch(&a, &b);
         assert!((l - Vector3::new(-0.1, 0.0, 0.1)).norm() < 1e-12);
-        assert_eq!(wrap(Vector3::new(-0.25, 1.25, 0.5)), Vector3::new(0.75, 0.25, 0.5));
+        assert_eq!(
+            wrap(Vector3::new(-0.25, 1.25, 0.5)),
+            Vector3::new(0.75, 0.25, 0.5)
+        );
     }
 }

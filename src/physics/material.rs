@@ -101,6 +101,11 @@ mod tests {
         assert!(e.contains("poisson") && e.contains("(-1, 0.5)"), "{e}");
         m.poisson = 0.2;
         m.shear_modulus = -1.0;
-        assert!(m.validate().unwrap_err().to_string().contains("shear_modulus"));
+        assert!(
+            m.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("shear_modulus")
+        );
     }
 }

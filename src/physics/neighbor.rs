@@ -47,7 +47,8 @@ impl NeighborList {
                 cutoff,
             });
         }
-        let bins: [usize; 3] = std::array::from_fn(|k| ((widths[k] / cutoff).floor() as usize).max(1));
+        let bins: [usize; 3] =
+            std::array::from_fn(|k| ((widths[k] / cutoff).floor() as usize).max(1));
         let within = |i: usize, j: usize| {
             let l = cell.branch(&s[i], &s[j]);
             let r = radius[i] + radius[j] + skin;
@@ -58,7 +59,12 @@ impl NeighborList {
             // Too few bins for a 27-bin stencil without repeats: all pairs.
             (0..n)
                 .into_par_iter()
-                .map(|i| ((i + 1)..n).filter(|&j| within(i, j)).map(|j| j as u32).collect())
+                .map(|i| {
+                    ((i + 1)..n)
+                        .filter(|&j| within(i, j))
+                        .map(|j| j as u32)
+                        .collect()
+                })
                 .collect()
         } else {
             let bin_of = |p: &Vector3<f64>| -> [usize; 3] {

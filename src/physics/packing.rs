@@ -22,7 +22,12 @@ pub fn random_gas(
 ) -> Result<(Cell, Vec<Vector3<f64>>), PhysicsError> {
     check("particle count", n as f64, n >= 2, "must be >= 2")?;
     check("radius", radius, radius > 0.0, "must be > 0 m")?;
-    check("initial solid fraction", phi, phi > 0.0 && phi <= 0.3, "must lie in (0, 0.3]")?;
+    check(
+        "initial solid fraction",
+        phi,
+        phi > 0.0 && phi <= 0.3,
+        "must lie in (0, 0.3]",
+    )?;
     let length = (n as f64 * 4.0 / 3.0 * PI * radius.powi(3) / phi).cbrt();
     let cell = Cell::cubic(length)?;
     // grid of bins one diameter wide for the overlap test
@@ -61,23 +66,32 @@ pub fn random_gas(
     Ok((cell, positions))
 }
 
-/// Build a system of random spheres and compress it isotropically to
-/// `pressure` (Pa) with friction `friction`, relaxed to `criteria`.
+/// What packing to build: identical spheres compressed isotropically.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PackingSpec {
+    pub n: usize,
+    /// Radius (m).
+    pub radius: f64,
+    pub material: Material,
+    /// Friction coefficient during the compression.
+    pub friction: f64,
+    /// Target mean pressure (Pa).
+    pub pressure: f64,
+    pub seed: u64,
+}
+
+/// Build a system of random spheres and compress it isotropically to the
+/// spec's pressure, relaxed to `criteria`.
 pub fn compressed_packing(
-    n: usize,
-    radius: f64,
-    material: Material,
-    friction: f64,
-    pressure: f64,
+    spec: &PackingSpec,
     params: EngineParams,
     criteria: &RelaxCriteria,
-    seed: u64,
 ) -> Result<(System, RelaxReport), PhysicsError> {
-    let (cell, positions) = random_gas(n, radius, 0.3, seed)?;
-    let particles = Particles::new(positions, vec![radius; n], &material)?;
-    let mut system = System::new(cell, particles, material, friction, params)?;
+    let (cell, positions) = random_gas(spec.n, spec.radius, 0.3, spec.seed)?;
+    let particles = Particles::new(positions, vec![spec.radius; spec.n], &spec.material)?;
+    let mut system = System::new(cell, particles, spec.material, spec.friction, params)?;
     let servo = PressureServo {
-        pressure,
+        pressure: spec.pressure,
         gain: 0.5,
         max_strain: 2e-4,
     };

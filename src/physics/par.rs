@@ -33,8 +33,14 @@ mod tests {
     #[test]
     fn sum_is_bit_identical_across_pools() {
         let f = |k: usize| ((k as f64) * 0.37).sin() * 1e-3 + 1e7 * ((k % 7) as f64);
-        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-        let four = rayon::ThreadPoolBuilder::new().num_threads(4).build().unwrap();
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let four = rayon::ThreadPoolBuilder::new()
+            .num_threads(4)
+            .build()
+            .unwrap();
         let a = one.install(|| chunked_sum(100_000, 0.0, f));
         let b = four.install(|| chunked_sum(100_000, 0.0, f));
         assert_eq!(a.to_bits(), b.to_bits());

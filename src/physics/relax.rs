@@ -90,8 +90,18 @@ pub fn fire(
     servo: Option<&PressureServo>,
 ) -> Result<RelaxReport, PhysicsError> {
     if let Some(s) = servo {
-        check("servo pressure", s.pressure, s.pressure > 0.0, "must be > 0 Pa")?;
-        check("servo gain", s.gain, s.gain > 0.0 && s.gain <= 1.0, "must lie in (0, 1]")?;
+        check(
+            "servo pressure",
+            s.pressure,
+            s.pressure > 0.0,
+            "must be > 0 Pa",
+        )?;
+        check(
+            "servo gain",
+            s.gain,
+            s.gain > 0.0 && s.gain <= 1.0,
+            "must lie in (0, 1]",
+        )?;
     }
     let dt0 = system.dt();
     let dt_max = (dt0 * fire.dt_max_factor).min(dt0 / system.params().time_step_fraction);
@@ -121,8 +131,16 @@ pub fn fire(
         }
         if power > 0.0 {
             let (cv, cw) = (
-                if f2 > 0.0 { alpha * (v2 / f2).sqrt() } else { 0.0 },
-                if t2 > 0.0 { alpha * (w2 / t2).sqrt() } else { 0.0 },
+                if f2 > 0.0 {
+                    alpha * (v2 / f2).sqrt()
+                } else {
+                    0.0
+                },
+                if t2 > 0.0 {
+                    alpha * (w2 / t2).sqrt()
+                } else {
+                    0.0
+                },
             );
             for i in 0..p.len() {
                 p.velocity[i] = p.velocity[i] * (1.0 - alpha) + p.force[i] * cv;

@@ -60,7 +60,12 @@ impl EngineParams {
             f > 0.0 && f <= 1.0,
             "must lie in (0, 1]: above the Rayleigh time, explicit integration of dense Hertz packings is unstable",
         )?;
-        check("skin", self.skin, self.skin > 0.0 && self.skin <= 1.0, "must lie in (0, 1] (fraction of the smallest radius)")?;
+        check(
+            "skin",
+            self.skin,
+            self.skin > 0.0 && self.skin <= 1.0,
+            "must lie in (0, 1] (fraction of the smallest radius)",
+        )?;
         check(
             "max_overlap",
             self.max_overlap,
@@ -82,8 +87,6 @@ struct PairOutput {
     /// Torques on i and on j (N m).
     torque_i: Vector3<f64>,
     torque_j: Vector3<f64>,
-    /// x_j - x_i (m).
-    branch: Vector3<f64>,
     /// Normal force magnitude (N); 0 when not touching.
     normal: f64,
     sliding: bool,
@@ -120,12 +123,20 @@ impl System {
         material.validate()?;
         params.validate()?;
         check_friction(friction)?;
-        let r_min = particles.radius.iter().cloned().fold(f64::INFINITY, f64::min);
+        check_finite_state(&particles)?;
+        let r_min = particles
+            .radius
+            .iter()
+            .cloned()
+            .fold(f64::INFINITY, f64::min);
         let mut system = Self {
             cell,
             material,
             friction,
-            damping: params.restitution.map(NormalDamping::from_restitution).transpose()?,
+            damping: params
+                .restitution
+                .map(NormalDamping::from_restitution)
+                .transpose()?,
             e_star: effective_young(&material, &material),
             g_star: effective_shear(&material, &material),
             dt: params.time_step_fraction * material.rayleigh_time(r_min),
@@ -185,7 +196,10 @@ impl System {
             for h in &mut self.history {
                 h.tangential = Vector3::zeros();
             }
-            self.particles.spin.iter_mut().for_each(|w| *w = Vector3::zeros());
+            self.particles
+                .spin
+                .iter_mut()
+                .for_each(|w| *w = Vector3::zeros());
         }
         self.evaluate(0.0, 0.0)
     }
@@ -193,7 +207,12 @@ impl System {
     /// Change the time step (s) directly, e.g. for an adaptive minimiser.
     /// Must stay within (0, t_R] of the smallest particle.
     pub fn set_dt(&mut self, dt: f64) -> Result<(), PhysicsError> {
-        let r_min = self.particles.radius.iter().cloned().fold(f64::INFINITY, f64::min);
+        let r_min = self
+            .particles
+            .radius
+            .iter()
+            .cloned()
+            .fold(f64::INFINITY, f64::min);
         let t_r = self.material.rayleigh_time(r_min);
         check("dt", dt, dt > 0.0 && dt <= t_r, "must lie in (0, t_R] s")?;
         self.dt = dt;
@@ -241,17 +260,29 @@ impl System {
     /// without it the shear stiffness comes out far too low.
     pub fn deform(&mut self, deps: &Matrix3<f64>) -> Result<(), PhysicsError> {
         let size = deps.norm();
-        check("strain increment norm", size, size < 0.1, "must be finite and < 0.1 per increment")?;
+        check(
+            "strain increment norm",
+            size,
+            size < 0.1,
+            "must be finite and < 0.1 per increment",
+        )?;
         if self.frictional() {
             let law = self.frictional_law();
             let (nl, radius) = (&self.neighbors, &self.particles.radius);
+            let (cell, position) = (&self.cell, &self.particles.position);
+            let branch = |p: usize| {
+                cell.branch(
+                    &position[nl.pair_i[p] as usize],
+                    &position[nl.pair_j[p] as usize],
+                )
+            };
             self.history
                 .par_iter_mut()
                 .zip(self.output.par_iter())
                 .enumerate()
-                .for_each(|(p, (h, o))| {
+                .for_each(|(p, (h, _))| {
                     if h.delta > 0.0 {
-                        let l = o.branch;
+                        let l = branch(p);
                         let n = l / l.norm();
                         let du = deps * l;
                         let slip = du - n * n.dot(&du);
@@ -274,7 +305,7 @@ impl System {
                 return 0.0;
             }
             let r_star = pair_r_star(nl, radius, p);
-            2.0 * self.e_star * (r_star * h.delta).sqrt() * self.output[p].branch.norm_squared()
+            2.0 * self.e_star * (r_star * h.delta).sqrt() * self.pair_branch(p).norm_squared()
         });
         sum / (9.0 * self.cell.volume())
     }
@@ -293,7 +324,7 @@ impl System {
             if o.normal == 0.0 && o.force == Vector3::zeros() {
                 return StressSums::default();
             }
-            let l = o.branch;
+            let l = self.pair_branch(p);
             let n = l / l.norm();
             let fnorm = -n * o.normal;
             let ft = o.force - fnorm;
@@ -332,8 +363,8 @@ impl System {
             let r_star = pair_r_star(&self.neighbors, &self.particles.radius, p);
             let mut e = hertz_energy(self.e_star, r_star, h.delta);
             if frictional {
-                e += h.tangential.norm_squared()
-                    / (2.0 * law.tangential_stiffness(r_star, h.delta));
+                e +=
+                    h.tangential.norm_squared() / (2.0 * law.tangential_stiffness(r_star, h.delta));
             }
             e
         })
@@ -413,7 +444,11 @@ impl System {
         let net = chunked_sum(p.len(), 0.0, |i| p.force[i].norm());
         let (contact, n) = chunked_sum(self.output.len(), Count(0.0, 0), |k| {
             let o = &self.output[k];
-            if o.normal != 0.0 { Count(o.force.norm(), 1) } else { Count(0.0, 0) }
+            if o.normal != 0.0 {
+                Count(o.force.norm(), 1)
+            } else {
+                Count(0.0, 0)
+            }
         })
         .into();
         if n == 0 || contact == 0.0 {
@@ -434,24 +469,49 @@ impl System {
     }
 
     /// Force on i from j for every touching pair (i < j), with the branch vector.
-    pub fn contact_forces(&self) -> impl Iterator<Item = (u32, u32, Vector3<f64>, Vector3<f64>)> + '_ {
+    pub fn contact_forces(
+        &self,
+    ) -> impl Iterator<Item = (u32, u32, Vector3<f64>, Vector3<f64>)> + '_ {
         self.output
             .iter()
             .enumerate()
             .filter(|(p, _)| self.history[*p].delta > 0.0)
-            .map(|(p, o)| (self.neighbors.pair_i[p], self.neighbors.pair_j[p], o.force, o.branch))
+            .map(|(p, o)| {
+                (
+                    self.neighbors.pair_i[p],
+                    self.neighbors.pair_j[p],
+                    o.force,
+                    self.pair_branch(p),
+                )
+            })
     }
 
     /// Restore tangential histories (e.g. from a checkpoint) for listed pairs.
-    pub fn set_contacts(&mut self, contacts: &[(u32, u32, ContactHistory)]) -> Result<(), PhysicsError> {
+    pub fn set_contacts(
+        &mut self,
+        contacts: &[(u32, u32, ContactHistory)],
+    ) -> Result<(), PhysicsError> {
         for (i, j, h) in contacts {
             let (i, j) = (*i.min(j), *i.max(j));
-            let range = self.neighbors.first[i as usize] as usize..self.neighbors.first[i as usize + 1] as usize;
+            let range = self.neighbors.first[i as usize] as usize
+                ..self.neighbors.first[i as usize + 1] as usize;
             if let Ok(k) = self.neighbors.pair_j[range.clone()].binary_search(&j) {
                 self.history[range.start + k] = *h;
             }
         }
         self.evaluate(0.0, 0.0)
+    }
+
+    /// x_j - x_i of pair `p` (m), minimum image. Positions do not move between
+    /// a force evaluation and the uses of this (stress, affine strain).
+    #[inline]
+    fn pair_branch(&self, p: usize) -> Vector3<f64> {
+        let (i, j) = (
+            self.neighbors.pair_i[p] as usize,
+            self.neighbors.pair_j[p] as usize,
+        );
+        self.cell
+            .branch(&self.particles.position[i], &self.particles.position[j])
     }
 
     fn frictional_law(&self) -> HertzMindlin {
@@ -502,15 +562,19 @@ impl System {
                     let rsum = ri + rj;
                     let d2 = l.norm_squared();
                     if d2 >= rsum * rsum {
-                        *h = ContactHistory::default();
-                        *o = PairOutput::default();
+                        // apart: clear once, when the contact opens
+                        if h.delta != 0.0 || o.normal != 0.0 {
+                            *h = ContactHistory::default();
+                            *o = PairOutput::default();
+                        }
                         continue;
                     }
                     let d = d2.sqrt();
                     let n = l / d;
                     let delta = rsum - d;
                     let r_star = effective_radius(ri, rj);
-                    if bad.is_none() && !(delta <= limit * r_star) {
+                    // NaN geometry is caught here too (reported as non-finite)
+                    if bad.is_none() && (delta > limit * r_star || delta.is_nan()) {
                         bad = Some((pair, delta / r_star));
                     }
                     let kin = PairKinematics {
@@ -527,7 +591,6 @@ impl System {
                     let cf = law.contact(&kin, h, dt);
                     *h = cf.history;
                     o.force = cf.tangential - n * cf.normal;
-                    o.branch = l;
                     o.normal = cf.normal;
                     o.sliding = cf.sliding;
                     if L::FRICTIONAL {
@@ -540,6 +603,14 @@ impl System {
             })
             .min_by_key(|(pair, _)| *pair);
         if let Some((pair, ratio)) = worst {
+            if ratio.is_nan() {
+                // a NaN position or velocity reached the contact geometry
+                return Err(PhysicsError::NonFinite {
+                    quantity: "contact geometry (position or velocity)",
+                    particle: nl.pair_i[pair] as usize,
+                    step: self.step,
+                });
+            }
             return Err(PhysicsError::ExcessiveOverlap {
                 step: self.step,
                 i: nl.pair_i[pair] as usize,
@@ -551,46 +622,55 @@ impl System {
         Ok(())
     }
 
-    fn gather_and_kick<const FRICTIONAL: bool>(&mut self, kick_dt: f64) -> Result<(), PhysicsError> {
+    fn gather_and_kick<const FRICTIONAL: bool>(
+        &mut self,
+        kick_dt: f64,
+    ) -> Result<(), PhysicsError> {
         let out = &self.output;
         let nl = &self.neighbors;
         let half = 0.5 * kick_dt;
         let p = &mut self.particles;
+        let (inv_mass, inv_inertia) = (&p.inv_mass, &p.inv_inertia);
         let bad = (
-            p.force.par_iter_mut(),
-            p.torque.par_iter_mut(),
-            p.velocity.par_iter_mut(),
-            p.spin.par_iter_mut(),
-            p.inv_mass.par_iter(),
-            p.inv_inertia.par_iter(),
+            p.force.par_chunks_mut(CHUNK),
+            p.torque.par_chunks_mut(CHUNK),
+            p.velocity.par_chunks_mut(CHUNK),
+            p.spin.par_chunks_mut(CHUNK),
         )
             .into_par_iter()
             .enumerate()
-            .with_min_len(256)
-            .filter_map(|(i, (f, t, v, w, &im, &ii))| {
-                let mut fi = Vector3::zeros();
-                let mut ti = Vector3::zeros();
-                for o in &out[nl.first[i] as usize..nl.first[i + 1] as usize] {
-                    fi += o.force;
+            .filter_map(|(c, (f, t, v, w))| {
+                let mut bad = None;
+                for k in 0..f.len() {
+                    let i = c * CHUNK + k;
+                    let mut fi = Vector3::zeros();
+                    let mut ti = Vector3::zeros();
+                    for o in &out[nl.first[i] as usize..nl.first[i + 1] as usize] {
+                        fi += o.force;
+                        if FRICTIONAL {
+                            ti += o.torque_i;
+                        }
+                    }
+                    for &q in &nl.second_pairs[nl.second[i] as usize..nl.second[i + 1] as usize] {
+                        let o = &out[q as usize];
+                        fi -= o.force;
+                        if FRICTIONAL {
+                            ti += o.torque_j;
+                        }
+                    }
+                    f[k] = fi;
+                    v[k] += fi * (inv_mass[i] * half);
                     if FRICTIONAL {
-                        ti += o.torque_i;
+                        t[k] = ti;
+                        w[k] += ti * (inv_inertia[i] * half);
+                    }
+                    // NaN and inf propagate through the sum
+                    let finite = (fi.sum() + v[k].sum() + w[k].sum()).is_finite();
+                    if !finite && bad.is_none() {
+                        bad = Some(i);
                     }
                 }
-                for &k in &nl.second_pairs[nl.second[i] as usize..nl.second[i + 1] as usize] {
-                    let o = &out[k as usize];
-                    fi -= o.force;
-                    if FRICTIONAL {
-                        ti += o.torque_j;
-                    }
-                }
-                *f = fi;
-                *t = ti;
-                *v += fi * (im * half);
-                if FRICTIONAL {
-                    *w += ti * (ii * half);
-                }
-                let finite = fi.iter().chain(v.iter()).chain(w.iter()).all(|x| x.is_finite());
-                (!finite).then_some(i)
+                bad
             })
             .min();
         match bad {
@@ -612,25 +692,27 @@ impl System {
         let frictional = self.frictional();
         let reference = &self.neighbors.reference;
         let p = &mut self.particles;
+        let (force, torque) = (&p.force, &p.torque);
+        let (inv_mass, inv_inertia) = (&p.inv_mass, &p.inv_inertia);
         let max2 = (
-            p.position.par_iter_mut(),
-            p.velocity.par_iter_mut(),
-            p.spin.par_iter_mut(),
-            p.force.par_iter(),
-            p.torque.par_iter(),
-            p.inv_mass.par_iter(),
-            p.inv_inertia.par_iter(),
-            reference.par_iter(),
+            p.position.par_chunks_mut(CHUNK),
+            p.velocity.par_chunks_mut(CHUNK),
+            p.spin.par_chunks_mut(CHUNK),
         )
             .into_par_iter()
-            .with_min_len(256)
-            .map(|(s, v, w, f, t, &im, &ii, s0)| {
-                *v += f * (im * half);
-                if frictional {
-                    *w += t * (ii * half);
+            .enumerate()
+            .map(|(c, (s, v, w))| {
+                let mut max2 = 0.0f64;
+                for k in 0..s.len() {
+                    let i = c * CHUNK + k;
+                    v[k] += force[i] * (inv_mass[i] * half);
+                    if frictional {
+                        w[k] += torque[i] * (inv_inertia[i] * half);
+                    }
+                    s[k] += h_inv * (v[k] * dt);
+                    max2 = max2.max((h * (s[k] - reference[i])).norm_squared());
                 }
-                *s += h_inv * (*v * dt);
-                (h * (*s - s0)).norm_squared()
+                max2
             })
             .reduce(|| 0.0, f64::max);
         max2.sqrt()
@@ -664,15 +746,8 @@ impl System {
                 }
             }
         }
-        // outputs of surviving pairs are refreshed by the next evaluation, but the
-        // branch vectors are needed before it (affine strain), so carry them too
-        let mut output = vec![PairOutput::default(); fresh.len()];
-        for (b, h) in history.iter().enumerate() {
-            if h.delta > 0.0 {
-                let (i, j) = (fresh.pair_i[b] as usize, fresh.pair_j[b] as usize);
-                output[b].branch = self.cell.branch(&p.position[i], &p.position[j]);
-            }
-        }
+        // outputs are refreshed by the next evaluation
+        let output = vec![PairOutput::default(); fresh.len()];
         self.neighbors = fresh;
         self.history = history;
         self.output = output;
@@ -686,8 +761,32 @@ fn pair_r_star(nl: &NeighborList, radius: &[f64], p: usize) -> f64 {
     effective_radius(radius[nl.pair_i[p] as usize], radius[nl.pair_j[p] as usize])
 }
 
+/// Name the first non-finite entry of a particle state.
+fn check_finite_state(p: &Particles) -> Result<(), PhysicsError> {
+    let fields: [(&'static str, &Vec<Vector3<f64>>); 3] = [
+        ("position", &p.position),
+        ("velocity", &p.velocity),
+        ("angular velocity", &p.spin),
+    ];
+    for (quantity, values) in fields {
+        if let Some(particle) = values.iter().position(|v| !v.iter().all(|x| x.is_finite())) {
+            return Err(PhysicsError::NonFinite {
+                quantity,
+                particle,
+                step: 0,
+            });
+        }
+    }
+    Ok(())
+}
+
 fn check_friction(mu: f64) -> Result<(), PhysicsError> {
-    check("friction", mu, mu >= 0.0, "must be >= 0 (0 selects the frictionless kernel)")
+    check(
+        "friction",
+        mu,
+        mu >= 0.0,
+        "must be >= 0 (0 selects the frictionless kernel)",
+    )
 }
 
 #[derive(Debug, Clone, Copy, Default)]

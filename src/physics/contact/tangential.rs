@@ -108,7 +108,11 @@ mod tests {
         let r = step(Vector3::zeros(), Vector3::new(1e-8, 0.0, 0.0), 1.0);
         assert_eq!(r.force, Vector3::new(1e-3, 0.0, 0.0));
         assert!(!r.sliding);
-        let r = step(Vector3::new(0.9, 0.0, 0.0), Vector3::new(0.0, 1e-5, 0.0), 1.0);
+        let r = step(
+            Vector3::new(0.9, 0.0, 0.0),
+            Vector3::new(0.0, 1e-5, 0.0),
+            1.0,
+        );
         assert!(r.sliding && (r.force.norm() - 1.0).abs() < 1e-12);
     }
 

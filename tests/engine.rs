@@ -1,0 +1,358 @@
+//! Engine-level checks against analytic answers and direct sums: energy
+//! conservation, periodic images, the stress tensor, the affine tangential
+//! increment, the neighbour list against brute force, determinism across thread
+//! counts, and bad input.
+
+mod common;
+
+use common::{glass_packing, relaxed_glass_packing, stir};
+use nalgebra::{Matrix3, Vector3};
+use shearband::physics::contact::normal::hertz;
+use shearband::physics::material::{effective_shear, effective_young};
+use shearband::physics::{Cell, EngineParams, Material, Particles, PhysicsError, System};
+
+fn pool(n: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .unwrap()
+}
+
+fn max_energy_error(base: &System, dt_factor: f64, speed: f64, steps: usize) -> (f64, f64) {
+    let mut sys = base.clone();
+    sys.set_dt(base.dt() * dt_factor).unwrap();
+    stir(&mut sys, speed, 9);
+    let energy = |s: &System| s.kinetic_energy() + s.elastic_energy();
+    let e0 = energy(&sys);
+    let kinetic = sys.kinetic_energy() / e0;
+    let mut worst = 0.0f64;
+    for _ in 0..steps {
+        sys.step().unwrap();
+        worst = worst.max((energy(&sys) - e0).abs() / e0);
+    }
+    assert!(
+        sys.neighbor_builds() > 1,
+        "the run should cross neighbour rebuilds"
+    );
+    (worst, kinetic)
+}
+
+/// Total energy (kinetic + Hertz elastic) of an undamped frictionless packing
+/// at 200 kPa, stirred to a kinetic energy of a few 1e-4 of it, stays within
+/// 1e-5 of its initial value over 1e4 steps at the default time step; and the
+/// error is the O(dt^2) error of velocity Verlet: halving dt divides it by ~4.
+#[test]
+fn frictionless_packing_conserves_energy() {
+    let base = relaxed_glass_packing(128, 2e5, 1e-4, 3);
+    let (err, kinetic) = max_energy_error(&base, 1.0, 0.005, 10_000);
+    println!("default dt: max |E - E0|/E0 = {err:.3e} over 1e4 steps (kinetic/E0 = {kinetic:.2e})");
+    assert!(kinetic > 1e-4, "the test needs real motion");
+    assert!(err < 1e-5, "energy error {err:e}");
+    // convergence order, with more motion, over the same physical time
+    let (coarse, _) = max_energy_error(&base, 1.0, 0.02, 3000);
+    let (fine, _) = max_energy_error(&base, 0.5, 0.02, 6000);
+    println!(
+        "v = 0.02 m/s: error {coarse:.3e} at dt, {fine:.3e} at dt/2, ratio {:.2}",
+        coarse / fine
+    );
+    assert!(
+        (3.0..5.5).contains(&(coarse / fine)),
+        "not second order: {coarse:e} vs {fine:e}"
+    );
+}
+
+fn pair_in(cell: Cell, si: Vector3<f64>, sj: Vector3<f64>, friction: f64) -> System {
+    let m = Material::GLASS;
+    let mut p = Particles::new(vec![si, sj], vec![1e-4, 1e-4], &m).unwrap();
+    p.velocity[0] = Vector3::new(0.01, -0.02, 0.005);
+    p.spin[1] = Vector3::new(30.0, 10.0, -20.0);
+    let mut s = System::new(cell, p, m, friction, EngineParams::default()).unwrap();
+    s.run(5).unwrap();
+    s
+}
+
+/// A pair across any face of a sheared cell feels the same force as the same
+/// pair inside it.
+#[test]
+fn pair_across_each_face_of_a_sheared_cell_matches_the_inside_pair() {
+    let mut h = Matrix3::identity() * 1e-3;
+    h[(0, 1)] = 2e-4;
+    h[(1, 2)] = -1.5e-4;
+    h[(0, 2)] = 1e-4;
+    let cell = Cell::new(h).unwrap();
+    // j sits 1.99 R from i along a direction that is not a cell axis
+    let l = Vector3::new(1.2, -0.9, 1.1).normalize() * 1.9999e-4;
+    let si = Vector3::new(0.5, 0.5, 0.5);
+    let sj = si + cell.to_scaled(&l);
+    let inside = pair_in(cell.clone(), si, sj, 0.5);
+    assert_eq!(inside.contact_count(), 1);
+    let f_in = inside.particles.force[0];
+    let t_in = inside.particles.torque[0];
+    assert!(f_in.norm() > 0.0 && t_in.norm() > 0.0);
+    for face in 0..3 {
+        let mut shift = Vector3::zeros();
+        shift[face] = 0.5 - 1e-3 - (sj[face] - si[face]).max(0.0) / 2.0;
+        let outside = pair_in(cell.clone(), si + shift, sj + shift, 0.5);
+        let f = outside.particles.force[0];
+        let t = outside.particles.torque[0];
+        let (a, b) = ((si + shift)[face], (sj + shift)[face]);
+        // the pair really straddles the face after the first wrap
+        assert!(a.max(b) > 0.99 || a.min(b) < 0.01 || (a - b).abs() > 0.5);
+        assert!(
+            (f - f_in).norm() <= 1e-9 * f_in.norm(),
+            "face {face}: {f:?} vs {f_in:?}"
+        );
+        assert!((t - t_in).norm() <= 1e-9 * t_in.norm(), "face {face}");
+    }
+}
+
+/// The stress of an affinely strained frictionless packing equals a direct
+/// O(N^2) minimum-image sum of Hertz forces, sigma = (1/V) sum f (x) l.
+#[test]
+fn stress_of_strained_packing_matches_direct_sum() {
+    let mut sys = glass_packing(200, 2e5, EngineParams::default(), 5);
+    for v in &mut sys.particles.velocity {
+        *v = Vector3::zeros();
+    }
+    let mut deps = Matrix3::new(-2e-4, 3e-5, 0.0, 3e-5, 1e-4, -2e-5, 0.0, -2e-5, 1e-4);
+    deps[(2, 0)] = 1e-5;
+    sys.apply_affine_strain(&deps).unwrap();
+    let cell = sys.cell().clone();
+    let e_star = effective_young(&Material::GLASS, &Material::GLASS);
+    let s = &sys.particles.position;
+    let mut direct = Matrix3::zeros();
+    let mut contacts = 0;
+    for i in 0..s.len() {
+        for j in i + 1..s.len() {
+            let l = cell.branch(&s[i], &s[j]);
+            let delta = 2e-4 - l.norm();
+            if delta > 0.0 {
+                contacts += 1;
+                let f = hertz(e_star, 5e-5, delta).force;
+                direct -= l * l.transpose() * (f / l.norm());
+            }
+        }
+    }
+    direct /= cell.volume();
+    let engine = sys.stress().total();
+    println!("contacts {contacts}, p = {:e} Pa", -direct.trace() / 3.0);
+    assert_eq!(contacts, sys.contact_count());
+    assert!(
+        (engine - direct).norm() <= 1e-10 * direct.norm(),
+        "{engine} vs {direct}"
+    );
+    assert!(sys.stress().tangential.norm() == 0.0);
+}
+
+/// SPEC section 4 trap: an imposed shear strain must reach the tangential
+/// springs. The instantaneous stress increment of a frictional packing equals
+/// the affine prediction (1/V) sum (k_n (n.du) n + k_t du_t) (x) l, du = dEps l,
+/// within 1%, and the tangential springs carry a large share of it.
+#[test]
+fn affine_shear_loads_the_tangential_springs() {
+    let mut sys = glass_packing(200, 2e5, EngineParams::default(), 7);
+    sys.set_friction(0.5).unwrap();
+    for v in &mut sys.particles.velocity {
+        *v = Vector3::zeros();
+    }
+    sys.refresh().unwrap();
+    let before = sys.stress().total();
+    let e = 1e-9;
+    let mut deps = Matrix3::zeros();
+    deps[(0, 1)] = e;
+    deps[(1, 0)] = e;
+    let g = Material::GLASS;
+    let (e_star, g_star) = (effective_young(&g, &g), effective_shear(&g, &g));
+    let v = sys.cell().volume();
+    let (mut normal_part, mut tangential_part) = (Matrix3::zeros(), Matrix3::zeros());
+    let deltas: Vec<f64> = sys.contacts().map(|c| c.2.delta).collect();
+    for ((_, _, _, l), delta) in sys.contact_forces().zip(deltas) {
+        let a = (5e-5 * delta).sqrt();
+        let n = l.normalize();
+        let du = deps * l;
+        normal_part += n * (2.0 * e_star * a * n.dot(&du)) * l.transpose() / v;
+        tangential_part += (du - n * n.dot(&du)) * (8.0 * g_star * a) * l.transpose() / v;
+    }
+    sys.apply_affine_strain(&deps).unwrap();
+    let measured = (sys.stress().total() - before)[(0, 1)];
+    let predicted = (normal_part + tangential_part)[(0, 1)];
+    let share = tangential_part[(0, 1)] / predicted;
+    println!(
+        "dsigma12 measured {measured:e}, predicted {predicted:e}, tangential share {share:.3}"
+    );
+    assert!(
+        share > 0.2,
+        "the tangential springs should carry much of the shear"
+    );
+    assert!((measured - predicted).abs() < 0.01 * predicted.abs());
+}
+
+/// After straining and shaking a packing for a while, the contacts the engine
+/// sees through its neighbour list are exactly the overlapping pairs of a
+/// brute-force minimum-image search.
+#[test]
+fn neighbour_list_finds_every_contact_after_deformation() {
+    let mut sys = glass_packing(150, 2e5, EngineParams::default(), 11);
+    stir(&mut sys, 0.05, 2);
+    let mut deps = Matrix3::zeros();
+    deps[(0, 2)] = 2e-3;
+    deps[(0, 0)] = 1e-3;
+    for _ in 0..20 {
+        sys.apply_affine_strain(&deps).unwrap();
+        sys.run(50).unwrap();
+    }
+    let s = &sys.particles.position;
+    let cell = sys.cell();
+    let mut brute = 0;
+    for i in 0..s.len() {
+        for j in i + 1..s.len() {
+            if cell.branch(&s[i], &s[j]).norm() < 2e-4 {
+                brute += 1;
+            }
+        }
+    }
+    println!("contacts {brute}, rebuilds {}", sys.neighbor_builds());
+    assert!(sys.neighbor_builds() > 2);
+    assert_eq!(sys.contact_count(), brute);
+}
+
+/// The same state gives bit-identical trajectories, forces and stresses on 1
+/// and 2 threads.
+#[test]
+fn trajectories_are_bit_identical_on_one_and_two_threads() {
+    let mut sys = glass_packing(300, 2e5, EngineParams::default(), 13);
+    sys.set_friction(0.5).unwrap();
+    stir(&mut sys, 0.05, 4);
+    let run = |threads| {
+        let mut s = sys.clone();
+        pool(threads).install(|| {
+            for _ in 0..10 {
+                s.run(30).unwrap();
+                s.apply_affine_strain(&(Matrix3::identity() * -1e-6))
+                    .unwrap();
+            }
+        });
+        s
+    };
+    let (a, b) = (run(1), run(2));
+    let bits = |s: &System| {
+        let p = &s.particles;
+        let mut v: Vec<u64> = Vec::new();
+        for arr in [&p.position, &p.velocity, &p.spin, &p.force, &p.torque] {
+            v.extend(arr.iter().flat_map(|x| x.iter().map(|c| c.to_bits())));
+        }
+        v.extend(s.stress().total().iter().map(|c| c.to_bits()));
+        v.push(s.kinetic_energy().to_bits());
+        v
+    };
+    assert!(a.sliding_count() > 0 || a.contact_count() > 0);
+    assert_eq!(bits(&a), bits(&b));
+}
+
+/// The frictionless kernel does no rotational work.
+#[test]
+fn frictionless_kernel_leaves_spins_alone() {
+    let mut sys = glass_packing(100, 2e5, EngineParams::default(), 17);
+    sys.set_friction(0.5).unwrap();
+    stir(&mut sys, 0.05, 3);
+    sys.set_friction(0.0).unwrap();
+    sys.run(100).unwrap();
+    assert!(sys.particles.torque.iter().all(|t| *t == Vector3::zeros()));
+    assert!(sys.particles.spin.iter().all(|w| *w == Vector3::zeros()));
+    assert_eq!(sys.stress().tangential, Matrix3::zeros());
+}
+
+#[test]
+fn bad_input_is_named() {
+    let m = Material::GLASS;
+    let cell = Cell::cubic(1e-3).unwrap();
+    let s = vec![Vector3::new(0.2, 0.2, 0.2), Vector3::new(0.7, 0.7, 0.7)];
+    let err = Particles::new(s.clone(), vec![1e-4, 0.0], &m).unwrap_err();
+    assert!(err.to_string().contains("radius = 0"), "{err}");
+    let err = Particles::new(
+        vec![s[0], Vector3::new(f64::NAN, 0.1, 0.1)],
+        vec![1e-4; 2],
+        &m,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("position of particle 1"), "{err}");
+    let p = Particles::new(s.clone(), vec![1e-4; 2], &m).unwrap();
+    let bad = Material { poisson: 0.6, ..m };
+    let err = System::new(cell.clone(), p.clone(), bad, 0.5, EngineParams::default()).unwrap_err();
+    assert!(err.to_string().contains("poisson = 0.6"), "{err}");
+    let params = EngineParams {
+        time_step_fraction: 1.5,
+        ..Default::default()
+    };
+    let err = System::new(cell.clone(), p.clone(), m, 0.5, params).unwrap_err();
+    assert!(
+        err.to_string().contains("time_step_fraction = 1.5"),
+        "{err}"
+    );
+    let err = System::new(cell.clone(), p.clone(), m, -0.1, EngineParams::default()).unwrap_err();
+    assert!(err.to_string().contains("friction = -0.1"), "{err}");
+    assert!(matches!(
+        Cell::new(Matrix3::zeros()),
+        Err(PhysicsError::SingularCell { .. })
+    ));
+    // a cell smaller than twice the neighbour cutoff
+    let tiny = Cell::cubic(3e-4).unwrap();
+    let err = System::new(tiny, p, m, 0.5, EngineParams::default()).unwrap_err();
+    assert!(matches!(err, PhysicsError::CellTooSmall { .. }), "{err}");
+}
+
+/// A blow-up stops with an error that says where and when, never silently.
+#[test]
+fn a_violent_collision_stops_with_a_located_error() {
+    let m = Material::GLASS;
+    let cell = Cell::cubic(1e-3).unwrap();
+    let s = vec![Vector3::new(0.4, 0.5, 0.5), Vector3::new(0.61, 0.5, 0.5)];
+    let mut p = Particles::new(s, vec![1e-4; 2], &m).unwrap();
+    p.velocity[0].x = 400.0; // far beyond what a quasi-static run meets
+    let params = EngineParams {
+        time_step_fraction: 1.0,
+        ..Default::default()
+    };
+    let mut sys = System::new(cell, p, m, 0.5, params).unwrap();
+    let err = (0..10_000)
+        .find_map(|_| sys.step().err())
+        .expect("must fail");
+    let text = err.to_string();
+    println!("{text}");
+    assert!(
+        matches!(err, PhysicsError::ExcessiveOverlap { i: 0, j: 1, .. }),
+        "{text}"
+    );
+    assert!(text.contains("step"));
+
+    let m = Material::GLASS;
+    let s = vec![Vector3::new(0.4, 0.5, 0.5), Vector3::new(0.5995, 0.5, 0.5)];
+    let mut p = Particles::new(s, vec![1e-4; 2], &m).unwrap();
+    p.velocity[1].y = f64::NAN;
+    let err = System::new(
+        Cell::cubic(1e-3).unwrap(),
+        p.clone(),
+        m,
+        0.5,
+        EngineParams::default(),
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("velocity of particle 1"), "{err}");
+    // a NaN that appears during a run is caught at the step it appears
+    p.velocity[1].y = 0.0;
+    let mut sys = System::new(
+        Cell::cubic(1e-3).unwrap(),
+        p,
+        m,
+        0.5,
+        EngineParams::default(),
+    )
+    .unwrap();
+    sys.run(3).unwrap();
+    sys.particles.velocity[1].y = f64::NAN;
+    let err = sys.step().unwrap_err();
+    assert!(
+        matches!(err, PhysicsError::NonFinite { step: 4, .. }),
+        "{err}"
+    );
+}
