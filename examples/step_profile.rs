@@ -10,7 +10,7 @@ fn main() {
     pool.install(|| {
         let mut sys = shearband::bench::dense_glass_packing(n, 2e5, 0.5, 1).unwrap();
         let t = std::time::Instant::now();
-        sys.run(20000).unwrap();
+        sys.run(60000).unwrap();
         eprintln!(
             "pairs/particle {:.2} contacts/particle {:.2}",
             sys.neighbor_pairs() as f64 / n as f64,
@@ -18,7 +18,7 @@ fn main() {
         );
         eprintln!(
             "us/particle-step {:.4}",
-            t.elapsed().as_secs_f64() * 1e6 / (n as f64 * 20000.0)
+            t.elapsed().as_secs_f64() * 1e6 / (n as f64 * 60000.0)
         );
     });
 }
