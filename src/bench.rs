@@ -76,12 +76,13 @@ pub fn dense_glass_packing(
     );
     if friction > 0.0 {
         system.set_friction(friction)?;
-        let servo = PressureServo {
-            pressure,
-            gain: 0.5,
-            max_strain: 2e-4,
-        };
-        let r = fire(&mut system, &criteria, &FireParams::default(), Some(&servo))?;
+        let mut servo = PressureServo::new(pressure, 0.5, 2e-4)?;
+        let r = fire(
+            &mut system,
+            &criteria,
+            &FireParams::default(),
+            Some(&mut servo),
+        )?;
         eprintln!(
             "packing N={n}: frictional relaxation {} iterations, p={:.3e}, unbalanced={:.2e}",
             r.iterations, r.pressure, r.unbalanced

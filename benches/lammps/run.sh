@@ -56,6 +56,8 @@ wait_idle() {
     [ "$WAIT_IDLE" = 1 ] || return 0
     local k
     for k in $(seq 1 60); do [ "$(cpu_idle_pct)" -ge 95 ] && return 0; done
+    echo "# note: CPUs still busy after 60 s, timing anyway" >&2
+    return 0
 }
 
 # time_case CODE NP LOGPREFIX ARGS... : REPEAT timed runs, prints the result line of the fastest

@@ -34,6 +34,10 @@ pub enum PhysicsError {
         ratio: f64,
         limit: f64,
     },
+    #[error(
+        "servo lost its target: relative stress error {error:.3e} after {iterations} relaxation iterations (gain too high or target unreachable)"
+    )]
+    ServoLost { iterations: u64, error: f64 },
     #[error("particles {i} and {j} overlap at start by delta/R* = {ratio:.3e}")]
     InitialOverlap { i: usize, j: usize, ratio: f64 },
 }

@@ -7,8 +7,9 @@ use super::cell::Cell;
 use super::error::PhysicsError;
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct NeighborList {
     /// First and second particle of each pair, i < j, sorted by (i, j).
     pub pair_i: Vec<u32>,

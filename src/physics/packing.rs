@@ -90,11 +90,12 @@ pub fn compressed_packing(
     let (cell, positions) = random_gas(spec.n, spec.radius, 0.3, spec.seed)?;
     let particles = Particles::new(positions, vec![spec.radius; spec.n], &spec.material)?;
     let mut system = System::new(cell, particles, spec.material, spec.friction, params)?;
-    let servo = PressureServo {
-        pressure: spec.pressure,
-        gain: 0.5,
-        max_strain: 2e-4,
-    };
-    let report = fire(&mut system, criteria, &FireParams::default(), Some(&servo))?;
+    let mut servo = PressureServo::new(spec.pressure, 0.5, 2e-4)?;
+    let report = fire(
+        &mut system,
+        criteria,
+        &FireParams::default(),
+        Some(&mut servo),
+    )?;
     Ok((system, report))
 }

@@ -3,6 +3,7 @@
 //! pressure servo that strains the cell each iteration.
 
 use super::error::{PhysicsError, check};
+use super::stress::Stress;
 use super::system::System;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -58,10 +59,37 @@ impl Default for FireParams {
     }
 }
 
-/// Isotropic pressure control: each iteration the cell is strained by
-/// dEps = -gain (p_target - p) / K_affine I / 3-ish, K_affine the Voigt bulk
-/// modulus of the contacts (so the step never overshoots), capped at `max_strain`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// A stress (or volume) controller that strains the cell between minimiser
+/// iterations. Steps are sized with the affine stiffness of the contacts, an
+/// upper bound on the packing's, so a gain <= 1 does not overshoot.
+pub trait Servo {
+    /// Strain increment to impose before the next iteration.
+    fn strain(&mut self, system: &System, stress: &Stress) -> Matrix3<f64>;
+    /// Relative error of the controlled quantity (0 on target).
+    fn error(&self, system: &System, stress: &Stress) -> f64;
+}
+
+/// Affine stiffness, refreshed every few iterations (it changes slowly and
+/// costs a pass over the contacts).
+#[derive(Debug, Clone, Default)]
+struct StiffnessCache {
+    c: Matrix3<f64>,
+    age: u32,
+}
+
+impl StiffnessCache {
+    fn get(&mut self, system: &System) -> Matrix3<f64> {
+        if self.age == 0 || self.age >= 20 || self.c == Matrix3::zeros() {
+            self.c = system.affine_normal_stiffness();
+            self.age = 0;
+        }
+        self.age += 1;
+        self.c
+    }
+}
+
+/// Isotropic pressure control: dEps = e I with e = gain (p - target) / (tr C / 3).
+#[derive(Debug, Clone)]
 pub struct PressureServo {
     /// Target mean pressure (Pa), > 0.
     pub pressure: f64,
@@ -69,6 +97,183 @@ pub struct PressureServo {
     pub gain: f64,
     /// Largest strain increment per iteration (per axis).
     pub max_strain: f64,
+    cache: StiffnessCache,
+}
+
+impl PressureServo {
+    pub fn new(pressure: f64, gain: f64, max_strain: f64) -> Result<Self, PhysicsError> {
+        check("servo pressure", pressure, pressure > 0.0, "must be > 0 Pa")?;
+        check(
+            "servo gain",
+            gain,
+            gain > 0.0 && gain <= 1.0,
+            "must lie in (0, 1]",
+        )?;
+        check(
+            "servo max_strain",
+            max_strain,
+            max_strain > 0.0 && max_strain < 0.01,
+            "must lie in (0, 0.01)",
+        )?;
+        Ok(Self {
+            pressure,
+            gain,
+            max_strain,
+            cache: StiffnessCache::default(),
+        })
+    }
+}
+
+impl Servo for PressureServo {
+    fn strain(&mut self, system: &System, stress: &Stress) -> Matrix3<f64> {
+        // dp = -(1/3) sum_ij C_iijj e for e on every axis
+        let k = self.cache.get(system).sum() / 3.0;
+        let e = if k > 0.0 {
+            self.gain * (stress.pressure() - self.pressure) / k
+        } else {
+            -self.max_strain
+        };
+        Matrix3::identity() * e.clamp(-self.max_strain, self.max_strain)
+    }
+
+    fn error(&self, _system: &System, stress: &Stress) -> f64 {
+        (stress.pressure() - self.pressure).abs() / self.pressure
+    }
+}
+
+/// How the lateral cell lengths follow during triaxial compression.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ServoMode {
+    /// Constant mean pressure p = p0 (the paper's).
+    #[default]
+    MeanPressure,
+    /// Constant lateral stress sigma22 = sigma33 = -p0.
+    LateralStress,
+}
+
+/// Lateral servo of a triaxial test: moves eps22 and eps33 only.
+#[derive(Debug, Clone)]
+pub struct TriaxialServo {
+    pub mode: ServoMode,
+    pub pressure: f64,
+    pub gain: f64,
+    pub max_strain: f64,
+    cache: StiffnessCache,
+}
+
+impl TriaxialServo {
+    pub fn new(
+        mode: ServoMode,
+        pressure: f64,
+        gain: f64,
+        max_strain: f64,
+    ) -> Result<Self, PhysicsError> {
+        let iso = PressureServo::new(pressure, gain, max_strain)?;
+        Ok(Self {
+            mode,
+            pressure: iso.pressure,
+            gain: iso.gain,
+            max_strain: iso.max_strain,
+            cache: StiffnessCache::default(),
+        })
+    }
+}
+
+impl Servo for TriaxialServo {
+    fn strain(&mut self, system: &System, stress: &Stress) -> Matrix3<f64> {
+        let c = self.cache.get(system);
+        let s = stress.total();
+        let (e2, e3) = match self.mode {
+            ServoMode::MeanPressure => {
+                // dp = -(1/3) sum_i (C_i2 + C_i3) e
+                let k = (c.column(1).sum() + c.column(2).sum()) / 3.0;
+                let e = if k > 0.0 {
+                    self.gain * (stress.pressure() - self.pressure) / k
+                } else {
+                    -self.max_strain
+                };
+                (e, e)
+            }
+            ServoMode::LateralStress => {
+                // [C22 C23; C32 C33] (e2, e3) = gain (target - sigma)
+                let m = nalgebra::Matrix2::new(c[(1, 1)], c[(1, 2)], c[(2, 1)], c[(2, 2)]);
+                let rhs =
+                    nalgebra::Vector2::new(-self.pressure - s[(1, 1)], -self.pressure - s[(2, 2)])
+                        * self.gain;
+                match m.try_inverse() {
+                    Some(inv) => {
+                        let e = inv * rhs;
+                        (e[0], e[1])
+                    }
+                    None => (-self.max_strain, -self.max_strain),
+                }
+            }
+        };
+        let mut d = Matrix3::zeros();
+        d[(1, 1)] = e2.clamp(-self.max_strain, self.max_strain);
+        d[(2, 2)] = e3.clamp(-self.max_strain, self.max_strain);
+        d
+    }
+
+    fn error(&self, _system: &System, stress: &Stress) -> f64 {
+        let s = stress.total();
+        match self.mode {
+            ServoMode::MeanPressure => (stress.pressure() - self.pressure).abs() / self.pressure,
+            ServoMode::LateralStress => {
+                ((s[(1, 1)] + self.pressure).abs()).max((s[(2, 2)] + self.pressure).abs())
+                    / self.pressure
+            }
+        }
+    }
+}
+
+/// Volume control with a pressure ceiling: strain isotropically towards a
+/// solid fraction, but never compress past `pressure_cap` (the packing has
+/// jammed below the target). Whichever constraint binds first holds.
+#[derive(Debug, Clone)]
+pub struct CappedVolumeServo {
+    pub solid_fraction: f64,
+    pressure: PressureServo,
+}
+
+impl CappedVolumeServo {
+    pub fn new(
+        solid_fraction: f64,
+        pressure_cap: f64,
+        max_strain: f64,
+    ) -> Result<Self, PhysicsError> {
+        check(
+            "solid fraction",
+            solid_fraction,
+            solid_fraction > 0.0 && solid_fraction < 0.75,
+            "must lie in (0, 0.75)",
+        )?;
+        Ok(Self {
+            solid_fraction,
+            pressure: PressureServo::new(pressure_cap, 0.5, max_strain)?,
+        })
+    }
+
+    fn phi(system: &System) -> f64 {
+        system.particles.solid_volume() / system.cell().volume()
+    }
+}
+
+impl Servo for CappedVolumeServo {
+    fn strain(&mut self, system: &System, stress: &Stress) -> Matrix3<f64> {
+        // V ~ exp(3 e): e = ln(phi / phi_target) / 3 reaches the target exactly
+        let max = self.pressure.max_strain;
+        let e_volume = ((Self::phi(system) / self.solid_fraction).ln() / 3.0).clamp(-max, max);
+        let e_pressure = self.pressure.strain(system, stress)[(0, 0)];
+        // both are negative while compressing: the smaller compression wins
+        Matrix3::identity() * e_volume.max(e_pressure)
+    }
+
+    fn error(&self, system: &System, stress: &Stress) -> f64 {
+        let volume = (Self::phi(system) - self.solid_fraction).abs() / self.solid_fraction;
+        volume.min(self.pressure.error(system, stress))
+    }
 }
 
 /// What a relaxation reached.
@@ -78,6 +283,8 @@ pub struct RelaxReport {
     pub unbalanced: f64,
     pub kinetic_ratio: f64,
     pub pressure: f64,
+    /// Relative error of the servo's target (0 without a servo).
+    pub stress_error: f64,
     pub converged: bool,
 }
 
@@ -87,22 +294,8 @@ pub fn fire(
     system: &mut System,
     criteria: &RelaxCriteria,
     fire: &FireParams,
-    servo: Option<&PressureServo>,
+    mut servo: Option<&mut dyn Servo>,
 ) -> Result<RelaxReport, PhysicsError> {
-    if let Some(s) = servo {
-        check(
-            "servo pressure",
-            s.pressure,
-            s.pressure > 0.0,
-            "must be > 0 Pa",
-        )?;
-        check(
-            "servo gain",
-            s.gain,
-            s.gain > 0.0 && s.gain <= 1.0,
-            "must lie in (0, 1]",
-        )?;
-    }
     let dt0 = system.dt();
     let dt_max = (dt0 * fire.dt_max_factor).min(dt0 / system.params().time_step_fraction);
     let mut dt = dt0;
@@ -113,6 +306,7 @@ pub fn fire(
         unbalanced: f64::INFINITY,
         kinetic_ratio: f64::INFINITY,
         pressure: 0.0,
+        stress_error: 0.0,
         converged: false,
     };
     let frictional = system.frictional();
@@ -160,17 +354,10 @@ pub fn fire(
             p.velocity.iter_mut().for_each(|v| *v = Vector3::zeros());
             p.spin.iter_mut().for_each(|w| *w = Vector3::zeros());
         }
-        if let Some(s) = servo {
-            let pressure = system.stress().pressure();
-            let k = system.affine_bulk_modulus();
-            // volumetric correction (p - target)/K, a third per axis; tension positive
-            let mut e = if k > 0.0 {
-                s.gain * (pressure - s.pressure) / (3.0 * k)
-            } else {
-                -s.max_strain
-            };
-            e = e.clamp(-s.max_strain, s.max_strain);
-            system.deform(&(Matrix3::identity() * e))?;
+        if let Some(s) = servo.as_deref_mut() {
+            let stress = system.stress();
+            let d = s.strain(system, &stress);
+            system.deform(&d)?;
         }
         system.set_dt(dt)?;
         system.step()?;
@@ -180,19 +367,24 @@ pub fn fire(
             report = RelaxReport {
                 iterations: it + 1,
                 unbalanced: system.unbalanced_force_ratio(),
-                kinetic_ratio: if elastic > 0.0 {
-                    system.kinetic_energy() / elastic
-                } else {
-                    f64::INFINITY
+                // a state with no elastic energy is relaxed only when at rest
+                kinetic_ratio: match (elastic > 0.0, system.kinetic_energy()) {
+                    (true, k) => k / elastic,
+                    (false, 0.0) => 0.0,
+                    _ => f64::INFINITY,
                 },
                 pressure: stress.pressure(),
+                stress_error: servo.as_deref().map_or(0.0, |s| s.error(system, &stress)),
                 converged: false,
             };
-            let stress_ok = servo.is_none_or(|s| {
-                (report.pressure - s.pressure).abs() <= criteria.stress * s.pressure
-            });
-            if system.contact_count() > 0
-                && report.unbalanced <= criteria.unbalanced
+            if !report.stress_error.is_finite() || (it > 1000 && report.stress_error > 10.0) {
+                return Err(PhysicsError::ServoLost {
+                    iterations: it + 1,
+                    error: report.stress_error,
+                });
+            }
+            let stress_ok = report.stress_error <= criteria.stress;
+            if report.unbalanced <= criteria.unbalanced
                 && report.kinetic_ratio <= criteria.kinetic
                 && stress_ok
             {

@@ -80,7 +80,7 @@ impl EngineParams {
 }
 
 /// Latest evaluation of one pair of the neighbour list.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
 struct PairOutput {
     /// Force on i from j (N).
     force: Vector3<f64>,
@@ -93,7 +93,9 @@ struct PairOutput {
 }
 
 /// A packing of spheres in a periodic cell, and the engine that moves it.
-#[derive(Debug, Clone)]
+/// Serializable whole (neighbour list and contact histories included), so a
+/// checkpoint restarts bit-exactly where it stopped.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct System {
     cell: Cell,
     /// Particle state. Positions are scaled coordinates.
@@ -368,6 +370,26 @@ impl System {
             }
             e
         })
+    }
+
+    /// Affine (Voigt) stiffness of the normal contact springs,
+    /// C_ijkl = (1/V) sum_c k_n n_i n_j n_k n_l |l_c|^2, as the 6x6 matrix on
+    /// (11, 22, 33) normal strains only (3x3 block): an upper bound used to size
+    /// servo steps, never a measured modulus.
+    pub fn affine_normal_stiffness(&self) -> Matrix3<f64> {
+        let (nl, radius) = (&self.neighbors, &self.particles.radius);
+        let sum = chunked_sum(self.history.len(), Matrix3::zeros(), |p| {
+            let h = &self.history[p];
+            if h.delta <= 0.0 {
+                return Matrix3::zeros();
+            }
+            let l = self.pair_branch(p);
+            let d2 = l.norm_squared();
+            let kn = 2.0 * self.e_star * (pair_r_star(nl, radius, p) * h.delta).sqrt();
+            let n2 = l.component_mul(&l) / d2;
+            n2 * n2.transpose() * (kn * d2)
+        });
+        sum / self.cell.volume()
     }
 
     /// Heap bytes held by the particles, the neighbour list and the contacts.

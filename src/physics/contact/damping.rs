@@ -7,9 +7,10 @@
 //! rather than by the linear-spring formula, which is off by several percent for Hertz.
 
 use crate::physics::error::{PhysicsError, check};
+use serde::{Deserialize, Serialize};
 
 /// Damping coefficient alpha (dimensionless) of the normal dashpot.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct NormalDamping {
     pub alpha: f64,
 }

@@ -1,0 +1,373 @@
+//! Preparation (SPEC section 5): random spheres, stage 1 frictionless isotropic
+//! compression to a solid fraction near jamming, stage 2 stress-controlled
+//! isotropic compression with friction to p0; the three Delta0 estimates.
+
+use super::{
+    Level, Monitor, Observables, PackingState, Sample, StageError, coordination_without_rattlers,
+};
+use crate::physics::packing::random_gas;
+use crate::physics::relax::{
+    CappedVolumeServo, FireParams, PressureServo, RelaxCriteria, RelaxReport, Servo, fire,
+};
+use crate::physics::{EngineParams, Material, Particles, System};
+use nalgebra::Matrix3;
+use serde::{Deserialize, Serialize};
+
+/// Parameters of the preparation, with the paper's scene as defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PrepareParams {
+    /// Number of spheres.
+    pub particles: usize,
+    /// Seed of the random initial positions.
+    pub seed: u64,
+    /// Sphere radius (m).
+    pub radius: f64,
+    pub material: Material,
+    /// Friction coefficient of stage 2 (stage 1 is frictionless).
+    pub friction: f64,
+    /// Target isotropic pressure p0 (Pa).
+    pub pressure: f64,
+    /// Solid fraction of the random initial gas, in (0, 0.3].
+    pub initial_solid_fraction: f64,
+    /// Solid fraction that ends stage 1 (just below or at jamming).
+    pub stage1_solid_fraction: f64,
+    /// Stage 1 stops compressing at this pressure (Pa): the packing has jammed
+    /// below the target solid fraction. "Pressure ~ 0": default p0 / 20.
+    pub stage1_pressure_cap: f64,
+    /// How far below `stage1_solid_fraction` jamming may happen before the
+    /// target counts as unreachable.
+    pub stage1_solid_fraction_tolerance: f64,
+    /// Relaxation criteria of stage 1 (looser: stage 2 relaxes again) and of stage 2.
+    pub stage1_relax: RelaxCriteria,
+    pub relax: RelaxCriteria,
+    pub fire: FireParams,
+    pub engine: EngineParams,
+    /// Largest strain per relaxation iteration of the compression servos.
+    pub servo_max_strain: f64,
+    /// Particles with fewer contacts are rattlers (removed repeatedly) in Z*.
+    pub rattler_min_contacts: u32,
+    /// Decompression estimate of Delta0: number of steps and volumetric strain per step.
+    pub decompression_steps: u32,
+    pub decompression_strain: f64,
+}
+
+impl Default for PrepareParams {
+    fn default() -> Self {
+        Self {
+            particles: 2000,
+            seed: 1,
+            radius: 1e-4,
+            material: Material::GLASS,
+            friction: 0.5,
+            pressure: 2e5,
+            initial_solid_fraction: 0.3,
+            stage1_solid_fraction: 0.64,
+            stage1_pressure_cap: 1e4,
+            stage1_solid_fraction_tolerance: 0.01,
+            stage1_relax: RelaxCriteria {
+                unbalanced: 1e-3,
+                kinetic: 1e-6,
+                stress: 1e-2,
+                max_iterations: 400_000,
+            },
+            relax: RelaxCriteria {
+                unbalanced: 1e-4,
+                kinetic: 1e-8,
+                stress: 1e-3,
+                max_iterations: 400_000,
+            },
+            fire: FireParams::default(),
+            engine: EngineParams::default(),
+            servo_max_strain: 1e-4,
+            rattler_min_contacts: 4,
+            decompression_steps: 4,
+            decompression_strain: 1e-4,
+        }
+    }
+}
+
+/// The three estimates of Delta0 of SPEC section 2.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Delta0 {
+    /// (a) Volumetric strain of stage 2, ln(V_stage1 / V_stage2).
+    pub stage2_volumetric: f64,
+    /// (b) Affine estimate from the overlaps, 1.5 <delta>/R.
+    pub overlap: f64,
+    /// (c) Isotropic decompression: p^(2/3) extrapolated to zero.
+    pub decompression: f64,
+}
+
+/// What the preparation reports.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PrepareReport {
+    pub phi: f64,
+    pub z: f64,
+    pub z_no_rattlers: f64,
+    pub rattlers: usize,
+    pub pressure: f64,
+    pub delta0: Delta0,
+    pub stage1: RelaxReport,
+    pub stage1_pressure: f64,
+    pub stage2: RelaxReport,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Prepared {
+    pub state: PackingState,
+    pub report: PrepareReport,
+}
+
+impl PrepareParams {
+    pub fn validate(&self) -> Result<(), StageError> {
+        let bad = |message: String| {
+            Err(StageError::Failed {
+                stage: "prepare",
+                message,
+            })
+        };
+        if self.particles < 10 {
+            return bad(format!("particles = {}: must be >= 10", self.particles));
+        }
+        if !(self.pressure > 0.0 && self.pressure.is_finite()) {
+            return bad(format!("pressure = {}: must be > 0 Pa", self.pressure));
+        }
+        if !(self.stage1_pressure_cap > 0.0 && self.stage1_pressure_cap < self.pressure) {
+            return bad(format!(
+                "stage1_pressure_cap = {}: must lie in (0, pressure = {}) Pa",
+                self.stage1_pressure_cap, self.pressure
+            ));
+        }
+        if !(self.stage1_solid_fraction > self.initial_solid_fraction
+            && self.stage1_solid_fraction < 0.74)
+        {
+            return bad(format!(
+                "stage1_solid_fraction = {}: must lie in (initial_solid_fraction = {}, 0.74)",
+                self.stage1_solid_fraction, self.initial_solid_fraction
+            ));
+        }
+        if !(self.friction >= 0.0 && self.friction.is_finite()) {
+            return bad(format!("friction = {}: must be >= 0", self.friction));
+        }
+        if !(self.radius > 0.0 && self.radius.is_finite()) {
+            return bad(format!("radius = {}: must be > 0 m", self.radius));
+        }
+        self.material.validate()?;
+        self.engine.validate()?;
+        Ok(())
+    }
+}
+
+/// Iterations of one FIRE round between two monitor samples.
+const ROUND: u64 = 2000;
+
+/// Relax in rounds (FIRE restarts each round; fixed size, so results do not
+/// depend on the monitor), reporting a sample after each.
+pub(crate) fn relax_in_rounds(
+    system: &mut System,
+    criteria: &RelaxCriteria,
+    fire_params: &FireParams,
+    servo: &mut dyn Servo,
+    mut on_round: impl FnMut(&System, &RelaxReport),
+) -> Result<RelaxReport, StageError> {
+    let mut total = 0;
+    loop {
+        let round = RelaxCriteria {
+            max_iterations: ROUND.min(criteria.max_iterations - total),
+            ..*criteria
+        };
+        let mut r = fire(system, &round, fire_params, Some(servo))?;
+        total += r.iterations;
+        r.iterations = total;
+        on_round(system, &r);
+        if r.converged || total >= criteria.max_iterations {
+            return Ok(r);
+        }
+    }
+}
+
+pub fn prepare(params: &PrepareParams, monitor: &mut dyn Monitor) -> Result<Prepared, StageError> {
+    params.validate()?;
+    let p = params;
+    let (cell, positions) = random_gas(p.particles, p.radius, p.initial_solid_fraction, p.seed)?;
+    let particles = Particles::new(positions, vec![p.radius; p.particles], &p.material)?;
+    let mut system = System::new(cell, particles, p.material, 0.0, p.engine)?;
+    let mut clock = 0u64;
+    let sample = |monitor: &mut dyn Monitor,
+                  stage: &'static str,
+                  system: &System,
+                  r: &RelaxReport,
+                  clock: u64| {
+        monitor.sample(
+            &Sample {
+                stage,
+                step: clock,
+                gamma: None,
+                gamma_over_delta0: None,
+                eps_v: None,
+                p0: p.pressure,
+                relax_iterations: r.iterations,
+                observables: Observables::of(system),
+            },
+            system,
+        );
+    };
+
+    // Stage 1: frictionless, volume-controlled, to phi1.
+    monitor.event(
+        Level::Info,
+        &format!(
+            "stage 1: frictionless compression to phi = {}",
+            p.stage1_solid_fraction
+        ),
+    );
+    let mut volume = CappedVolumeServo::new(
+        p.stage1_solid_fraction,
+        p.stage1_pressure_cap,
+        p.servo_max_strain,
+    )?;
+    let stage1 = relax_in_rounds(
+        &mut system,
+        &p.stage1_relax,
+        &p.fire,
+        &mut volume,
+        |s, r| {
+            clock += ROUND;
+            sample(monitor, "prepare.stage1", s, r, clock);
+            monitor.progress(
+                0.5 * (r.iterations as f64 / p.stage1_relax.max_iterations as f64).min(1.0),
+            );
+        },
+    )?;
+    let stage1_pressure = system.stress().pressure();
+    let phi1 = system.particles.solid_volume() / system.cell().volume();
+    if phi1 < p.stage1_solid_fraction - p.stage1_solid_fraction_tolerance {
+        return Err(StageError::Failed {
+            stage: "prepare",
+            message: format!(
+                "stage1_solid_fraction = {} cannot be reached: the packing jams at phi = {:.4} (p = {:.3e} Pa reached stage1_pressure_cap = {:.3e} Pa); allowed: at most stage1_solid_fraction_tolerance = {} above the jamming fraction",
+                p.stage1_solid_fraction,
+                phi1,
+                stage1_pressure,
+                p.stage1_pressure_cap,
+                p.stage1_solid_fraction_tolerance
+            ),
+        });
+    }
+    if phi1 < p.stage1_solid_fraction - 1e-6 {
+        monitor.event(
+            Level::Info,
+            &format!(
+                "stage 1 jammed at phi = {phi1:.4}, p = {stage1_pressure:.3e} Pa, before phi = {}",
+                p.stage1_solid_fraction
+            ),
+        );
+    }
+    if !stage1.converged {
+        monitor.event(
+            Level::Warning,
+            &format!("stage 1 did not converge: {stage1:?}"),
+        );
+    }
+    let v1 = system.cell().volume();
+
+    // Stage 2: friction on, pressure-controlled, to p0.
+    monitor.event(
+        Level::Info,
+        &format!(
+            "stage 2: compression with mu = {} to p0 = {} Pa",
+            p.friction, p.pressure
+        ),
+    );
+    system.set_friction(p.friction)?;
+    let mut servo = PressureServo::new(p.pressure, 0.5, p.servo_max_strain)?;
+    let stage2 = relax_in_rounds(&mut system, &p.relax, &p.fire, &mut servo, |s, r| {
+        clock += ROUND;
+        sample(monitor, "prepare.stage2", s, r, clock);
+        monitor
+            .progress(0.5 + 0.4 * (r.iterations as f64 / p.relax.max_iterations as f64).min(1.0));
+    })?;
+    if !stage2.converged {
+        monitor.event(
+            Level::Warning,
+            &format!("stage 2 did not converge within its cap: {stage2:?}"),
+        );
+    }
+    let v2 = system.cell().volume();
+
+    let obs = Observables::of(&system);
+    let (z_no_rattlers, rattlers) = coordination_without_rattlers(&system, p.rattler_min_contacts);
+    let delta0 = Delta0 {
+        stage2_volumetric: (v1 / v2).ln(),
+        overlap: 1.5 * system.mean_overlap() / p.radius,
+        decompression: decompression_delta0(&system, p)?,
+    };
+    monitor.progress(1.0);
+    monitor.event(
+        Level::Info,
+        &format!(
+            "prepared: phi = {:.4}, Z = {:.3}, Z* = {:.3}, p = {:.4e} Pa, Delta0 = {:.3e} (stage 2) {:.3e} (overlap) {:.3e} (decompression)",
+            obs.phi, obs.z, z_no_rattlers, obs.pressure, delta0.stage2_volumetric, delta0.overlap, delta0.decompression
+        ),
+    );
+    let reference_lengths = system.cell().lengths();
+    Ok(Prepared {
+        report: PrepareReport {
+            phi: obs.phi,
+            z: obs.z,
+            z_no_rattlers,
+            rattlers,
+            pressure: obs.pressure,
+            delta0,
+            stage1,
+            stage1_pressure,
+            stage2,
+        },
+        state: PackingState {
+            system,
+            reference_lengths,
+            steps: clock,
+        },
+    })
+}
+
+/// Delta0 from an isotropic decompression of a copy of the relaxed packing:
+/// Hertz gives p^(2/3) linear in the volumetric strain near p0, so a
+/// least-squares line through (eps_v, p^(2/3)) crosses zero at eps_v = Delta0.
+fn decompression_delta0(system: &System, p: &PrepareParams) -> Result<f64, StageError> {
+    let mut s = system.clone();
+    let mut points = vec![(0.0, s.stress().pressure().powf(2.0 / 3.0))];
+    let criteria = RelaxCriteria {
+        max_iterations: p.relax.max_iterations / 4,
+        ..p.relax
+    };
+    struct NoServo;
+    impl Servo for NoServo {
+        fn strain(&mut self, _: &System, _: &crate::physics::Stress) -> Matrix3<f64> {
+            Matrix3::zeros()
+        }
+        fn error(&self, _: &System, _: &crate::physics::Stress) -> f64 {
+            0.0
+        }
+    }
+    for k in 1..=p.decompression_steps {
+        s.apply_affine_strain(&(Matrix3::identity() * (p.decompression_strain / 3.0)))?;
+        relax_in_rounds(&mut s, &criteria, &p.fire, &mut NoServo, |_, _| {})?;
+        let pressure = s.stress().pressure().max(0.0);
+        points.push((k as f64 * p.decompression_strain, pressure.powf(2.0 / 3.0)));
+    }
+    let n = points.len() as f64;
+    let (sx, sy) = points
+        .iter()
+        .fold((0.0, 0.0), |(a, b), (x, y)| (a + x, b + y));
+    let (mx, my) = (sx / n, sy / n);
+    let (sxy, sxx) = points.iter().fold((0.0, 0.0), |(a, b), (x, y)| {
+        (a + (x - mx) * (y - my), b + (x - mx).powi(2))
+    });
+    let slope = sxy / sxx;
+    Ok(if slope < 0.0 {
+        mx - my / slope
+    } else {
+        f64::NAN
+    })
+}

@@ -1,0 +1,220 @@
+//! Triaxial shear at constant pressure (SPEC section 5): axial strain steps,
+//! each followed by relaxation while a servo moves the lateral cell lengths.
+
+use super::prepare::relax_in_rounds;
+use super::{Level, Monitor, Observables, PackingState, Sample, StageError};
+use crate::physics::relax::{FireParams, RelaxCriteria, ServoMode, TriaxialServo};
+use nalgebra::Matrix3;
+use serde::{Deserialize, Serialize};
+
+/// Which Delta0 estimate normalizes gamma (SPEC section 2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Delta0Choice {
+    /// 1.5 <delta>/R (the default).
+    #[default]
+    Overlap,
+    /// Volumetric strain of stage 2.
+    Stage2Volumetric,
+    /// Isotropic decompression.
+    Decompression,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ShearParams {
+    /// Axial strain increment per step (compressive, < 0).
+    pub strain_step: f64,
+    pub servo: ServoMode,
+    /// Fraction of the servo's estimated correction applied per iteration.
+    pub servo_gain: f64,
+    /// Largest lateral strain per relaxation iteration.
+    pub servo_max_strain: f64,
+    pub relax: RelaxCriteria,
+    pub fire: FireParams,
+    pub delta0: Delta0Choice,
+}
+
+impl Default for ShearParams {
+    fn default() -> Self {
+        Self {
+            strain_step: -4e-6,
+            servo: ServoMode::MeanPressure,
+            servo_gain: 0.5,
+            servo_max_strain: 1e-5,
+            relax: RelaxCriteria {
+                unbalanced: 1e-3,
+                kinetic: 1e-6,
+                stress: 1e-3,
+                max_iterations: 100_000,
+            },
+            fire: FireParams::default(),
+            delta0: Delta0Choice::Overlap,
+        }
+    }
+}
+
+impl ShearParams {
+    pub fn validate(&self) -> Result<(), StageError> {
+        if !(self.strain_step < 0.0 && self.strain_step > -1e-3) {
+            return Err(StageError::Failed {
+                stage: "shear",
+                message: format!(
+                    "strain_step = {}: must lie in (-1e-3, 0) (compressive)",
+                    self.strain_step
+                ),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// One row of the trajectory table (Figure 2).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryRow {
+    pub step: u64,
+    pub gamma: f64,
+    pub gamma_over_delta0: f64,
+    pub eps11: f64,
+    pub eps22: f64,
+    pub eps33: f64,
+    pub eps_v: f64,
+    pub q_over_p0: f64,
+    pub qn_over_p0: f64,
+    pub qt_over_p0: f64,
+    pub p_over_p0: f64,
+    pub phi: f64,
+    pub z: f64,
+    pub sliding_fraction: f64,
+    pub relax_iterations: u64,
+    pub unbalanced: f64,
+    pub stress_error: f64,
+    pub converged: bool,
+}
+
+impl TrajectoryRow {
+    pub const CSV_HEADER: &'static str = "step,gamma,gamma_over_delta0,eps11,eps22,eps33,eps_v,q_over_p0,qn_over_p0,qt_over_p0,p_over_p0,phi,z,sliding_fraction,relax_iterations,unbalanced,stress_error,converged";
+
+    pub fn csv(&self) -> String {
+        format!(
+            "{},{:e},{:.6},{:e},{:e},{:e},{:e},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{},{:.3e},{:.3e},{}",
+            self.step,
+            self.gamma,
+            self.gamma_over_delta0,
+            self.eps11,
+            self.eps22,
+            self.eps33,
+            self.eps_v,
+            self.q_over_p0,
+            self.qn_over_p0,
+            self.qt_over_p0,
+            self.p_over_p0,
+            self.phi,
+            self.z,
+            self.sliding_fraction,
+            self.relax_iterations,
+            self.unbalanced,
+            self.stress_error,
+            self.converged
+        )
+    }
+}
+
+/// A stretch of shear: the rows it added and the state it ended in.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ShearSegment {
+    pub rows: Vec<TrajectoryRow>,
+    pub state: PackingState,
+    /// Steps whose relaxation hit its cap.
+    pub unconverged_steps: u32,
+}
+
+/// Shear `start` until gamma / delta0 >= `until`.
+pub fn shear(
+    start: &PackingState,
+    params: &ShearParams,
+    p0: f64,
+    delta0: f64,
+    until: f64,
+    monitor: &mut dyn Monitor,
+) -> Result<ShearSegment, StageError> {
+    params.validate()?;
+    if !(delta0 > 0.0 && delta0.is_finite()) {
+        return Err(StageError::Failed {
+            stage: "shear",
+            message: format!("Delta0 = {delta0}: must be > 0 (check the prepared state)"),
+        });
+    }
+    let mut state = start.clone();
+    let mut servo =
+        TriaxialServo::new(params.servo, p0, params.servo_gain, params.servo_max_strain)?;
+    let mut rows = Vec::new();
+    let mut unconverged = 0;
+    let g0 = state.gamma() / delta0;
+    let mut axial = Matrix3::zeros();
+    axial[(0, 0)] = params.strain_step;
+    while state.gamma() / delta0 < until - 1e-12 {
+        state.system.apply_affine_strain(&axial)?;
+        let r = relax_in_rounds(
+            &mut state.system,
+            &params.relax,
+            &params.fire,
+            &mut servo,
+            |_, _| {},
+        )?;
+        state.steps += 1;
+        if !r.converged {
+            unconverged += 1;
+            monitor.event(
+                Level::Warning,
+                &format!(
+                    "shear step {}: relaxation hit its cap ({} iterations), stress error {:.2e}",
+                    state.steps, r.iterations, r.stress_error
+                ),
+            );
+        }
+        let obs = Observables::of(&state.system);
+        let e = state.strain();
+        let gamma = state.gamma();
+        let row = TrajectoryRow {
+            step: state.steps,
+            gamma,
+            gamma_over_delta0: gamma / delta0,
+            eps11: e[0],
+            eps22: e[1],
+            eps33: e[2],
+            eps_v: e.sum(),
+            q_over_p0: obs.q / p0,
+            qn_over_p0: obs.q_normal / p0,
+            qt_over_p0: obs.q_tangential / p0,
+            p_over_p0: obs.pressure / p0,
+            phi: obs.phi,
+            z: obs.z,
+            sliding_fraction: obs.sliding_fraction,
+            relax_iterations: r.iterations,
+            unbalanced: r.unbalanced,
+            stress_error: r.stress_error,
+            converged: r.converged,
+        };
+        monitor.sample(
+            &Sample {
+                stage: "shear",
+                step: state.steps,
+                gamma: Some(gamma),
+                gamma_over_delta0: Some(gamma / delta0),
+                eps_v: Some(row.eps_v),
+                p0,
+                relax_iterations: r.iterations,
+                observables: obs,
+            },
+            &state.system,
+        );
+        monitor.progress(((gamma / delta0 - g0) / (until - g0)).clamp(0.0, 1.0));
+        rows.push(row);
+    }
+    Ok(ShearSegment {
+        rows,
+        state,
+        unconverged_steps: unconverged,
+    })
+}
