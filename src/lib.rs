@@ -6,5 +6,7 @@
 //! q = (sigma22 + sigma33)/2 - sigma11; gamma = (eps22 + eps33)/4 - eps11/2.
 
 pub mod bench;
+pub mod log;
 pub mod physics;
 pub mod stages;
+pub mod store;

@@ -563,6 +563,7 @@ impl System {
         }
     }
 
+    #[inline(never)]
     fn evaluate_pairs<L: ContactLaw>(&mut self, law: &L, dt: f64) -> Result<(), PhysicsError> {
         let cell = &self.cell;
         let p = &self.particles;
@@ -644,6 +645,7 @@ impl System {
         Ok(())
     }
 
+    #[inline(never)]
     fn gather_and_kick<const FRICTIONAL: bool>(
         &mut self,
         kick_dt: f64,
@@ -707,6 +709,7 @@ impl System {
 
     /// First half kick and drift; returns the largest displacement since the
     /// last neighbour build, in metres, measured in the current cell.
+    #[inline(never)]
     fn kick_drift(&mut self, dt: f64) -> f64 {
         let h = *self.cell.matrix();
         let h_inv = *self.cell.inverse();
