@@ -60,7 +60,7 @@ fn kin(
         normal: n,
         delta,
         r_star: R_STAR,
-        m_star: 0.5 * m,
+        inv_m_star: 2.0 / m,
         arm_i: R - 0.5 * delta,
         arm_j: R - 0.5 * delta,
         dv,

@@ -63,7 +63,14 @@ pub fn random_gas(
             positions.push(s);
         }
     }
-    Ok((cell, positions))
+    // Number the spheres bin by bin: neighbours get nearby indices, so the
+    // force loop reads particle data from nearby memory.
+    let ordered = grid
+        .into_iter()
+        .flatten()
+        .map(|i| positions[i as usize])
+        .collect();
+    Ok((cell, ordered))
 }
 
 /// What packing to build: identical spheres compressed isotropically.

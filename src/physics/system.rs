@@ -21,6 +21,7 @@ use super::stress::Stress;
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::time::Instant;
 
 /// Numerical parameters of the engine. Physical ones (material, friction) are
 /// given to [`System::new`].
@@ -79,17 +80,15 @@ impl EngineParams {
     }
 }
 
-/// Latest evaluation of one pair of the neighbour list.
+/// Latest evaluation of one pair of the neighbour list: what the particles
+/// gather. Kept small (the force loop streams it every step); the normal force
+/// magnitude is -force . n and the torques are lever arms times `lever`.
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
 struct PairOutput {
     /// Force on i from j (N).
     force: Vector3<f64>,
-    /// Torques on i and on j (N m).
-    torque_i: Vector3<f64>,
-    torque_j: Vector3<f64>,
-    /// Normal force magnitude (N); 0 when not touching.
-    normal: f64,
-    sliding: bool,
+    /// n x F_t (N): the torque on i is (R_i - delta/2) times it, on j (R_j - delta/2) times it.
+    lever: Vector3<f64>,
 }
 
 /// A packing of spheres in a periodic cell, and the engine that moves it.
@@ -111,6 +110,22 @@ pub struct System {
     neighbors: NeighborList,
     history: Vec<ContactHistory>,
     output: Vec<PairOutput>,
+    #[serde(skip)]
+    timings: PhaseTimes,
+}
+
+/// Wall time spent in each phase of the steps (for benchmarks and logs; not
+/// part of the state).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PhaseTimes {
+    /// First half kick and drift (s).
+    pub kick_drift: f64,
+    /// Neighbour-list rebuilds (s).
+    pub neighbors: f64,
+    /// Pair forces (s).
+    pub pairs: f64,
+    /// Gathering forces onto particles and the second half kick (s).
+    pub gather: f64,
 }
 
 impl System {
@@ -147,6 +162,7 @@ impl System {
             neighbors: NeighborList::default(),
             history: Vec::new(),
             output: Vec::new(),
+            timings: PhaseTimes::default(),
             particles,
         };
         system.rebuild_neighbors()?;
@@ -228,12 +244,25 @@ impl System {
     /// One velocity-Verlet step of length dt.
     pub fn step(&mut self) -> Result<(), PhysicsError> {
         let dt = self.dt;
+        let t0 = Instant::now();
         let moved = self.kick_drift(dt);
+        let t1 = Instant::now();
+        self.timings.kick_drift += (t1 - t0).as_secs_f64();
         if self.neighbors.needs_rebuild(&self.cell, moved) {
             self.rebuild_neighbors()?;
+            self.timings.neighbors += t1.elapsed().as_secs_f64();
         }
         self.step += 1;
         self.evaluate(dt, dt)
+    }
+
+    /// Time spent in each phase since the system was made (or last reset).
+    pub fn timings(&self) -> PhaseTimes {
+        self.timings
+    }
+
+    pub fn reset_timings(&mut self) {
+        self.timings = PhaseTimes::default();
     }
 
     /// `n` steps.
@@ -321,14 +350,18 @@ impl System {
     /// Stress of the current state (after the last force evaluation).
     pub fn stress(&self) -> Stress {
         let v = self.cell.volume();
+        let frictional = self.frictional();
         let sums = chunked_sum(self.output.len(), StressSums::default(), |p| {
-            let o = &self.output[p];
-            if o.normal == 0.0 && o.force == Vector3::zeros() {
+            if self.history[p].delta <= 0.0 {
                 return StressSums::default();
             }
+            let o = &self.output[p];
             let l = self.pair_branch(p);
+            if !frictional {
+                return StressSums(o.force * l.transpose(), Matrix3::zeros());
+            }
             let n = l / l.norm();
-            let fnorm = -n * o.normal;
+            let fnorm = n * n.dot(&o.force);
             let ft = o.force - fnorm;
             StressSums(fnorm * l.transpose(), ft * l.transpose())
         });
@@ -424,7 +457,23 @@ impl System {
 
     /// Touching pairs at the Coulomb limit.
     pub fn sliding_count(&self) -> usize {
-        self.output.iter().filter(|o| o.sliding).count()
+        if !self.frictional() {
+            return 0;
+        }
+        let (nl, radius) = (&self.neighbors, &self.particles.radius);
+        self.history
+            .iter()
+            .enumerate()
+            .filter(|(p, h)| {
+                h.delta > 0.0 && {
+                    let limit = self.friction
+                        * super::contact::hertz(self.e_star, pair_r_star(nl, radius, *p), h.delta)
+                            .force;
+                    // truncation leaves |F_t| at the limit to rounding
+                    h.tangential.norm() >= limit * (1.0 - 1e-9)
+                }
+            })
+            .count()
     }
 
     /// Contacts of each particle.
@@ -465,9 +514,8 @@ impl System {
         let p = &self.particles;
         let net = chunked_sum(p.len(), 0.0, |i| p.force[i].norm());
         let (contact, n) = chunked_sum(self.output.len(), Count(0.0, 0), |k| {
-            let o = &self.output[k];
-            if o.normal != 0.0 {
-                Count(o.force.norm(), 1)
+            if self.history[k].delta > 0.0 {
+                Count(self.output[k].force.norm(), 1)
             } else {
                 Count(0.0, 0)
             }
@@ -549,21 +597,28 @@ impl System {
     /// Contact forces (tangential increment over `slip_dt`), then gather them
     /// onto the particles and kick velocities by `kick_dt / 2`.
     fn evaluate(&mut self, slip_dt: f64, kick_dt: f64) -> Result<(), PhysicsError> {
+        let t0 = Instant::now();
         if self.frictional() {
             let law = self.frictional_law();
             self.evaluate_pairs(&law, slip_dt)?;
-            self.gather_and_kick::<true>(kick_dt)
         } else {
             let law = Frictionless {
                 e_star: self.e_star,
                 damping: self.damping,
             };
             self.evaluate_pairs(&law, slip_dt)?;
-            self.gather_and_kick::<false>(kick_dt)
         }
+        let t1 = Instant::now();
+        let result = if self.frictional() {
+            self.gather_and_kick::<true>(kick_dt)
+        } else {
+            self.gather_and_kick::<false>(kick_dt)
+        };
+        self.timings.pairs += (t1 - t0).as_secs_f64();
+        self.timings.gather += t1.elapsed().as_secs_f64();
+        result
     }
 
-    #[inline(never)]
     fn evaluate_pairs<L: ContactLaw>(&mut self, law: &L, dt: f64) -> Result<(), PhysicsError> {
         let cell = &self.cell;
         let p = &self.particles;
@@ -586,7 +641,7 @@ impl System {
                     let d2 = l.norm_squared();
                     if d2 >= rsum * rsum {
                         // apart: clear once, when the contact opens
-                        if h.delta != 0.0 || o.normal != 0.0 {
+                        if h.delta != 0.0 {
                             *h = ContactHistory::default();
                             *o = PairOutput::default();
                         }
@@ -604,7 +659,7 @@ impl System {
                         normal: n,
                         delta,
                         r_star,
-                        m_star: 1.0 / (p.inv_mass[i] + p.inv_mass[j]),
+                        inv_m_star: p.inv_mass[i] + p.inv_mass[j],
                         arm_i: ri - 0.5 * delta,
                         arm_j: rj - 0.5 * delta,
                         dv: p.velocity[j] - p.velocity[i],
@@ -614,12 +669,8 @@ impl System {
                     let cf = law.contact(&kin, h, dt);
                     *h = cf.history;
                     o.force = cf.tangential - n * cf.normal;
-                    o.normal = cf.normal;
-                    o.sliding = cf.sliding;
                     if L::FRICTIONAL {
-                        let nxt = n.cross(&cf.tangential);
-                        o.torque_i = nxt * kin.arm_i;
-                        o.torque_j = nxt * kin.arm_j;
+                        o.lever = n.cross(&cf.tangential);
                     }
                 }
                 bad
@@ -645,16 +696,15 @@ impl System {
         Ok(())
     }
 
-    #[inline(never)]
     fn gather_and_kick<const FRICTIONAL: bool>(
         &mut self,
         kick_dt: f64,
     ) -> Result<(), PhysicsError> {
-        let out = &self.output;
+        let (out, history) = (&self.output, &self.history);
         let nl = &self.neighbors;
         let half = 0.5 * kick_dt;
         let p = &mut self.particles;
-        let (inv_mass, inv_inertia) = (&p.inv_mass, &p.inv_inertia);
+        let (inv_mass, inv_inertia, radius) = (&p.inv_mass, &p.inv_inertia, &p.radius);
         let bad = (
             p.force.par_chunks_mut(CHUNK),
             p.torque.par_chunks_mut(CHUNK),
@@ -669,17 +719,18 @@ impl System {
                     let i = c * CHUNK + k;
                     let mut fi = Vector3::zeros();
                     let mut ti = Vector3::zeros();
-                    for o in &out[nl.first[i] as usize..nl.first[i + 1] as usize] {
-                        fi += o.force;
+                    let r = radius[i];
+                    for q in nl.first[i] as usize..nl.first[i + 1] as usize {
+                        fi += out[q].force;
                         if FRICTIONAL {
-                            ti += o.torque_i;
+                            ti += out[q].lever * (r - 0.5 * history[q].delta);
                         }
                     }
                     for &q in &nl.second_pairs[nl.second[i] as usize..nl.second[i + 1] as usize] {
-                        let o = &out[q as usize];
-                        fi -= o.force;
+                        let q = q as usize;
+                        fi -= out[q].force;
                         if FRICTIONAL {
-                            ti += o.torque_j;
+                            ti += out[q].lever * (r - 0.5 * history[q].delta);
                         }
                     }
                     f[k] = fi;
@@ -709,7 +760,6 @@ impl System {
 
     /// First half kick and drift; returns the largest displacement since the
     /// last neighbour build, in metres, measured in the current cell.
-    #[inline(never)]
     fn kick_drift(&mut self, dt: f64) -> f64 {
         let h = *self.cell.matrix();
         let h_inv = *self.cell.inverse();

@@ -48,10 +48,10 @@ impl NormalDamping {
 
     /// Damping force magnitude along the normal, positive when it pushes the
     /// pair apart: -alpha sqrt(m* k_n) v_n with v_n the normal approach rate
-    /// (negative when approaching).
+    /// (negative when approaching), from 1/m*.
     #[inline(always)]
-    pub fn force(&self, m_star: f64, k_n: f64, v_n: f64) -> f64 {
-        -self.alpha * (m_star * k_n).sqrt() * v_n
+    pub fn force(&self, inv_m_star: f64, k_n: f64, v_n: f64) -> f64 {
+        -self.alpha * (k_n / inv_m_star).sqrt() * v_n
     }
 }
 

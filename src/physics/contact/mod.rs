@@ -33,7 +33,8 @@ pub struct PairKinematics {
     pub normal: Vector3<f64>,
     pub delta: f64,
     pub r_star: f64,
-    pub m_star: f64,
+    /// 1/m* = 1/m_i + 1/m_j (1/kg).
+    pub inv_m_star: f64,
     /// Lever arms from each centre to the contact point (m).
     pub arm_i: f64,
     pub arm_j: f64,
@@ -77,7 +78,7 @@ impl ContactLaw for Frictionless {
     fn contact(&self, k: &PairKinematics, _h: &ContactHistory, _dt: f64) -> ContactForce {
         let hz = hertz(self.e_star, k.r_star, k.delta);
         let damp = match self.damping {
-            Some(d) => d.force(k.m_star, hz.stiffness, k.dv.dot(&k.normal)),
+            Some(d) => d.force(k.inv_m_star, hz.stiffness, k.dv.dot(&k.normal)),
             None => 0.0,
         };
         ContactForce {
@@ -115,7 +116,7 @@ impl ContactLaw for HertzMindlin {
         let n = k.normal;
         let hz = hertz(self.e_star, k.r_star, k.delta);
         let damp = match self.damping {
-            Some(d) => d.force(k.m_star, hz.stiffness, k.dv.dot(&n)),
+            Some(d) => d.force(k.inv_m_star, hz.stiffness, k.dv.dot(&n)),
             None => 0.0,
         };
         // velocity of j's material point relative to i's at the contact point

@@ -59,7 +59,18 @@ pub fn rotate_into_plane(f: &Vector3<f64>, n: &Vector3<f64>, twist: f64) -> Vect
     let mut p = f - n * n.dot(f);
     p += n.cross(&p) * twist;
     let p2 = p.norm_squared();
-    if p2 > 0.0 { p * (mag2 / p2).sqrt() } else { p }
+    if p2 <= 0.0 {
+        return p;
+    }
+    // sqrt(mag2/p2); per step the ratio is 1 to a few 1e-12, where the
+    // series 1 + x/2 - x^2/8 is exact in double precision and saves the sqrt
+    let x = mag2 / p2 - 1.0;
+    let scale = if x.abs() < 1e-6 {
+        1.0 + 0.5 * x - 0.125 * x * x
+    } else {
+        (1.0 + x).sqrt()
+    };
+    p * scale
 }
 
 #[inline(always)]
