@@ -8,5 +8,7 @@
 pub mod bench;
 pub mod log;
 pub mod physics;
+pub mod pipeline;
+pub mod report;
 pub mod stages;
 pub mod store;

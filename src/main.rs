@@ -1,6 +1,12 @@
 //! The command line: a thin layer over the library.
 
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use shearband::pipeline::spec::PipelineSpec;
+use shearband::pipeline::{Runner, TaskState, plan};
+use shearband::store::Store;
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
 
 #[derive(Parser)]
 #[command(
@@ -9,12 +15,39 @@ use clap::{Parser, Subcommand};
     about = "Shear-band prediction from DEM simulations of granular packings"
 )]
 struct Cli {
+    /// The store of checkpoints and logs (default: $SHEARBAND_STORE, else ./.shearband).
+    #[arg(long, global = true)]
+    store: Option<PathBuf>,
     #[command(subcommand)]
     command: Command,
 }
 
 #[derive(Subcommand)]
 enum Command {
+    /// Compute what a pipeline is missing and write results/<name>/.
+    Run {
+        pipeline: PathBuf,
+        /// Threads (default: all cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Only say what would be computed.
+        #[arg(long)]
+        dry_run: bool,
+        /// Where results go.
+        #[arg(long, default_value = "results")]
+        results: PathBuf,
+    },
+    /// Each task of a pipeline: cached, or why it would be computed.
+    Status {
+        pipeline: PathBuf,
+        #[arg(long, default_value = "results")]
+        results: PathBuf,
+    },
+    /// Check or clean the store.
+    Store {
+        #[command(subcommand)]
+        action: StoreAction,
+    },
     /// Time the engine on dense frictional glass packings at ~200 kPa.
     Bench {
         /// Particle counts.
@@ -35,9 +68,100 @@ enum Command {
     },
 }
 
-fn main() -> anyhow::Result<()> {
+#[derive(Subcommand)]
+enum StoreAction {
+    /// Check every object against its manifest's hash.
+    Verify,
+    /// Remove everything the named pipelines do not reach.
+    Gc { pipelines: Vec<PathBuf> },
+}
+
+fn open_store(cli: Option<&Path>) -> Result<Store> {
+    let root = Store::resolve_root(cli);
+    Ok(Store::open(&root)?)
+}
+
+fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
+        Command::Run {
+            pipeline,
+            jobs,
+            dry_run,
+            results,
+        } => {
+            let spec = PipelineSpec::load(&pipeline)?;
+            let store = open_store(cli.store.as_deref())?;
+            let threads =
+                jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let runner = Runner::new(spec, store, &results, threads);
+            if dry_run {
+                print_status(&runner)?;
+                return Ok(());
+            }
+            let record = runner.run()?;
+            let computed = record.tasks.iter().filter(|t| t.computed).count();
+            println!(
+                "{}: {} tasks ({} computed, {} reused) in {:.2} s; results in {}",
+                record.pipeline,
+                record.tasks.len(),
+                computed,
+                record.tasks.len() - computed,
+                record.wall_time_s,
+                runner.results.display()
+            );
+            let prepared: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(runner.results.join("prepared.json"))?)?;
+            println!(
+                "prepared: phi = {:.4}, Z = {:.3}, Z* = {:.3}, p = {:.4e} Pa, Delta0 = {:.3e} ({:?})",
+                prepared["phi"].as_f64().unwrap_or(f64::NAN),
+                prepared["z"].as_f64().unwrap_or(f64::NAN),
+                prepared["z_no_rattlers"].as_f64().unwrap_or(f64::NAN),
+                prepared["pressure"].as_f64().unwrap_or(f64::NAN),
+                record.delta0,
+                record.delta0_choice
+            );
+            match (record.peak_q_over_p0, record.peak_gamma_over_delta0) {
+                (Some(q), Some(g)) if record.peak_reached => {
+                    println!("peak q/p0 = {q:.4} at gamma/Delta0 = {g:.3}")
+                }
+                (Some(q), Some(g)) => println!(
+                    "peak not reached: q/p0 = {q:.4} at gamma/Delta0 = {g:.3}, the end of the sheared range"
+                ),
+                _ => {}
+            }
+            for s in &record.snapshots {
+                println!(
+                    "state gamma/Delta0 = {:.3} (asked {:.3}): q/p0 = {:.4}, {}",
+                    s.gamma_over_delta0, s.target_gamma_over_delta0, s.q_over_p0, s.id
+                );
+            }
+        }
+        Command::Status { pipeline, results } => {
+            let spec = PipelineSpec::load(&pipeline)?;
+            let store = open_store(cli.store.as_deref())?;
+            print_status(&Runner::new(spec, store, &results, 1))?;
+        }
+        Command::Store { action } => {
+            let store = open_store(cli.store.as_deref())?;
+            match action {
+                StoreAction::Verify => {
+                    let report = store.verify()?;
+                    println!("{report:#?}");
+                    if !report.is_clean() {
+                        anyhow::bail!("store {} is not clean (see above)", store.root().display());
+                    }
+                }
+                StoreAction::Gc { pipelines } => {
+                    let mut keep = BTreeSet::new();
+                    for p in &pipelines {
+                        let spec = PipelineSpec::load(p)?;
+                        keep.extend(plan(&spec)?.into_iter().map(|t| t.id));
+                    }
+                    println!("{:#?}", store.gc(&keep)?);
+                }
+            }
+        }
         Command::Bench {
             n,
             threads,
@@ -51,13 +175,23 @@ fn main() -> anyhow::Result<()> {
                 let pool = rayon::ThreadPoolBuilder::new()
                     .num_threads(*threads.iter().max().unwrap_or(&1))
                     .build()?;
-                let system = pool.install(|| {
-                    shearband::bench::dense_glass_packing(count, pressure, friction, 1)
-                })?;
+                let system = pool
+                    .install(|| shearband::bench::dense_glass_packing(count, pressure, friction, 1))
+                    .context("building the benchmark packing")?;
                 for &t in &threads {
                     println!("{}", shearband::bench::time_steps(&system, t, steps)?);
                 }
             }
+        }
+    }
+    Ok(())
+}
+
+fn print_status(runner: &Runner) -> Result<()> {
+    for (task, state) in runner.status()? {
+        match state {
+            TaskState::Cached => println!("cached   {:<14} {}", task.name, task.id),
+            TaskState::Compute(why) => println!("compute  {:<14} {}  ({why})", task.name, task.id),
         }
     }
     Ok(())

@@ -1,0 +1,169 @@
+//! The observer the runner gives a stage: it writes the stage's MCAP log
+//! (time series, events, 3D scenes of the packing) and shows progress, a bar
+//! on a terminal and plain lines otherwise. It never changes results.
+
+use crate::log::{self, SphereMarker, StageLog, StageSample, color_by};
+use crate::physics::System;
+use crate::stages::{Level, Monitor, Sample};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::io::IsTerminal;
+
+/// Synthetic log clock: one millisecond per sample step, so that Foxglove's
+/// timeline spreads the samples evenly.
+const NS_PER_STEP: u64 = 1_000_000;
+
+pub struct LogMonitor {
+    log: Option<StageLog>,
+    task: String,
+    scene_every: u64,
+    samples: u64,
+    last_time: u64,
+    error: Option<log::LogError>,
+    bar: Option<ProgressBar>,
+    last_line: f64,
+}
+
+impl LogMonitor {
+    pub fn new(log: StageLog, task: &str, scene_every: u64) -> Self {
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let bar = ProgressBar::new(1000);
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{prefix:>14} [{bar:40}] {percent:>3}% {elapsed_precise} {msg}",
+                )
+                .expect("valid template")
+                .progress_chars("=> "),
+            );
+            bar.set_prefix(task.to_string());
+            bar
+        });
+        Self {
+            log: Some(log),
+            task: task.to_string(),
+            scene_every,
+            samples: 0,
+            last_time: 0,
+            error: None,
+            bar,
+            last_line: -1.0,
+        }
+    }
+
+    fn record(&mut self, result: Result<(), log::LogError>) {
+        if let (Err(e), None) = (result, &self.error) {
+            self.error = Some(e);
+        }
+    }
+
+    /// Close the log (atomic rename) and report the first write error, if any.
+    pub fn finish(mut self) -> Result<(), log::LogError> {
+        if let Some(bar) = self.bar.take() {
+            bar.finish_and_clear();
+        }
+        if let Some(e) = self.error.take() {
+            return Err(e);
+        }
+        match self.log.take() {
+            Some(log) => log.finish(),
+            None => Ok(()),
+        }
+    }
+
+    pub fn metadata(&mut self, name: &str, map: &std::collections::BTreeMap<String, String>) {
+        if let Some(log) = self.log.as_mut() {
+            let r = log.metadata(name, map);
+            self.record(r);
+        }
+    }
+}
+
+impl Monitor for LogMonitor {
+    fn sample(&mut self, s: &Sample, system: &System) {
+        let o = &s.observables;
+        let frictional = system.frictional();
+        let sample = StageSample {
+            stage: s.stage.to_string(),
+            step: s.step,
+            gamma: s.gamma,
+            gamma_over_delta0: s.gamma_over_delta0,
+            eps_v: s.eps_v,
+            pressure: o.pressure,
+            q_over_p0: Some(o.q / s.p0),
+            qn_over_p0: Some(o.q_normal / s.p0),
+            qt_over_p0: Some(o.q_tangential / s.p0),
+            p_over_p0: Some(o.pressure / s.p0),
+            phi: o.phi,
+            z: o.z,
+            kinetic_energy: o.kinetic_energy,
+            unbalanced: o.unbalanced,
+            relax_iterations: s.relax_iterations,
+            sliding_fraction: frictional.then_some(o.sliding_fraction),
+        };
+        let time = s.step * NS_PER_STEP;
+        self.last_time = time;
+        let scene = self.scene_every > 0 && self.samples.is_multiple_of(self.scene_every);
+        self.samples += 1;
+        if let Some(log) = self.log.as_mut() {
+            let r = log.series("/series", time, &sample);
+            let r = r.and_then(|_| {
+                if !scene {
+                    return Ok(());
+                }
+                // spheres coloured by their number of contacts (0 blue .. 8 red)
+                let z = system.contacts_per_particle();
+                let cell = system.cell();
+                let spheres: Vec<SphereMarker> = system
+                    .particles
+                    .position
+                    .iter()
+                    .zip(&system.particles.radius)
+                    .zip(&z)
+                    .map(|((s, &r), &c)| {
+                        let x = cell.to_real(&crate::physics::cell::wrap(*s));
+                        SphereMarker {
+                            x: x.x,
+                            y: x.y,
+                            z: x.z,
+                            diameter: 2.0 * r,
+                            color: color_by(c as f64, 0.0, 8.0),
+                        }
+                    })
+                    .collect();
+                log.scene(time, "cell", &spheres)
+            });
+            self.record(r);
+        }
+    }
+
+    fn event(&mut self, level: Level, message: &str) {
+        let level = match level {
+            Level::Info => log::Level::Info,
+            Level::Warning => log::Level::Warning,
+            Level::Error => log::Level::Error,
+        };
+        if level != log::Level::Info {
+            match &self.bar {
+                Some(bar) => bar.println(format!("{}: {message}", self.task)),
+                None => eprintln!("{}: {message}", self.task),
+            }
+        }
+        let time = self.last_time;
+        if let Some(log) = self.log.as_mut() {
+            let r = log.event(time, level, &self.task, message);
+            self.record(r);
+        }
+    }
+
+    fn progress(&mut self, fraction: f64) {
+        match &self.bar {
+            Some(bar) => bar.set_position((fraction * 1000.0) as u64),
+            None => {
+                // a quiet line every 25%
+                if fraction >= self.last_line + 0.25 || (fraction >= 1.0 && self.last_line < 1.0) {
+                    self.last_line = fraction;
+                    eprintln!("{}: {:.0}%", self.task, fraction * 100.0);
+                }
+            }
+        }
+    }
+}
