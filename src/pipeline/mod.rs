@@ -342,7 +342,7 @@ impl Runner {
             Err(e) => {
                 monitor.event(Level::Error, &e.to_string());
                 let _ = monitor.finish();
-                bail!("{}: {e}", task.name);
+                bail!("task {} failed: {e}", task.name);
             }
         };
         monitor.finish()?;
@@ -405,7 +405,7 @@ impl Runner {
             Err(e) => {
                 monitor.event(Level::Error, &e.to_string());
                 let _ = monitor.finish();
-                bail!("{}: {e}", task.name);
+                bail!("task {} failed: {e}", task.name);
             }
         };
         monitor.finish()?;

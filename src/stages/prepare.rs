@@ -64,7 +64,7 @@ impl Default for PrepareParams {
             initial_solid_fraction: 0.3,
             stage1_solid_fraction: 0.64,
             stage1_pressure_cap: 1e4,
-            stage1_solid_fraction_tolerance: 0.01,
+            stage1_solid_fraction_tolerance: 0.02,
             stage1_relax: RelaxCriteria {
                 unbalanced: 1e-3,
                 kinetic: 1e-6,

@@ -1,0 +1,242 @@
+//! The pipeline as a user runs it (the `shearband` binary): incremental
+//! reruns, what each change recomputes, determinism of the checkpoints across
+//! thread counts, corrupt objects, bad input, and the independent MCAP reader.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const TINY: &str = include_str!("data/tiny.toml");
+
+fn shearband(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_shearband"))
+        .current_dir(dir)
+        .args(args)
+        .env_remove("SHEARBAND_STORE")
+        .output()
+        .expect("run shearband")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn run_ok(dir: &Path, args: &[&str]) -> String {
+    let o = shearband(dir, args);
+    let t = text(&o);
+    assert!(o.status.success(), "shearband {args:?} failed:\n{t}");
+    t
+}
+
+fn computed(out: &str) -> Vec<String> {
+    out.lines()
+        .filter(|l| l.starts_with("computed "))
+        .map(|l| l.split_whitespace().nth(1).unwrap().to_string())
+        .collect()
+}
+
+/// Every object file of a store, by name, with its bytes.
+fn objects(store: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    for shard in std::fs::read_dir(store.join("objects")).unwrap() {
+        for f in std::fs::read_dir(shard.unwrap().path()).unwrap() {
+            let p = f.unwrap().path();
+            out.push((
+                p.file_name().unwrap().to_string_lossy().to_string(),
+                std::fs::read(&p).unwrap(),
+            ));
+        }
+    }
+    out.sort();
+    out
+}
+
+fn setup(pipeline: &str) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("p.toml");
+    std::fs::write(&path, pipeline).unwrap();
+    (dir, path)
+}
+
+#[test]
+fn reruns_recompute_only_what_a_change_touches() {
+    let (dir, _) = setup(TINY);
+    let d = dir.path();
+    let first = run_ok(d, &["run", "p.toml", "--jobs", "2"]);
+    assert_eq!(
+        computed(&first),
+        ["prepare", "shear@0.050", "shear@0.100"],
+        "{first}"
+    );
+
+    // unchanged: nothing computed
+    let t = std::time::Instant::now();
+    let again = run_ok(d, &["run", "p.toml"]);
+    println!("unchanged rerun: {:.3} s", t.elapsed().as_secs_f64());
+    assert!(computed(&again).is_empty(), "{again}");
+    let status = run_ok(d, &["status", "p.toml"]);
+    assert_eq!(
+        status.lines().filter(|l| l.starts_with("cached")).count(),
+        3,
+        "{status}"
+    );
+
+    // a shear parameter: status says which, run recomputes the shear, not prepare
+    std::fs::write(
+        d.join("p.toml"),
+        format!("{TINY}\n[shear]\nservo_gain = 0.4\n"),
+    )
+    .unwrap();
+    let status = run_ok(d, &["status", "p.toml"]);
+    assert!(status.contains("cached   prepare"), "{status}");
+    assert!(
+        status.contains("parameter changed: protocol.servo_gain (0.5 -> 0.4)"),
+        "{status}"
+    );
+    assert!(status.contains("compute  shear@0.100"), "{status}");
+    let out = run_ok(d, &["run", "p.toml"]);
+    assert_eq!(computed(&out), ["shear@0.050", "shear@0.100"], "{out}");
+
+    // extending the shear reuses every stored stretch
+    let longer = TINY.replace("until = 0.1", "until = 0.15") + "\n[shear]\nservo_gain = 0.4\n";
+    std::fs::write(d.join("p.toml"), longer).unwrap();
+    let out = run_ok(d, &["run", "p.toml"]);
+    assert_eq!(computed(&out), ["shear@0.150"], "{out}");
+
+    // N changes everything
+    let bigger = TINY.replace("particles = 60", "particles = 64") + "\n[shear]\nservo_gain = 0.4\n";
+    std::fs::write(d.join("p.toml"), bigger).unwrap();
+    let status = run_ok(d, &["status", "p.toml"]);
+    assert!(
+        status.contains("parameter changed: particles (60 -> 64)"),
+        "{status}"
+    );
+    assert!(status.contains("input prepare changed"), "{status}");
+    let out = run_ok(d, &["run", "p.toml"]);
+    assert_eq!(
+        computed(&out),
+        ["prepare", "shear@0.050", "shear@0.100"],
+        "{out}"
+    );
+
+    // results a user reads
+    let r = d.join("results/tiny");
+    for f in [
+        "trajectory.csv",
+        "figure2.svg",
+        "figure2.png",
+        "prepared.json",
+        "run.json",
+    ] {
+        assert!(r.join(f).is_file(), "missing {f}");
+    }
+    let csv = std::fs::read_to_string(r.join("trajectory.csv")).unwrap();
+    assert!(csv.starts_with("step,gamma,gamma_over_delta0,"));
+    assert!(csv.lines().count() > 5);
+    let verify = run_ok(d, &["store", "verify", "--store", ".shearband"]);
+    assert!(verify.contains("valid"), "{verify}");
+
+    // every log opens in the independent Python reader
+    let have_py = Command::new("python3")
+        .args(["-c", "import mcap"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if std::env::var("SHEARBAND_REQUIRE_PY_MCAP").as_deref() == Ok("1") {
+        assert!(have_py, "python3 -m pip install mcap is required");
+    }
+    if have_py {
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/read_mcap.py");
+        let o = Command::new("python3")
+            .arg(script)
+            .arg(d.join(".shearband/logs"))
+            .output()
+            .unwrap();
+        println!("{}", text(&o));
+        assert!(o.status.success(), "{}", text(&o));
+    }
+}
+
+/// The same pipeline gives the same object names and bit-identical
+/// checkpoint bytes on 1 and on 2 threads.
+#[test]
+fn checkpoints_are_bit_identical_on_one_and_two_threads() {
+    let (dir, _) = setup(TINY);
+    let d = dir.path();
+    run_ok(d, &["run", "p.toml", "--jobs", "1", "--store", "one"]);
+    run_ok(d, &["run", "p.toml", "--jobs", "2", "--store", "two"]);
+    let (a, b) = (objects(&d.join("one")), objects(&d.join("two")));
+    assert_eq!(a.len(), 3);
+    assert_eq!(
+        a.iter().map(|x| &x.0).collect::<Vec<_>>(),
+        b.iter().map(|x| &x.0).collect::<Vec<_>>()
+    );
+    for (x, y) in a.iter().zip(&b) {
+        assert!(x.1 == y.1, "object {} differs between 1 and 2 threads", x.0);
+    }
+}
+
+/// A corrupt checkpoint is reported and recomputed, never used.
+#[test]
+fn a_corrupt_checkpoint_is_recomputed() {
+    let (dir, _) = setup(TINY);
+    let d = dir.path();
+    run_ok(d, &["run", "p.toml"]);
+    let store = d.join(".shearband");
+    let (name, mut bytes) = objects(&store).into_iter().next().unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 0xff;
+    let shard = &name[..2];
+    std::fs::write(store.join("objects").join(shard).join(&name), &bytes).unwrap();
+    let out = run_ok(d, &["run", "p.toml"]);
+    assert!(out.contains("is corrupt"), "{out}");
+    assert!(!computed(&out).is_empty(), "{out}");
+    assert!(run_ok(d, &["store", "verify"]).contains("corrupt: []"));
+}
+
+/// Bad input: one clear error naming the file, the key and what is allowed;
+/// a non-zero exit; the store unchanged.
+#[test]
+fn bad_pipelines_are_refused_with_a_named_error() {
+    let cases: [(&str, &[&str]); 5] = [
+        ("name = \"x\"\n[prepare\nparticles = 5", &["p.toml", "line"]),
+        (
+            "name = \"x\"\n[prepare]\nparticels = 100",
+            &["p.toml", "unknown field `particels`"],
+        ),
+        (
+            "name = \"x\"\n[prepare]\nparticles = -5",
+            &["p.toml", "particles"],
+        ),
+        (
+            "name = \"x\"\n[prepare]\nparticles = 5",
+            &["p.toml", "prepare.particles", ">= 10"],
+        ),
+        (
+            "name = \"x\"\n[states]\nuntil = 0.5\nsnapshots = [0.7]",
+            &["p.toml", "states.snapshots", "[0, states.until]"],
+        ),
+    ];
+    for (pipeline, expected) in cases {
+        let (dir, _) = setup(pipeline);
+        let d = dir.path();
+        let o = shearband(d, &["run", "p.toml"]);
+        let t = text(&o);
+        assert!(!o.status.success(), "accepted:\n{pipeline}");
+        for e in expected {
+            assert!(
+                t.contains(e),
+                "error for {pipeline:?} should mention {e:?}:\n{t}"
+            );
+        }
+        assert!(!d.join(".shearband").exists(), "the store was touched");
+    }
+    // a store path that is a file
+    let (dir, _) = setup(TINY);
+    std::fs::write(dir.path().join("afile"), "x").unwrap();
+    let o = shearband(dir.path(), &["run", "p.toml", "--store", "afile"]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("afile"), "{}", text(&o));
+}

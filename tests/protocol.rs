@@ -1,0 +1,122 @@
+//! The preparation and the triaxial shear on the smoke pipeline, checked
+//! against the paper's scene: the prepared state (phi, Z, Delta0), the servo
+//! holding its target along the shear, and the shape of Figure 2 (q rises, qN
+//! carries most of it, qT stops growing).
+
+use shearband::pipeline::Runner;
+use shearband::pipeline::spec::PipelineSpec;
+use shearband::stages::prepare::PrepareReport;
+use shearband::store::Store;
+
+#[test]
+fn smoke_pipeline_reproduces_the_paper_protocol() {
+    let spec = PipelineSpec::load(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/pipelines/smoke.toml"
+    )))
+    .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(&dir.path().join("store")).unwrap();
+    let tol = spec.shear.relax.stress;
+    let runner = Runner::new(spec, store, &dir.path().join("results"), 2);
+    let record = runner.run().unwrap();
+    let results = dir.path().join("results/smoke");
+    let prepared: PrepareReport =
+        serde_json::from_slice(&std::fs::read(results.join("prepared.json")).unwrap()).unwrap();
+    println!("{prepared:#?}");
+    // SPEC: glass at 200 kPa: phi 0.63-0.66, Z* 5.5-6.5, Delta0 of order 1e-3
+    assert!(
+        (0.62..0.66).contains(&prepared.phi),
+        "phi = {}",
+        prepared.phi
+    );
+    assert!(
+        (5.5..6.5).contains(&prepared.z_no_rattlers),
+        "Z* = {}",
+        prepared.z_no_rattlers
+    );
+    assert!((prepared.pressure / 2e5 - 1.0).abs() < 1e-3);
+    for d in [
+        prepared.delta0.stage2_volumetric,
+        prepared.delta0.overlap,
+        prepared.delta0.decompression,
+    ] {
+        assert!((5e-4..2e-3).contains(&d), "Delta0 estimate {d}");
+    }
+    assert!(prepared.stage2.converged);
+
+    let csv = std::fs::read_to_string(results.join("trajectory.csv")).unwrap();
+    let rows: Vec<Vec<f64>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .map(|x| x.parse::<f64>().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect();
+    let col = |name: &str| {
+        let k = csv
+            .lines()
+            .next()
+            .unwrap()
+            .split(',')
+            .position(|h| h == name)
+            .unwrap();
+        rows.iter().map(|r| r[k]).collect::<Vec<f64>>()
+    };
+    let (g, q, qn, qt, p) = (
+        col("gamma_over_delta0"),
+        col("q_over_p0"),
+        col("qn_over_p0"),
+        col("qt_over_p0"),
+        col("p_over_p0"),
+    );
+    // the servo holds p = p0 within its tolerance at every relaxed step
+    let worst = p.iter().map(|x| (x - 1.0).abs()).fold(0.0, f64::max);
+    println!(
+        "worst |p/p0 - 1| = {worst:.2e} (tolerance {tol:.0e}), {} steps",
+        rows.len()
+    );
+    assert!(worst <= tol);
+    // q rises; after the first stage qN carries most of q
+    assert!(
+        q.last().unwrap() > &0.8,
+        "q/p0 at the end = {}",
+        q.last().unwrap()
+    );
+    for k in 0..rows.len() {
+        if g[k] > 0.2 {
+            assert!(qn[k] > qt[k], "qN < qT at gamma/Delta0 = {}", g[k]);
+        }
+    }
+    // qT stops growing (the incrementally frictionless regime) while q still grows
+    let (k_max, qt_max) = qt
+        .iter()
+        .enumerate()
+        .fold((0, f64::MIN), |a, (k, &v)| if v > a.1 { (k, v) } else { a });
+    let n = rows.len() - 1;
+    println!(
+        "qT/p0 peaks at {qt_max:.3} at gamma/Delta0 = {:.3}; at the end qT/p0 = {:.3}, q/p0 = {:.3}",
+        g[k_max], qt[n], q[n]
+    );
+    assert!(
+        g[k_max] < 0.35,
+        "qT still growing at gamma/Delta0 = {}",
+        g[k_max]
+    );
+    // past gamma/Delta0 = 0.3 qT no longer grows, and its increments are
+    // small beside those of qN, which still rises (the hardening continues)
+    let late = g.iter().position(|&x| x >= 0.3).unwrap();
+    assert!(
+        qt[late..].iter().all(|&v| v <= qt_max),
+        "qT grows again after gamma/Delta0 = 0.3"
+    );
+    let (dqn, dqt) = (qn[n] - qn[late], qt[n] - qt[late]);
+    println!("from gamma/Delta0 = 0.3 to the end: dqN/p0 = {dqn:.3}, dqT/p0 = {dqt:.3}");
+    assert!(
+        dqn > 0.0 && dqt.abs() < dqn,
+        "increments should be carried by qN"
+    );
+    assert_eq!(record.snapshots.len(), 4);
+}
