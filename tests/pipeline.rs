@@ -133,6 +133,26 @@ fn reruns_recompute_only_what_a_change_touches() {
     ] {
         assert!(r.join(f).is_file(), "missing {f}");
     }
+    for (file, schema) in [
+        ("run.json", include_str!("../data-schema/run.schema.json")),
+        (
+            "prepared.json",
+            include_str!("../data-schema/prepared.schema.json"),
+        ),
+    ] {
+        let schema: serde_json::Value = serde_json::from_str(schema).unwrap();
+        let validator = jsonschema::validator_for(&schema).expect("schema compiles");
+        let value: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(r.join(file)).unwrap()).unwrap();
+        let errors: Vec<String> = validator
+            .iter_errors(&value)
+            .map(|e| e.to_string())
+            .collect();
+        assert!(
+            errors.is_empty(),
+            "{file} does not match its schema: {errors:?}"
+        );
+    }
     let csv = std::fs::read_to_string(r.join("trajectory.csv")).unwrap();
     assert!(csv.starts_with("step,gamma,gamma_over_delta0,"));
     assert!(csv.lines().count() > 5);
