@@ -148,8 +148,20 @@ fn main() -> Result<()> {
                 StoreAction::Verify => {
                     let report = store.verify()?;
                     println!("{report:#?}");
-                    if !report.is_clean() {
-                        anyhow::bail!("store {} is not clean (see above)", store.root().display());
+                    println!(
+                        "{} entries, {} valid, {} corrupt; {} orphan objects and {} temporary files left by interrupted runs (store gc removes them)",
+                        report.entries,
+                        report.valid,
+                        report.corrupt.len(),
+                        report.orphans.len(),
+                        report.temp_files.len()
+                    );
+                    // leftovers of a killed run are harmless; damaged entries are not
+                    if !report.corrupt.is_empty() || !report.missing_logs.is_empty() {
+                        anyhow::bail!(
+                            "store {} has damaged entries (see above)",
+                            store.root().display()
+                        );
                     }
                 }
                 StoreAction::Gc { pipelines } => {

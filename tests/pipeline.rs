@@ -260,3 +260,63 @@ fn bad_pipelines_are_refused_with_a_named_error() {
     assert!(!o.status.success());
     assert!(text(&o).contains("afile"), "{}", text(&o));
 }
+
+/// Two runs of one pipeline on one store at the same time both finish and
+/// leave a consistent store.
+#[test]
+fn two_concurrent_runs_both_finish() {
+    let (dir, _) = setup(TINY);
+    let d = dir.path();
+    let spawn = || {
+        Command::new(env!("CARGO_BIN_EXE_shearband"))
+            .current_dir(d)
+            .args(["run", "p.toml", "--jobs", "1"])
+            .env_remove("SHEARBAND_STORE")
+            .output()
+    };
+    let (a, b) = std::thread::scope(|s| {
+        let a = s.spawn(spawn);
+        let b = s.spawn(spawn);
+        (a.join().unwrap().unwrap(), b.join().unwrap().unwrap())
+    });
+    assert!(a.status.success(), "{}", text(&a));
+    assert!(b.status.success(), "{}", text(&b));
+    let verify = run_ok(d, &["store", "verify"]);
+    assert!(
+        verify.contains("corrupt: []") && verify.contains("orphans: []"),
+        "{verify}"
+    );
+    assert!(computed(&run_ok(d, &["run", "p.toml"])).is_empty());
+}
+
+/// A run killed with SIGKILL at any moment leaves no partial object; the next
+/// run resumes from what was finished and completes.
+#[test]
+fn a_killed_run_resumes() {
+    for delay_ms in [200u64, 700, 1500] {
+        let (dir, _) = setup(TINY);
+        let d = dir.path();
+        let mut child = Command::new(env!("CARGO_BIN_EXE_shearband"))
+            .current_dir(d)
+            .args(["run", "p.toml", "--jobs", "1"])
+            .env_remove("SHEARBAND_STORE")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+        child.kill().unwrap(); // SIGKILL on Unix
+        child.wait().unwrap();
+        // whatever is in the store is whole
+        if d.join(".shearband").exists() {
+            let verify = run_ok(d, &["store", "verify"]);
+            assert!(
+                verify.contains("corrupt: []"),
+                "after a kill at {delay_ms} ms: {verify}"
+            );
+        }
+        let out = run_ok(d, &["run", "p.toml"]);
+        assert!(out.contains("tiny: 3 tasks"), "{out}");
+        assert!(computed(&run_ok(d, &["run", "p.toml"])).is_empty());
+    }
+}

@@ -447,7 +447,8 @@ impl Runner {
             .with_context(|| format!("creating {}", dir.display()))?;
         let write = |name: &str, bytes: &[u8]| -> Result<()> {
             let path = dir.join(name);
-            let tmp = dir.join(format!(".{name}.tmp"));
+            // unique per process: two runs of one pipeline may finish together
+            let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
             std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
             std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
             Ok(())
