@@ -325,22 +325,6 @@ impl System {
         self.cell.apply_strain(deps)
     }
 
-    /// Affine (Voigt) bulk modulus of the normal contact springs,
-    /// K = (1/9V) sum_c k_n |l_c|^2 (Pa): an upper bound on the packing's
-    /// stiffness, used to size servo strain steps.
-    pub fn affine_bulk_modulus(&self) -> f64 {
-        let (nl, radius) = (&self.neighbors, &self.particles.radius);
-        let sum = chunked_sum(self.history.len(), 0.0, |p| {
-            let h = &self.history[p];
-            if h.delta <= 0.0 {
-                return 0.0;
-            }
-            let r_star = pair_r_star(nl, radius, p);
-            2.0 * self.e_star * (r_star * h.delta).sqrt() * self.pair_branch(p).norm_squared()
-        });
-        sum / (9.0 * self.cell.volume())
-    }
-
     /// Re-evaluate forces at the current state without moving anything
     /// (no tangential increment).
     pub fn refresh(&mut self) -> Result<(), PhysicsError> {
@@ -554,22 +538,6 @@ impl System {
                     self.pair_branch(p),
                 )
             })
-    }
-
-    /// Restore tangential histories (e.g. from a checkpoint) for listed pairs.
-    pub fn set_contacts(
-        &mut self,
-        contacts: &[(u32, u32, ContactHistory)],
-    ) -> Result<(), PhysicsError> {
-        for (i, j, h) in contacts {
-            let (i, j) = (*i.min(j), *i.max(j));
-            let range = self.neighbors.first[i as usize] as usize
-                ..self.neighbors.first[i as usize + 1] as usize;
-            if let Ok(k) = self.neighbors.pair_j[range.clone()].binary_search(&j) {
-                self.history[range.start + k] = *h;
-            }
-        }
-        self.evaluate(0.0, 0.0)
     }
 
     /// x_j - x_i of pair `p` (m), minimum image. Positions do not move between
