@@ -320,3 +320,25 @@ fn a_killed_run_resumes() {
         assert!(computed(&run_ok(d, &["run", "p.toml"])).is_empty());
     }
 }
+
+/// A relaxation that hits its iteration cap is flagged: in the run's output,
+/// in the manifest status and in run.json, never passed off as relaxed.
+#[test]
+fn an_unconverged_relaxation_is_flagged() {
+    let capped = format!("{TINY}\n[shear.relax]\nmax_iterations = 3\n");
+    let (dir, _) = setup(&capped);
+    let d = dir.path();
+    let out = run_ok(d, &["run", "p.toml"]);
+    assert!(out.contains("NOT CONVERGED"), "{out}");
+    let run: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("results/tiny/run.json")).unwrap()).unwrap();
+    let statuses: Vec<&str> = run["tasks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["status"].as_str().unwrap())
+        .collect();
+    assert_eq!(statuses, ["ok", "not_converged", "not_converged"]);
+    let csv = std::fs::read_to_string(d.join("results/tiny/trajectory.csv")).unwrap();
+    assert!(csv.lines().skip(1).any(|l| l.ends_with(",false")));
+}
