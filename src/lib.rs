@@ -5,6 +5,7 @@
 //! tension positive for stress and strain; p = -tr(sigma)/3;
 //! q = (sigma22 + sigma33)/2 - sigma11; gamma = (eps22 + eps33)/4 - eps11/2.
 
+pub mod analysis;
 pub mod bench;
 pub mod log;
 pub mod physics;

@@ -1,0 +1,24 @@
+//! Post-processing of probe results (SPEC sections 6 and 7): the stiffness
+//! plateau of an amplitude sweep, and the acoustic-tensor localization test.
+//!
+//! Everything here is a pure function of its inputs; SI units (Pa for moduli,
+//! strains dimensionless, angles in degrees unless a name says otherwise).
+
+pub mod acoustic;
+pub mod plateau;
+
+use thiserror::Error;
+
+/// Bad input to an analysis function (a parameter out of range or a sweep that
+/// breaks its stated preconditions). Nothing is silently clamped.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum AnalysisError {
+    #[error("invalid parameter {name} = {value}: {reason}")]
+    InvalidParameter {
+        name: &'static str,
+        value: f64,
+        reason: &'static str,
+    },
+    #[error("invalid input: {0}")]
+    InvalidInput(String),
+}
