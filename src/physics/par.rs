@@ -4,8 +4,10 @@
 
 use rayon::prelude::*;
 
-/// Chunk length for reductions over particles or pairs.
-pub const CHUNK: usize = 1024;
+/// Chunk length for parallel work over particles or pairs: small enough that
+/// 1000 particles still make several tasks, fixed so sums do not depend on
+/// the thread count.
+pub const CHUNK: usize = 256;
 
 /// Sum `f(k)` over `0..n` in fixed chunks, combining partials in order.
 pub fn chunked_sum<T, F>(n: usize, zero: T, f: F) -> T
