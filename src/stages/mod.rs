@@ -3,6 +3,7 @@
 //! observables they share.
 
 pub mod prepare;
+pub mod probe;
 pub mod shear;
 
 use crate::physics::System;

@@ -1,0 +1,118 @@
+//! Probes of a frozen isotropic state (gamma = 0): the elastic plateau is flat
+//! from 1e-8 to 1e-6 (numerical stability at the small extreme), forward and
+//! reverse probes agree at small amplitude, the isotropic state is isotropic
+//! within a few percent, and probes are bit-identical on 1 and 2 threads.
+
+use shearband::stages::PackingState;
+use shearband::stages::Silent;
+use shearband::stages::prepare::{PrepareParams, prepare};
+use shearband::stages::probe::{Direction, ProbeParams, ProbeResult, Sign, probe, relax_reference};
+use std::sync::OnceLock;
+
+/// One prepared state shared by the tests (preparing is the slow part).
+fn isotropic_state() -> &'static PackingState {
+    static STATE: OnceLock<PackingState> = OnceLock::new();
+    STATE.get_or_init(|| {
+        let params = PrepareParams {
+            particles: 250,
+            seed: 3,
+            ..Default::default()
+        };
+        prepare(&params, &mut Silent).unwrap().state
+    })
+}
+
+fn run(state: &PackingState, d: Direction, sign: Sign, forward: f64, a: f64) -> ProbeResult {
+    let params = ProbeParams::default();
+    let (reference, report) = relax_reference(state, a, &params).unwrap();
+    let r = probe(&reference, &report, d, sign, forward, a, &params).unwrap();
+    assert!(
+        r.converged(),
+        "probe {d:?} {a:e} did not converge: {:?}",
+        r.probed
+    );
+    r
+}
+
+#[test]
+fn isotropic_state_probes() {
+    let state = isotropic_state();
+    // elastic plateau, flat within 1% from 1e-8 to 1e-6
+    let a1111: Vec<f64> = [1e-8, 1e-7, 1e-6]
+        .iter()
+        .map(|&a| run(state, Direction::E11, Sign::Forward, -1.0, a).modulus(0, 0))
+        .collect();
+    println!("A1111 at 1e-8, 1e-7, 1e-6: {a1111:?} Pa");
+    for v in &a1111 {
+        assert!(
+            (v / a1111[2] - 1.0).abs() < 0.01,
+            "elastic plateau not flat: {a1111:?}"
+        );
+    }
+    // SPEC order of magnitude: elastic A1111 of a few hundred MPa at 200 kPa
+    assert!((1e8..2e9).contains(&a1111[0]));
+
+    // forward and reverse agree at small amplitude
+    let reverse = run(state, Direction::E11, Sign::Reverse, -1.0, 1e-7).modulus(0, 0);
+    println!("A1111 forward {:.4e}, reverse {reverse:.4e}", a1111[1]);
+    assert!((reverse / a1111[1] - 1.0).abs() < 0.01);
+
+    // the isotropic state: A2222 = A3333 = A1111, A1122 = A1133, A1212 = A1313
+    let p22 = run(state, Direction::E22, Sign::Forward, 1.0, 1e-7);
+    let p33 = run(state, Direction::E33, Sign::Forward, 1.0, 1e-7);
+    let p12 = run(state, Direction::E12, Sign::Forward, 1.0, 1e-7);
+    let p13 = run(state, Direction::E13, Sign::Forward, 1.0, 1e-7);
+    // Differences relative to the stiffness scale A1111: the off-diagonal
+    // A1122 is ~8x smaller than A1111, and in a 250-sphere packing the fabric
+    // fluctuates by a few percent of the scale, which is a large fraction of
+    // the small component itself (both figures are printed).
+    let scale = a1111[1];
+    let checks = [
+        ("A2222 vs A3333", p22.modulus(1, 1), p33.modulus(2, 2)),
+        ("A1122 vs A1133", p22.modulus(0, 0), p33.modulus(0, 0)),
+        ("A1212 vs A1313", p12.modulus(0, 1), p13.modulus(0, 2)),
+        ("A1111 vs A3333", a1111[1], p33.modulus(2, 2)),
+    ];
+    for (name, a, b) in checks {
+        let own = (a - b).abs() / a.abs().max(b.abs());
+        let of_scale = (a - b).abs() / scale;
+        println!(
+            "{name}: {a:.4e} vs {b:.4e} ({:.2}% of the scale A1111, {:.2}% of itself)",
+            100.0 * of_scale,
+            100.0 * own
+        );
+        assert!(of_scale < 0.03, "{name}: {a:e} vs {b:e}");
+    }
+    // shear modulus far from zero: the affine tangential increment reached the springs
+    assert!(p12.modulus(0, 1) > 0.2 * a1111[1]);
+}
+
+#[test]
+fn probes_are_bit_identical_on_one_and_two_threads() {
+    let state = isotropic_state();
+    let go = |threads| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| run(state, Direction::E12, Sign::Forward, 1.0, 1e-5))
+    };
+    let (a, b) = (go(1), go(2));
+    let bits = |r: &ProbeResult| r.dsigma.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&a), bits(&b));
+    assert_eq!(a.probed.iterations, b.probed.iterations);
+}
+
+#[test]
+fn amplitudes_outside_the_range_are_refused() {
+    let state = isotropic_state();
+    for a in [0.0, -1e-6, 0.2, f64::NAN] {
+        let err = relax_reference(state, a, &ProbeParams::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("amplitude") && err.contains("(0, 0.1]"),
+            "{err}"
+        );
+    }
+}
