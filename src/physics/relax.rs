@@ -69,6 +69,20 @@ pub trait Servo {
     fn error(&self, system: &System, stress: &Stress) -> f64;
 }
 
+/// No servo: the cell stays as it is (probes hold every strain component;
+/// relaxations at fixed volume).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct FixedCell;
+
+impl Servo for FixedCell {
+    fn strain(&mut self, _: &System, _: &Stress) -> Matrix3<f64> {
+        Matrix3::zeros()
+    }
+    fn error(&self, _: &System, _: &Stress) -> f64 {
+        0.0
+    }
+}
+
 /// Affine stiffness, refreshed every few iterations (it changes slowly and
 /// costs a pass over the contacts).
 #[derive(Debug, Clone, Default)]

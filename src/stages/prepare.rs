@@ -7,7 +7,8 @@ use super::{
 };
 use crate::physics::packing::random_gas;
 use crate::physics::relax::{
-    CappedVolumeServo, FireParams, PressureServo, RelaxCriteria, RelaxReport, Servo, fire,
+    CappedVolumeServo, FireParams, FixedCell, PressureServo, RelaxCriteria, RelaxReport, Servo,
+    fire,
 };
 use crate::physics::{EngineParams, Material, Particles, System};
 use nalgebra::Matrix3;
@@ -341,18 +342,9 @@ fn decompression_delta0(system: &System, p: &PrepareParams) -> Result<f64, Stage
         max_iterations: p.relax.max_iterations / 4,
         ..p.relax
     };
-    struct NoServo;
-    impl Servo for NoServo {
-        fn strain(&mut self, _: &System, _: &crate::physics::Stress) -> Matrix3<f64> {
-            Matrix3::zeros()
-        }
-        fn error(&self, _: &System, _: &crate::physics::Stress) -> f64 {
-            0.0
-        }
-    }
     for k in 1..=p.decompression_steps {
         s.apply_affine_strain(&(Matrix3::identity() * (p.decompression_strain / 3.0)))?;
-        relax_in_rounds(&mut s, &criteria, &p.fire, &mut NoServo, |_, _| {})?;
+        relax_in_rounds(&mut s, &criteria, &p.fire, &mut FixedCell, |_, _| {})?;
         let pressure = s.stress().pressure().max(0.0);
         points.push((k as f64 * p.decompression_strain, pressure.powf(2.0 / 3.0)));
     }

@@ -6,8 +6,7 @@
 
 use super::prepare::relax_in_rounds;
 use super::{PackingState, StageError};
-use crate::physics::relax::{FireParams, RelaxCriteria, RelaxReport, Servo};
-use crate::physics::{Stress, System};
+use crate::physics::relax::{FireParams, FixedCell, RelaxCriteria, RelaxReport};
 use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
 
@@ -132,18 +131,6 @@ impl ProbeResult {
 
     pub fn converged(&self) -> bool {
         self.reference.converged && self.probed.converged
-    }
-}
-
-/// No cell motion: a probe holds every other strain component.
-struct FixedCell;
-
-impl Servo for FixedCell {
-    fn strain(&mut self, _: &System, _: &Stress) -> Matrix3<f64> {
-        Matrix3::zeros()
-    }
-    fn error(&self, _: &System, _: &Stress) -> f64 {
-        0.0
     }
 }
 
