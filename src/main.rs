@@ -126,7 +126,7 @@ fn main() -> Result<()> {
                     println!("peak q/p0 = {q:.4} at gamma/Delta0 = {g:.3}")
                 }
                 (Some(q), Some(g)) => println!(
-                    "peak not reached: q/p0 = {q:.4} at gamma/Delta0 = {g:.3}, the end of the sheared range"
+                    "peak not reached within the sheared range: the largest q/p0 = {q:.4} is at gamma/Delta0 = {g:.3}, near its end"
                 ),
                 _ => {}
             }

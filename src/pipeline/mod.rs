@@ -113,7 +113,8 @@ pub struct RunRecord {
     pub snapshots: Vec<Snapshot>,
     pub peak_q_over_p0: Option<f64>,
     pub peak_gamma_over_delta0: Option<f64>,
-    /// False when q/p0 was still rising at the end of the sheared range.
+    /// False when the maximum of q/p0 lies in the last tenth of the sheared
+    /// range (q may still be rising there).
     pub peak_reached: bool,
     pub wall_time_s: f64,
     pub threads: usize,
@@ -237,8 +238,10 @@ impl Runner {
             .iter()
             .max_by(|a, b| a.q_over_p0.total_cmp(&b.q_over_p0))
             .copied();
+        // reached when the maximum lies well inside the sheared range (not in
+        // its last tenth, where q may still be rising)
         let peak_reached = match (peak, rows.last()) {
-            (Some(p), Some(last)) => p.step != last.step && last.q_over_p0 < 0.99 * p.q_over_p0,
+            (Some(p), Some(last)) => p.gamma_over_delta0 < 0.9 * last.gamma_over_delta0,
             _ => false,
         };
         let record = RunRecord {
