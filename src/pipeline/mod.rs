@@ -340,15 +340,7 @@ impl Runner {
         let started = Instant::now();
         let (mut monitor, log) = self.open_log(task)?;
         let result = prepare(&self.spec.prepare, &mut monitor);
-        let prepared = match result {
-            Ok(p) => p,
-            Err(e) => {
-                monitor.event(Level::Error, &e.to_string());
-                let _ = monitor.finish();
-                bail!("task {} failed: {e}", task.name);
-            }
-        };
-        monitor.finish()?;
+        let prepared = close_log(task, monitor, result)?;
         let r = &prepared.report;
         let converged = r.stage2.converged;
         let mut notes = vec![format!(
@@ -403,15 +395,7 @@ impl Runner {
             end,
             &mut monitor,
         );
-        let segment = match result {
-            Ok(s) => s,
-            Err(e) => {
-                monitor.event(Level::Error, &e.to_string());
-                let _ = monitor.finish();
-                bail!("task {} failed: {e}", task.name);
-            }
-        };
-        monitor.finish()?;
+        let segment = close_log(task, monitor, result)?;
         let status = if segment.unconverged_steps == 0 {
             Status::Ok
         } else {
@@ -506,6 +490,26 @@ impl Runner {
         }
         .write(&dir.join("figure2"))?;
         Ok(())
+    }
+}
+
+/// Close a stage's log: on failure the error is logged first (the log is kept
+/// for inspection) and the task fails with it.
+fn close_log<T>(
+    task: &Task,
+    mut monitor: LogMonitor,
+    result: std::result::Result<T, crate::stages::StageError>,
+) -> Result<T> {
+    match result {
+        Ok(value) => {
+            monitor.finish()?;
+            Ok(value)
+        }
+        Err(e) => {
+            monitor.event(Level::Error, &e.to_string());
+            let _ = monitor.finish();
+            bail!("task {} failed: {e}", task.name)
+        }
     }
 }
 
