@@ -2,6 +2,7 @@
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use shearband::pipeline::explain::{ModulusQuery, explain};
 use shearband::pipeline::spec::PipelineSpec;
 use shearband::pipeline::{Runner, TaskState, plan};
 use shearband::store::Store;
@@ -40,6 +41,14 @@ enum Command {
     /// Each task of a pipeline: cached, or why it would be computed.
     Status {
         pipeline: PathBuf,
+        #[arg(long, default_value = "results")]
+        results: PathBuf,
+    },
+    /// The provenance of one modulus at one state, e.g. `A1111@0.4`.
+    Explain {
+        pipeline: PathBuf,
+        /// COMPONENT@STATE: a stiffness component and a snapshot gamma/Delta0.
+        modulus: ModulusQuery,
         #[arg(long, default_value = "results")]
         results: PathBuf,
     },
@@ -99,7 +108,8 @@ fn main() -> Result<()> {
                 print_status(&runner)?;
                 return Ok(());
             }
-            let record = runner.run()?;
+            let out = runner.run()?;
+            let record = &out.record;
             let computed = record.tasks.iter().filter(|t| t.computed).count();
             println!(
                 "{}: {} tasks ({} computed, {} reused) in {:.2} s; results in {}",
@@ -130,12 +140,27 @@ fn main() -> Result<()> {
                 ),
                 _ => {}
             }
-            for s in &record.snapshots {
-                println!(
-                    "state gamma/Delta0 = {:.3} (asked {:.3}): q/p0 = {:.4}, {}",
-                    s.gamma_over_delta0, s.target_gamma_over_delta0, s.q_over_p0, s.id
-                );
+            match &out.report {
+                Some(report) => print!("{}", report.summary()),
+                None => {
+                    for s in &record.snapshots {
+                        println!(
+                            "state gamma/Delta0 = {:.3} (asked {:.3}): q/p0 = {:.4}, {}",
+                            s.gamma_over_delta0, s.target_gamma_over_delta0, s.q_over_p0, s.id
+                        );
+                    }
+                }
             }
+        }
+        Command::Explain {
+            pipeline,
+            modulus,
+            results,
+        } => {
+            let spec = PipelineSpec::load(&pipeline)?;
+            let store = open_store(cli.store.as_deref())?;
+            let runner = Runner::new(spec, store, &results, 1);
+            print!("{}", explain(&runner, &modulus)?);
         }
         Command::Status { pipeline, results } => {
             let spec = PipelineSpec::load(&pipeline)?;

@@ -31,11 +31,50 @@ fn run_ok(dir: &Path, args: &[&str]) -> String {
     t
 }
 
-fn computed(out: &str) -> Vec<String> {
-    out.lines()
-        .filter(|l| l.starts_with("computed "))
-        .map(|l| l.split_whitespace().nth(1).unwrap().to_string())
-        .collect()
+/// The tasks the last run computed, from its run.json, with each state's
+/// probes counted (e.g. "probe@0.050 x35") rather than listed.
+fn computed_tasks(dir: &Path) -> Vec<String> {
+    let run: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("results/tiny/run.json")).unwrap()).unwrap();
+    let mut out: Vec<String> = Vec::new();
+    let mut probes: Vec<(String, usize)> = Vec::new();
+    for t in run["tasks"].as_array().unwrap() {
+        if !t["computed"].as_bool().unwrap() {
+            continue;
+        }
+        let name = t["name"].as_str().unwrap();
+        if t["kind"] == "probe" {
+            let state = name.split('/').next().unwrap().to_string();
+            match probes.iter_mut().find(|p| p.0 == state) {
+                Some(p) => p.1 += 1,
+                None => probes.push((state, 1)),
+            }
+        } else {
+            out.push(name.to_string());
+        }
+    }
+    out.extend(probes.into_iter().map(|(s, n)| format!("{s} x{n}")));
+    out
+}
+
+/// Probes per state in tiny.toml: 5 components x 7 amplitudes, forward.
+const PROBES: usize = 35;
+
+fn all_tasks_of_tiny() -> Vec<String> {
+    let mut v: Vec<String> = ["prepare", "shear@0.050", "shear@0.100"]
+        .map(String::from)
+        .to_vec();
+    for g in ["0.000", "0.050", "0.100"] {
+        v.push(format!("reference@{g}"));
+    }
+    for g in ["0.000", "0.050", "0.100"] {
+        v.push(format!("assemble@{g}"));
+    }
+    v.push("evaluate".into());
+    for g in ["0.000", "0.050", "0.100"] {
+        v.push(format!("probe@{g} x{PROBES}"));
+    }
+    v
 }
 
 /// Every object file of a store, by name, with its bytes.
@@ -65,31 +104,65 @@ fn setup(pipeline: &str) -> (tempfile::TempDir, PathBuf) {
 fn reruns_recompute_only_what_a_change_touches() {
     let (dir, _) = setup(TINY);
     let d = dir.path();
-    let first = run_ok(d, &["run", "p.toml", "--jobs", "2"]);
-    assert_eq!(
-        computed(&first),
-        ["prepare", "shear@0.050", "shear@0.100"],
-        "{first}"
-    );
+    run_ok(d, &["run", "p.toml", "--jobs", "2"]);
+    assert_eq!(computed_tasks(d), all_tasks_of_tiny());
 
-    // unchanged: nothing computed
+    // unchanged: nothing computed, in well under a second
     let t = std::time::Instant::now();
     let again = run_ok(d, &["run", "p.toml"]);
-    println!("unchanged rerun: {:.3} s", t.elapsed().as_secs_f64());
-    assert!(computed(&again).is_empty(), "{again}");
+    let seconds = t.elapsed().as_secs_f64();
+    println!("unchanged rerun: {seconds:.3} s");
+    assert!(computed_tasks(d).is_empty(), "{again}");
+    assert!(seconds < 1.0, "an unchanged rerun took {seconds} s");
     let status = run_ok(d, &["status", "p.toml"]);
     assert_eq!(
         status.lines().filter(|l| l.starts_with("cached")).count(),
-        3,
+        3 + 3 + 3 * PROBES + 3 + 1,
         "{status}"
     );
 
-    // a shear parameter: status says which, run recomputes the shear, not prepare
-    std::fs::write(
-        d.join("p.toml"),
-        format!("{TINY}\n[shear]\nservo_gain = 0.4\n"),
-    )
-    .unwrap();
+    // an evaluate-only parameter: only evaluate
+    let write =
+        |extra: &str| std::fs::write(d.join("p.toml"), format!("{TINY}\n{extra}\n")).unwrap();
+    write("[analysis]\nisotropy_rel_tol = 1e-3");
+    let status = run_ok(d, &["status", "p.toml"]);
+    assert!(
+        status.contains("parameter changed: localization.isotropy_rel_tol"),
+        "{status}"
+    );
+    run_ok(d, &["run", "p.toml"]);
+    assert_eq!(computed_tasks(d), ["evaluate"]);
+
+    // a plateau parameter: assemble and evaluate, no probe
+    write("[analysis.plateau]\ninelastic_rel_tol = 0.05");
+    run_ok(d, &["run", "p.toml"]);
+    assert_eq!(
+        computed_tasks(d),
+        [
+            "assemble@0.000",
+            "assemble@0.050",
+            "assemble@0.100",
+            "evaluate"
+        ]
+    );
+
+    // the probe tolerance: references, probes and what depends on them, not
+    // prepare or shear
+    write("[probe.relax]\nunbalanced_per_amplitude = 0.05");
+    let status = run_ok(d, &["status", "p.toml"]);
+    assert!(status.contains("cached   prepare"), "{status}");
+    assert!(
+        status.contains("parameter changed: relax.unbalanced_per_amplitude (0.1 -> 0.05)"),
+        "{status}"
+    );
+    run_ok(d, &["run", "p.toml"]);
+    let mut expected = all_tasks_of_tiny();
+    expected.retain(|t| !t.starts_with("prepare") && !t.starts_with("shear"));
+    assert_eq!(computed_tasks(d), expected);
+
+    // a shear parameter: status says which, run recomputes the shear and
+    // what the sheared states feed, not prepare nor the isotropic state's probes
+    write("[shear]\nservo_gain = 0.4");
     let status = run_ok(d, &["status", "p.toml"]);
     assert!(status.contains("cached   prepare"), "{status}");
     assert!(
@@ -97,14 +170,18 @@ fn reruns_recompute_only_what_a_change_touches() {
         "{status}"
     );
     assert!(status.contains("compute  shear@0.100"), "{status}");
-    let out = run_ok(d, &["run", "p.toml"]);
-    assert_eq!(computed(&out), ["shear@0.050", "shear@0.100"], "{out}");
+    assert!(status.contains("input shear@0.050 changed"), "{status}");
+    run_ok(d, &["run", "p.toml"]);
+    let mut expected = all_tasks_of_tiny();
+    // the isotropic state's reference, probes and tensor are reused
+    expected.retain(|t| !t.starts_with("prepare") && !t.contains("@0.000"));
+    assert_eq!(computed_tasks(d), expected);
 
     // extending the shear reuses every stored stretch
     let longer = TINY.replace("until = 0.1", "until = 0.15") + "\n[shear]\nservo_gain = 0.4\n";
     std::fs::write(d.join("p.toml"), longer).unwrap();
-    let out = run_ok(d, &["run", "p.toml"]);
-    assert_eq!(computed(&out), ["shear@0.150"], "{out}");
+    run_ok(d, &["run", "p.toml"]);
+    assert_eq!(computed_tasks(d), ["shear@0.150", "evaluate"]);
 
     // N changes everything
     let bigger = TINY.replace("particles = 60", "particles = 64") + "\n[shear]\nservo_gain = 0.4\n";
@@ -115,12 +192,8 @@ fn reruns_recompute_only_what_a_change_touches() {
         "{status}"
     );
     assert!(status.contains("input prepare changed"), "{status}");
-    let out = run_ok(d, &["run", "p.toml"]);
-    assert_eq!(
-        computed(&out),
-        ["prepare", "shear@0.050", "shear@0.100"],
-        "{out}"
-    );
+    run_ok(d, &["run", "p.toml"]);
+    assert_eq!(computed_tasks(d), all_tasks_of_tiny());
 
     // results a user reads
     let r = d.join("results/tiny");
@@ -128,8 +201,17 @@ fn reruns_recompute_only_what_a_change_touches() {
         "trajectory.csv",
         "figure2.svg",
         "figure2.png",
+        "figure3.svg",
+        "figure3.png",
+        "figure4.svg",
+        "figure4.png",
+        "figure_psi.svg",
+        "figure_psi.png",
         "prepared.json",
         "run.json",
+        "report.json",
+        "moduli.csv",
+        "sweeps.csv",
     ] {
         assert!(r.join(f).is_file(), "missing {f}");
     }
@@ -138,6 +220,10 @@ fn reruns_recompute_only_what_a_change_touches() {
         (
             "prepared.json",
             include_str!("../data-schema/prepared.schema.json"),
+        ),
+        (
+            "report.json",
+            include_str!("../data-schema/report.schema.json"),
         ),
     ] {
         let schema: serde_json::Value = serde_json::from_str(schema).unwrap();
@@ -188,7 +274,7 @@ fn checkpoints_are_bit_identical_on_one_and_two_threads() {
     run_ok(d, &["run", "p.toml", "--jobs", "1", "--store", "one"]);
     run_ok(d, &["run", "p.toml", "--jobs", "2", "--store", "two"]);
     let (a, b) = (objects(&d.join("one")), objects(&d.join("two")));
-    assert_eq!(a.len(), 3);
+    assert_eq!(a.len(), all_tasks_of_tiny().len() - 3 + 3 * PROBES);
     assert_eq!(
         a.iter().map(|x| &x.0).collect::<Vec<_>>(),
         b.iter().map(|x| &x.0).collect::<Vec<_>>()
@@ -212,7 +298,7 @@ fn a_corrupt_checkpoint_is_recomputed() {
     std::fs::write(store.join("objects").join(shard).join(&name), &bytes).unwrap();
     let out = run_ok(d, &["run", "p.toml"]);
     assert!(out.contains("is corrupt"), "{out}");
-    assert!(!computed(&out).is_empty(), "{out}");
+    assert!(!computed_tasks(d).is_empty(), "{out}");
     assert!(run_ok(d, &["store", "verify"]).contains("corrupt: []"));
 }
 
@@ -220,7 +306,28 @@ fn a_corrupt_checkpoint_is_recomputed() {
 /// a non-zero exit; the store unchanged.
 #[test]
 fn bad_pipelines_are_refused_with_a_named_error() {
-    let cases: [(&str, &[&str]); 5] = [
+    let cases: [(&str, &[&str]); 9] = [
+        (
+            "name = \"x\"\n[probe]\namplitude_min = 0.0",
+            &["p.toml", "probe.amplitude_min", "(0, 0.1]"],
+        ),
+        (
+            "name = \"x\"\n[probe]\ndirections = [\"11\", \"14\"]",
+            &[
+                "p.toml",
+                "directions",
+                "unknown variant `14`",
+                "`11`, `22`, `33`, `12`",
+            ],
+        ),
+        (
+            "name = \"x\"\n[probe]\nper_decade = 1\n[analysis.plateau]\nmin_points = 9",
+            &["p.toml", "analysis.plateau.min_points", "selects nothing"],
+        ),
+        (
+            "name = \"x\"\n[analysis]\nplateau_used = \"third\"",
+            &["p.toml", "plateau_used", "`elastic`"],
+        ),
         ("name = \"x\"\n[prepare\nparticles = 5", &["p.toml", "line"]),
         (
             "name = \"x\"\n[prepare]\nparticels = 100",
@@ -286,7 +393,8 @@ fn two_concurrent_runs_both_finish() {
         verify.contains("corrupt: []") && verify.contains("orphans: []"),
         "{verify}"
     );
-    assert!(computed(&run_ok(d, &["run", "p.toml"])).is_empty());
+    run_ok(d, &["run", "p.toml"]);
+    assert!(computed_tasks(d).is_empty());
 }
 
 /// A run killed with SIGKILL at any moment leaves no partial object; the next
@@ -316,8 +424,10 @@ fn a_killed_run_resumes() {
             );
         }
         let out = run_ok(d, &["run", "p.toml"]);
-        assert!(out.contains("tiny: 3 tasks"), "{out}");
-        assert!(computed(&run_ok(d, &["run", "p.toml"])).is_empty());
+        let total = all_tasks_of_tiny().len() - 3 + 3 * PROBES;
+        assert!(out.contains(&format!("tiny: {total} tasks")), "{out}");
+        run_ok(d, &["run", "p.toml"]);
+        assert!(computed_tasks(d).is_empty());
     }
 }
 
@@ -338,7 +448,62 @@ fn an_unconverged_relaxation_is_flagged() {
         .iter()
         .map(|t| t["status"].as_str().unwrap())
         .collect();
-    assert_eq!(statuses, ["ok", "not_converged", "not_converged"]);
+    assert_eq!(statuses[..3], ["ok", "not_converged", "not_converged"]);
     let csv = std::fs::read_to_string(d.join("results/tiny/trajectory.csv")).unwrap();
     assert!(csv.lines().skip(1).any(|l| l.ends_with(",false")));
+}
+
+/// `explain` traces a modulus to the probes of its plateau, their reference,
+/// the snapshot, the shear and the preparation, with hashes and logs.
+#[test]
+fn explain_traces_a_modulus_to_its_simulations() {
+    let (dir, _) = setup(&format!("{TINY}\n[analysis]\nplateau_used = \"elastic\"\n"));
+    let d = dir.path();
+    let o = shearband(d, &["explain", "p.toml", "A1111@0.1"]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("not computed yet"), "{}", text(&o));
+    run_ok(d, &["run", "p.toml"]);
+    let out = run_ok(d, &["explain", "p.toml", "A1111@0.1"]);
+    println!("{out}");
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("results/tiny/report.json")).unwrap())
+            .unwrap();
+    let used = report["states"][2]["moduli"]["A1111"]["used"]
+        .as_f64()
+        .expect("an elastic A1111 at 0.1");
+    assert!(out.contains(&format!("{used:.5e} Pa")), "{out}");
+    for needle in [
+        "probe@0.100/11+/1.00e-7",
+        "direction 11 forward",
+        "reference@0.100",
+        "shear@0.100",
+        "shear@0.050",
+        "prepare",
+        "probe-",
+        "shear-",
+        "prepare-",
+        ".mcap",
+        "iterations to unbalanced",
+    ] {
+        assert!(
+            out.contains(needle),
+            "explain should mention {needle}:\n{out}"
+        );
+    }
+    // the hashes it names are the store's
+    let run: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("results/tiny/run.json")).unwrap()).unwrap();
+    let prepare_id = run["tasks"][0]["id"].as_str().unwrap();
+    assert!(out.contains(prepare_id), "{out}");
+
+    for (query, expected) in [
+        ("A1111@0.7", "no frozen state at gamma/Delta0 = 0.7"),
+        ("A1114@0.1", "expected COMPONENT@STATE"),
+        ("A1111", "expected COMPONENT@STATE"),
+        ("A2323@0.1", "not measured at this state"),
+    ] {
+        let o = shearband(d, &["explain", "p.toml", query]);
+        assert!(!o.status.success(), "{query} accepted");
+        assert!(text(&o).contains(expected), "{query}: {}", text(&o));
+    }
 }

@@ -6,7 +6,10 @@
 use shearband::stages::PackingState;
 use shearband::stages::Silent;
 use shearband::stages::prepare::{PrepareParams, prepare};
-use shearband::stages::probe::{Direction, ProbeParams, ProbeResult, Sign, probe, relax_reference};
+use shearband::stages::probe::{
+    ContactChanges, Direction, ForwardSigns, ProbeParams, ProbeResult, Sign, amplitudes, probe,
+    relax_reference,
+};
 use std::sync::OnceLock;
 
 /// One prepared state shared by the tests (preparing is the slow part).
@@ -22,10 +25,10 @@ fn isotropic_state() -> &'static PackingState {
     })
 }
 
-fn run(state: &PackingState, d: Direction, sign: Sign, forward: f64, a: f64) -> ProbeResult {
+fn run(state: &PackingState, d: Direction, sign: Sign, a: f64) -> ProbeResult {
     let params = ProbeParams::default();
-    let (reference, report) = relax_reference(state, a, &params).unwrap();
-    let r = probe(&reference, &report, d, sign, forward, a, &params).unwrap();
+    let reference = relax_reference(state, a, ForwardSigns::ISOTROPIC, &params).unwrap();
+    let r = probe(&reference, d, sign, a, &params, |_, _| {}).unwrap();
     assert!(
         r.converged(),
         "probe {d:?} {a:e} did not converge: {:?}",
@@ -40,7 +43,7 @@ fn isotropic_state_probes() {
     // elastic plateau, flat within 1% from 1e-8 to 1e-6
     let a1111: Vec<f64> = [1e-8, 1e-7, 1e-6]
         .iter()
-        .map(|&a| run(state, Direction::E11, Sign::Forward, -1.0, a).modulus(0, 0))
+        .map(|&a| run(state, Direction::E11, Sign::Forward, a).modulus(0, 0))
         .collect();
     println!("A1111 at 1e-8, 1e-7, 1e-6: {a1111:?} Pa");
     for v in &a1111 {
@@ -53,15 +56,15 @@ fn isotropic_state_probes() {
     assert!((1e8..2e9).contains(&a1111[0]));
 
     // forward and reverse agree at small amplitude
-    let reverse = run(state, Direction::E11, Sign::Reverse, -1.0, 1e-7).modulus(0, 0);
+    let reverse = run(state, Direction::E11, Sign::Reverse, 1e-7).modulus(0, 0);
     println!("A1111 forward {:.4e}, reverse {reverse:.4e}", a1111[1]);
     assert!((reverse / a1111[1] - 1.0).abs() < 0.01);
 
     // the isotropic state: A2222 = A3333 = A1111, A1122 = A1133, A1212 = A1313
-    let p22 = run(state, Direction::E22, Sign::Forward, 1.0, 1e-7);
-    let p33 = run(state, Direction::E33, Sign::Forward, 1.0, 1e-7);
-    let p12 = run(state, Direction::E12, Sign::Forward, 1.0, 1e-7);
-    let p13 = run(state, Direction::E13, Sign::Forward, 1.0, 1e-7);
+    let p22 = run(state, Direction::E22, Sign::Forward, 1e-7);
+    let p33 = run(state, Direction::E33, Sign::Forward, 1e-7);
+    let p12 = run(state, Direction::E12, Sign::Forward, 1e-7);
+    let p13 = run(state, Direction::E13, Sign::Forward, 1e-7);
     // Differences relative to the stiffness scale A1111: the off-diagonal
     // A1122 is ~8x smaller than A1111, and in a 250-sphere packing the fabric
     // fluctuates by a few percent of the scale, which is a large fraction of
@@ -95,7 +98,7 @@ fn probes_are_bit_identical_on_one_and_two_threads() {
             .num_threads(threads)
             .build()
             .unwrap()
-            .install(|| run(state, Direction::E12, Sign::Forward, 1.0, 1e-5))
+            .install(|| run(state, Direction::E12, Sign::Forward, 1e-5))
     };
     let (a, b) = (go(1), go(2));
     let bits = |r: &ProbeResult| r.dsigma.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
@@ -107,7 +110,7 @@ fn probes_are_bit_identical_on_one_and_two_threads() {
 fn amplitudes_outside_the_range_are_refused() {
     let state = isotropic_state();
     for a in [0.0, -1e-6, 0.2, f64::NAN] {
-        let err = relax_reference(state, a, &ProbeParams::default())
+        let err = relax_reference(state, a, ForwardSigns::ISOTROPIC, &ProbeParams::default())
             .unwrap_err()
             .to_string();
         assert!(
@@ -115,4 +118,57 @@ fn amplitudes_outside_the_range_are_refused() {
             "{err}"
         );
     }
+}
+
+#[test]
+fn forward_signs_follow_the_loading_path() {
+    // compression at constant mean pressure: the servo extends the sides
+    let rows: Vec<[f64; 3]> = (0..10)
+        .map(|k| [-4e-6 * k as f64, 1e-6 * k as f64, 2e-6 * k as f64])
+        .collect();
+    let f = ForwardSigns::from_strains(&rows);
+    assert_eq!(
+        (f.e11, f.e22, f.e33, f.e12, f.e13),
+        (-1.0, 1.0, 1.0, 1.0, 1.0)
+    );
+    // contracting sides
+    let rows: Vec<[f64; 3]> = (0..10)
+        .map(|k| [-4e-6 * k as f64, -1e-6 * k as f64, -1e-6 * k as f64])
+        .collect();
+    let f = ForwardSigns::from_strains(&rows);
+    assert_eq!((f.e22, f.e33), (-1.0, -1.0));
+    assert_eq!(ForwardSigns::from_strains(&[]), ForwardSigns::ISOTROPIC);
+}
+
+#[test]
+fn contact_changes_compare_sorted_lists() {
+    let before = [(0, 1, false), (0, 2, true), (1, 3, false), (2, 5, true)];
+    let after = [
+        (0, 1, true),
+        (0, 2, false),
+        (1, 4, false),
+        (2, 5, true),
+        (3, 4, false),
+    ];
+    let c = ContactChanges::between(&before, &after);
+    assert_eq!(
+        c,
+        ContactChanges {
+            opened: 2,
+            closed: 1,
+            started_sliding: 1,
+            stopped_sliding: 1
+        }
+    );
+}
+
+#[test]
+fn sweep_amplitudes_are_log_spaced_and_rounded() {
+    let a = amplitudes(1e-8, 1e-3, 3);
+    assert_eq!(a.len(), 16);
+    assert_eq!(a[0], 1e-8);
+    assert_eq!(a[1], 2.15e-8);
+    assert_eq!(a[2], 4.64e-8);
+    assert_eq!(a[15], 1e-3);
+    assert!(a.windows(2).all(|w| w[1] > w[0]));
 }

@@ -118,5 +118,50 @@ fn smoke_pipeline_reproduces_the_paper_protocol() {
         dqn > 0.0 && dqt.abs() < dqn,
         "increments should be carried by qN"
     );
-    assert_eq!(record.snapshots.len(), 4);
+    assert_eq!(record.record.snapshots.len(), 4);
+
+    // the probe sweeps of the frozen states (SPEC 6)
+    let report = record.report.as_ref().expect("smoke probes every state");
+    for (g, tensor) in &record.tensors {
+        let a1111 = tensor.forward("A1111").expect("A1111 is probed");
+        let elastic = a1111
+            .plateaus
+            .elastic
+            .as_ref()
+            .unwrap_or_else(|| panic!("no elastic A1111 plateau at {g}"));
+        // the elastic plateau starts at the smallest amplitude, 1e-8
+        assert_eq!(elastic.first_amplitude, 1e-8, "at {g}");
+        println!(
+            "state {g}: A1111 elastic {:.4e} Pa on [{:.1e}, {:.1e}], inelastic {:?}",
+            elastic.value,
+            elastic.first_amplitude,
+            elastic.last_amplitude,
+            a1111.plateaus.inelastic.as_ref().map(|p| p.value)
+        );
+        if let Some(p) = &a1111.plateaus.inelastic {
+            // past the elastic range sliding softens the response
+            assert!(p.value < elastic.value, "at {g}");
+        }
+    }
+    // at the isotropic state the elastic plateau is flat within 1% from 1e-8
+    // to 1e-6 (numerical stability at the small extreme)
+    let iso = &record.tensors[0].1;
+    let p = iso
+        .forward("A1111")
+        .unwrap()
+        .plateaus
+        .elastic
+        .clone()
+        .unwrap();
+    assert!(p.last_amplitude >= 1e-6 && p.spread <= 0.01, "{p:?}");
+    // loading makes A1111 the stiffest normal component and A3333 softer
+    let last = report.states.last().unwrap();
+    let el = |c: &str| last.moduli[c].elastic.unwrap();
+    assert!(el("A1111") > el("A3333"), "{:?}", last.moduli);
+    assert!(
+        !report
+            .states
+            .iter()
+            .any(|s| s.discriminant_over_gs4.is_some_and(f64::is_nan))
+    );
 }

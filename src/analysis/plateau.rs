@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 
 /// Parameters of [`find_plateaus`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct PlateauParams {
     /// Relative tolerance of the elastic (first) plateau: every value within
     /// elastic_rel_tol * |median| of the run's median. Default 1%.
@@ -159,7 +160,19 @@ fn log_distance(p: &Plateau, a: f64) -> f64 {
     }
 }
 
+impl PlateauParams {
+    /// Checks each parameter; the error names it.
+    pub fn validate(&self) -> Result<(), AnalysisError> {
+        validate_params(self)
+    }
+}
+
 fn validate(sweep: &[(f64, f64)], params: &PlateauParams) -> Result<(), AnalysisError> {
+    validate_params(params)?;
+    validate_sweep(sweep)
+}
+
+fn validate_params(params: &PlateauParams) -> Result<(), AnalysisError> {
     let tol_ok = |t: f64| t.is_finite() && t > 0.0 && t < 1.0;
     if !tol_ok(params.elastic_rel_tol) {
         return Err(AnalysisError::InvalidParameter {
@@ -189,6 +202,10 @@ fn validate(sweep: &[(f64, f64)], params: &PlateauParams) -> Result<(), Analysis
             reason: "must be a finite amplitude > 0",
         });
     }
+    Ok(())
+}
+
+fn validate_sweep(sweep: &[(f64, f64)]) -> Result<(), AnalysisError> {
     for (k, &(a, _)) in sweep.iter().enumerate() {
         if !(a.is_finite() && a > 0.0) {
             return Err(AnalysisError::InvalidInput(format!(

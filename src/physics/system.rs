@@ -439,25 +439,40 @@ impl System {
         self.history.iter().filter(|h| h.delta > 0.0).count()
     }
 
+    /// Whether pair `p` touches and its tangential force is at the Coulomb
+    /// limit mu F_n (never for a frictionless system).
+    fn pair_sliding(&self, p: usize) -> bool {
+        let h = &self.history[p];
+        if !self.frictional() || h.delta <= 0.0 {
+            return false;
+        }
+        let r_star = pair_r_star(&self.neighbors, &self.particles.radius, p);
+        let limit = self.friction * super::contact::hertz(self.e_star, r_star, h.delta).force;
+        // truncation leaves |F_t| at the limit to rounding
+        h.tangential.norm() >= limit * (1.0 - 1e-9)
+    }
+
     /// Touching pairs at the Coulomb limit.
     pub fn sliding_count(&self) -> usize {
-        if !self.frictional() {
-            return 0;
-        }
-        let (nl, radius) = (&self.neighbors, &self.particles.radius);
-        self.history
-            .iter()
-            .enumerate()
-            .filter(|(p, h)| {
-                h.delta > 0.0 && {
-                    let limit = self.friction
-                        * super::contact::hertz(self.e_star, pair_r_star(nl, radius, *p), h.delta)
-                            .force;
-                    // truncation leaves |F_t| at the limit to rounding
-                    h.tangential.norm() >= limit * (1.0 - 1e-9)
-                }
-            })
+        (0..self.history.len())
+            .filter(|&p| self.pair_sliding(p))
             .count()
+    }
+
+    /// Every touching pair (i < j, sorted by (i, j)) and whether it slides:
+    /// comparing two of these lists says which contacts opened, closed,
+    /// started or stopped sliding.
+    pub fn contact_states(&self) -> Vec<(u32, u32, bool)> {
+        (0..self.history.len())
+            .filter(|&p| self.history[p].delta > 0.0)
+            .map(|p| {
+                (
+                    self.neighbors.pair_i[p],
+                    self.neighbors.pair_j[p],
+                    self.pair_sliding(p),
+                )
+            })
+            .collect()
     }
 
     /// Contacts of each particle.

@@ -1,79 +1,35 @@
-//! The pipeline: a plan of tasks (prepare, then the chain of shear stretches
-//! whose ends are the frozen states), each keyed by the blake3 of its kind,
-//! parameters, inputs and the physics version; a runner that computes what
-//! the store lacks, in dependency order, and writes the results a user reads.
+//! The pipeline: a plan of content-addressed tasks ([`plan`]), a runner that
+//! computes what the store lacks in dependency order (the probes of all
+//! states in parallel), the results a user reads ([`results`]) and the
+//! provenance of a modulus ([`explain`]).
 
+pub mod explain;
 pub mod monitor;
+pub mod plan;
+pub mod results;
 pub mod spec;
+
+pub use plan::{ProbeJob, Task, plan};
 
 use crate::log::StageLog;
 use crate::physics::PHYSICS_VERSION;
-use crate::report::{LineFigure, Series};
+use crate::stages::assemble::{LabelledProbe, StateTensor, assemble};
+use crate::stages::evaluate::{EvaluateInput, PreparedSummary, Report, StateInput, evaluate};
 use crate::stages::prepare::{Prepared, prepare};
-use crate::stages::shear::{Delta0Choice, ShearParams, ShearSegment, TrajectoryRow, shear};
-use crate::stages::{Level, Monitor, PackingState};
+use crate::stages::probe::{ForwardSigns, ProbeResult, Reference, probe, relax_reference};
+use crate::stages::shear::{Delta0Choice, ShearSegment, TrajectoryRow, shear};
+use crate::stages::{Level, Monitor, Observables, PackingState, Sample};
 use crate::store::{Lookup, Manifest, ObjectId, Status, Store};
 use anyhow::{Context, Result, bail};
 use monitor::LogMonitor;
-use plotters::style::RGBColor;
+use plan::{AssembleKey, EvaluateKey, ProbeKey, ReferenceKey, SegmentKey};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use spec::PipelineSpec;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
-
-/// The key of one stretch of shear: the protocol and where it ends; where it
-/// starts is its input.
-#[derive(Serialize)]
-struct SegmentKey<'a> {
-    protocol: &'a ShearParams,
-    end_gamma_over_delta0: f64,
-}
-
-/// One task of the plan.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct Task {
-    /// Readable name, e.g. `prepare` or `shear@0.300`.
-    pub name: String,
-    pub kind: String,
-    pub id: ObjectId,
-    pub inputs: Vec<ObjectId>,
-    /// The parameters that enter the key, as JSON (for `status` and audits).
-    pub params: serde_json::Value,
-    /// gamma/Delta0 where a shear stretch ends.
-    pub end: Option<f64>,
-}
-
-/// Every task of a pipeline, in dependency order.
-pub fn plan(spec: &PipelineSpec) -> Result<Vec<Task>> {
-    let prepare = Manifest::new("prepare", &spec.prepare, &[], PHYSICS_VERSION)?;
-    let mut tasks = vec![Task {
-        name: "prepare".into(),
-        kind: "prepare".into(),
-        id: prepare.id,
-        inputs: vec![],
-        params: prepare.params,
-        end: None,
-    }];
-    let mut previous = prepare.id;
-    for end in spec.segment_ends() {
-        let key = SegmentKey {
-            protocol: &spec.shear,
-            end_gamma_over_delta0: end,
-        };
-        let m = Manifest::new("shear", &key, &[previous], PHYSICS_VERSION)?;
-        tasks.push(Task {
-            name: format!("shear@{end:.3}"),
-            kind: "shear".into(),
-            id: m.id,
-            inputs: vec![previous],
-            params: m.params,
-            end: Some(end),
-        });
-        previous = m.id;
-    }
-    Ok(tasks)
-}
 
 /// Why a task will be computed, or that it is cached.
 #[derive(Debug, Clone, PartialEq)]
@@ -99,6 +55,8 @@ pub struct Snapshot {
     pub target_gamma_over_delta0: f64,
     pub gamma_over_delta0: f64,
     pub q_over_p0: f64,
+    pub qn_over_p0: f64,
+    pub qt_over_p0: f64,
     pub id: ObjectId,
 }
 
@@ -116,8 +74,20 @@ pub struct RunRecord {
     /// False when the maximum of q/p0 lies in the last tenth of the sheared
     /// range (q may still be rising there).
     pub peak_reached: bool,
+    /// Wall time of the probe sweep of this run (computed probes only).
+    pub probe_wall_time_s: f64,
     pub wall_time_s: f64,
     pub threads: usize,
+}
+
+/// What a run produced, for the results writer.
+pub struct RunOutput {
+    pub record: RunRecord,
+    pub prepared: Prepared,
+    pub rows: Vec<TrajectoryRow>,
+    /// Assembled tensors by snapshot target (empty without probes).
+    pub tensors: Vec<(f64, StateTensor)>,
+    pub report: Option<Report>,
 }
 
 pub struct Runner {
@@ -145,16 +115,17 @@ impl Runner {
         let previous: Option<RunRecord> = std::fs::read(self.results.join("run.json"))
             .ok()
             .and_then(|b| serde_json::from_slice(&b).ok());
+        let before: BTreeMap<&str, &TaskRecord> = previous
+            .as_ref()
+            .map(|r| r.tasks.iter().map(|t| (t.task.name.as_str(), t)).collect())
+            .unwrap_or_default();
         let mut out = Vec::new();
         let mut changed_inputs: BTreeMap<ObjectId, String> = BTreeMap::new();
         for t in tasks {
             let state = if self.store.contains(t.id) {
                 TaskState::Cached
             } else {
-                let before = previous
-                    .as_ref()
-                    .and_then(|r| r.tasks.iter().find(|p| p.task.name == t.name));
-                let why = match before {
+                let why = match before.get(t.name.as_str()) {
                     None => "new task".to_string(),
                     Some(p) if p.task.id == t.id => {
                         "not in the store (removed or corrupt)".to_string()
@@ -167,6 +138,8 @@ impl Runner {
                             t.inputs.iter().find_map(|i| changed_inputs.get(i))
                         {
                             format!("input {name} changed")
+                        } else if p.task.inputs.len() != t.inputs.len() {
+                            "its set of inputs changed".to_string()
                         } else {
                             "physics version or input changed".to_string()
                         }
@@ -181,13 +154,15 @@ impl Runner {
     }
 
     /// Compute what is missing and write the results.
-    pub fn run(&self) -> Result<RunRecord> {
+    pub fn run(&self) -> Result<RunOutput> {
         let t0 = Instant::now();
         let tasks = plan(&self.spec)?;
-        let mut records = Vec::new();
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(self.threads)
             .build()?;
+        let mut records = Vec::new();
+        let by_kind = |kind: &'static str| tasks.iter().filter(move |t| t.kind == kind);
+
         // prepare
         let (prepared, rec) = pool.install(|| self.prepare_task(&tasks[0]))?;
         report_task(&rec);
@@ -197,40 +172,44 @@ impl Runner {
             Delta0Choice::Stage2Volumetric => prepared.report.delta0.stage2_volumetric,
             Delta0Choice::Decompression => prepared.report.delta0.decompression,
         };
-        // the chain of shear stretches
+        let p0 = self.spec.prepare.pressure;
+
+        // the chain of shear stretches; their ends are the frozen states
         let mut rows: Vec<TrajectoryRow> = Vec::new();
-        let mut ends: Vec<(f64, f64, f64, ObjectId)> = Vec::new();
+        let mut ends: BTreeMap<ObjectId, (PackingState, usize)> = BTreeMap::new();
         let mut state: Option<PackingState> = Some(prepared.state.clone());
-        for t in &tasks[1..] {
+        for t in by_kind("shear") {
             let (segment, rec) = pool.install(|| self.shear_task(t, &mut state, delta0))?;
             report_task(&rec);
-            if let Some(last) = segment.rows.last() {
-                ends.push((
-                    t.end.unwrap_or(0.0),
-                    last.gamma_over_delta0,
-                    last.q_over_p0,
-                    t.id,
-                ));
-            }
             rows.extend(segment.rows.iter().copied());
+            ends.insert(t.id, (segment.state.clone(), rows.len()));
             state = Some(segment.state);
             records.push(rec);
         }
+        let iso = Observables::of(&prepared.state.system);
         let mut snapshots = Vec::new();
-        for &g in &self.spec.states.snapshots {
+        for g in plan::snapshot_targets(&self.spec) {
             if g == 0.0 {
                 snapshots.push(Snapshot {
                     target_gamma_over_delta0: 0.0,
                     gamma_over_delta0: 0.0,
-                    q_over_p0: 0.0,
+                    q_over_p0: iso.q / p0,
+                    qn_over_p0: iso.q_normal / p0,
+                    qt_over_p0: iso.q_tangential / p0,
                     id: tasks[0].id,
                 });
-            } else if let Some(e) = ends.iter().find(|e| (e.0 - g).abs() < 1e-9) {
+            } else if let Some(t) =
+                by_kind("shear").find(|t| t.end.is_some_and(|e| (e - g).abs() < 1e-9))
+            {
+                let (_, n) = ends[&t.id];
+                let last = rows[n - 1];
                 snapshots.push(Snapshot {
                     target_gamma_over_delta0: g,
-                    gamma_over_delta0: e.1,
-                    q_over_p0: e.2,
-                    id: e.3,
+                    gamma_over_delta0: last.gamma_over_delta0,
+                    q_over_p0: last.q_over_p0,
+                    qn_over_p0: last.qn_over_p0,
+                    qt_over_p0: last.qt_over_p0,
+                    id: t.id,
                 });
             }
         }
@@ -244,6 +223,111 @@ impl Runner {
             (Some(p), Some(last)) => p.gamma_over_delta0 < 0.9 * last.gamma_over_delta0,
             _ => false,
         };
+
+        // references, then every probe of every state in parallel
+        let probe_start = Instant::now();
+        let mut references: BTreeMap<ObjectId, Reference> = BTreeMap::new();
+        for t in by_kind("reference") {
+            let snapshot = t.inputs[0];
+            let (frozen, forward) = if snapshot == tasks[0].id {
+                (&prepared.state, ForwardSigns::ISOTROPIC)
+            } else {
+                let (s, n) = &ends[&snapshot];
+                let strains: Vec<[f64; 3]> = rows[..*n]
+                    .iter()
+                    .map(|r| [r.eps11, r.eps22, r.eps33])
+                    .collect();
+                (s, ForwardSigns::from_strains(&strains))
+            };
+            let (reference, rec) = pool.install(|| self.reference_task(t, frozen, forward))?;
+            report_task(&rec);
+            references.insert(t.id, reference);
+            records.push(rec);
+        }
+        let probe_tasks: Vec<&Task> = by_kind("probe").collect();
+        let done = AtomicUsize::new(0);
+        let progress = SweepProgress::new(probe_tasks.len());
+        let probes: Vec<(ProbeResult, TaskRecord)> = pool.install(|| {
+            probe_tasks
+                .par_iter()
+                .map(|t| {
+                    let r = self.probe_task(t, &references[&t.inputs[0]]);
+                    progress.tick(done.fetch_add(1, Ordering::Relaxed) + 1);
+                    r
+                })
+                .collect::<Result<Vec<_>>>()
+        })?;
+        progress.finish();
+        let probe_wall_time_s = probe_start.elapsed().as_secs_f64();
+        let mut results_by_id: BTreeMap<ObjectId, (&Task, &ProbeResult)> = BTreeMap::new();
+        for (t, (r, rec)) in probe_tasks.iter().zip(&probes) {
+            results_by_id.insert(t.id, (t, r));
+            if rec.status != Status::Ok {
+                report_task(rec);
+            }
+        }
+        report_sweep(&probes);
+        records.extend(probes.iter().map(|(_, rec)| rec.clone()));
+
+        // assemble each state, then evaluate
+        let mut tensors = Vec::new();
+        for t in by_kind("assemble") {
+            let labelled: Vec<LabelledProbe> = t
+                .inputs
+                .iter()
+                .map(|id| {
+                    let (pt, r) = results_by_id[id];
+                    LabelledProbe {
+                        label: pt.name.clone(),
+                        result: r.clone(),
+                    }
+                })
+                .collect();
+            let (tensor, rec) = self.assemble_task(t, &labelled)?;
+            report_task(&rec);
+            tensors.push((t.end.unwrap_or(0.0), tensor));
+            records.push(rec);
+        }
+        let qt_peak = rows
+            .iter()
+            .max_by(|a, b| a.qt_over_p0.total_cmp(&b.qt_over_p0))
+            .map(|r| r.gamma_over_delta0);
+        let mut report = None;
+        if let Some(t) = by_kind("evaluate").next() {
+            let r = &prepared.report;
+            let input = EvaluateInput {
+                pipeline: self.spec.name.clone(),
+                prepared: PreparedSummary {
+                    phi: r.phi,
+                    z: r.z,
+                    z_no_rattlers: r.z_no_rattlers,
+                    p: r.pressure,
+                    delta0,
+                },
+                states: snapshots
+                    .iter()
+                    .zip(&tensors)
+                    .map(|(s, (_, tensor))| StateInput {
+                        target_gamma_over_delta0: s.target_gamma_over_delta0,
+                        gamma_over_delta0: s.gamma_over_delta0,
+                        q_over_p0: s.q_over_p0,
+                        qn_over_p0: s.qn_over_p0,
+                        qt_over_p0: s.qt_over_p0,
+                        snapshot: s.id.to_hex(),
+                        tensor,
+                    })
+                    .collect(),
+                peak_q_over_p0: peak.map(|p| p.q_over_p0),
+                peak_gamma_over_delta0: peak.map(|p| p.gamma_over_delta0),
+                peak_reached,
+                qt_peak_gamma_over_delta0: qt_peak,
+            };
+            let (rep, rec) = self.evaluate_task(t, &input)?;
+            report_task(&rec);
+            report = Some(rep);
+            records.push(rec);
+        }
+
         let record = RunRecord {
             pipeline: self.spec.name.clone(),
             store: self.store.root().to_path_buf(),
@@ -254,21 +338,40 @@ impl Runner {
             peak_q_over_p0: peak.map(|p| p.q_over_p0),
             peak_gamma_over_delta0: peak.map(|p| p.gamma_over_delta0),
             peak_reached,
-            wall_time_s: t0.elapsed().as_secs_f64(),
+            probe_wall_time_s,
+            wall_time_s: 0.0,
             threads: self.threads,
         };
-        self.write_results(&prepared, &rows, &record)?;
-        Ok(record)
+        let mut out = RunOutput {
+            record,
+            prepared,
+            rows,
+            tensors,
+            report,
+        };
+        out.record.wall_time_s = t0.elapsed().as_secs_f64();
+        results::write(self, &out)?;
+        Ok(out)
     }
 
     fn log_name(task: &Task) -> String {
         format!("{}-{}.mcap", task.kind, &task.id.to_hex()[..16])
     }
 
-    fn open_log(&self, task: &Task) -> Result<(LogMonitor, String)> {
+    /// A task's log; `quiet` for tasks run many at once (no progress bar).
+    fn open_log(&self, task: &Task, quiet: bool) -> Result<(LogMonitor, String)> {
         let name = Self::log_name(task);
-        let log = StageLog::create(&self.store.log_path(&name), &self.store.temp_path("log"))?;
-        let mut monitor = LogMonitor::new(log, &task.name, self.spec.log.scene_every);
+        let log = StageLog::create(
+            &self.store.log_path(&name),
+            &self
+                .store
+                .temp_path(&format!("log-{}", &task.id.to_hex()[..16])),
+        )?;
+        let mut monitor = if quiet {
+            LogMonitor::quiet(log, &task.name, 0)
+        } else {
+            LogMonitor::new(log, &task.name, self.spec.log.scene_every)
+        };
         let mut meta = BTreeMap::new();
         meta.insert("task".to_string(), task.name.clone());
         meta.insert("kind".to_string(), task.kind.clone());
@@ -338,7 +441,7 @@ impl Runner {
             return Ok((p, reused(task, &m)));
         }
         let started = Instant::now();
-        let (mut monitor, log) = self.open_log(task)?;
+        let (mut monitor, log) = self.open_log(task, false)?;
         let result = prepare(&self.spec.prepare, &mut monitor);
         let prepared = close_log(task, monitor, result)?;
         let r = &prepared.report;
@@ -359,17 +462,7 @@ impl Runner {
         if !converged {
             notes.push(format!("stage 2 relaxation hit its cap: {:?}", r.stage2));
         }
-        let status = if converged {
-            Status::Ok
-        } else {
-            Status::NotConverged
-        };
-        let outcome = Outcome {
-            started,
-            log,
-            status,
-            notes,
-        };
+        let outcome = Outcome::new(started, log, converged, notes);
         let rec = self.commit(task, &self.spec.prepare, &prepared, outcome)?;
         Ok((prepared, rec))
     }
@@ -385,7 +478,7 @@ impl Runner {
         }
         let start = state.take().context("shear: no start state")?;
         let started = Instant::now();
-        let (mut monitor, log) = self.open_log(task)?;
+        let (mut monitor, log) = self.open_log(task, false)?;
         let end = task.end.context("shear task without an end")?;
         let result = shear(
             &start,
@@ -396,11 +489,6 @@ impl Runner {
             &mut monitor,
         );
         let segment = close_log(task, monitor, result)?;
-        let status = if segment.unconverged_steps == 0 {
-            Status::Ok
-        } else {
-            Status::NotConverged
-        };
         let notes = if segment.unconverged_steps > 0 {
             vec![format!(
                 "{} steps hit the relaxation cap",
@@ -413,83 +501,211 @@ impl Runner {
             protocol: &self.spec.shear,
             end_gamma_over_delta0: end,
         };
-        let outcome = Outcome {
-            started,
-            log,
-            status,
-            notes,
-        };
+        let outcome = Outcome::new(started, log, segment.unconverged_steps == 0, notes);
         let rec = self.commit(task, &key, &segment, outcome)?;
         Ok((segment, rec))
     }
 
-    fn write_results(
+    fn reference_task(
         &self,
-        prepared: &Prepared,
-        rows: &[TrajectoryRow],
-        record: &RunRecord,
-    ) -> Result<()> {
-        let dir = &self.results;
-        std::fs::create_dir_all(dir.join("logs"))
-            .with_context(|| format!("creating {}", dir.display()))?;
-        let write = |name: &str, bytes: &[u8]| -> Result<()> {
-            let path = dir.join(name);
-            // unique per process: two runs of one pipeline may finish together
-            let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
-            std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-            std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
-            Ok(())
-        };
-        write(
-            "prepared.json",
-            &serde_json::to_vec_pretty(&prepared.report)?,
-        )?;
-        let mut csv = String::from(TrajectoryRow::CSV_HEADER);
-        csv.push('\n');
-        for r in rows {
-            csv.push_str(&r.csv());
-            csv.push('\n');
+        task: &Task,
+        frozen: &PackingState,
+        forward: ForwardSigns,
+    ) -> Result<(Reference, TaskRecord)> {
+        if let Some((r, m)) = self.lookup::<Reference>(task)? {
+            return Ok((r, reused(task, &m)));
         }
-        write("trajectory.csv", csv.as_bytes())?;
-        write("run.json", &serde_json::to_vec_pretty(record)?)?;
-        for t in &record.tasks {
-            if let Some(log) = &t.log {
-                let from = self.store.log_path(log);
-                if from.exists() {
-                    std::fs::copy(&from, dir.join("logs").join(log))
-                        .with_context(|| format!("copying {}", from.display()))?;
+        let started = Instant::now();
+        let (mut monitor, log) = self.open_log(task, false)?;
+        let relax = &self.spec.probe.relax;
+        let amplitude = self.spec.probe.amplitudes()[0];
+        let result = relax_reference(frozen, amplitude, forward, relax);
+        if let Ok(r) = &result {
+            monitor.event(
+                Level::Info,
+                &format!(
+                    "relaxed to unbalanced {:.3e} in {} iterations (converged: {}); forward signs {:?}",
+                    r.report.unbalanced, r.report.iterations, r.report.converged, r.forward
+                ),
+            );
+        }
+        let reference = close_log(task, monitor, result)?;
+        let converged = reference.report.converged;
+        let notes = vec![format!("{:?}", reference.report)];
+        let key = ReferenceKey { relax, amplitude };
+        let outcome = Outcome::new(started, log, converged, notes);
+        let rec = self.commit(task, &key, &reference, outcome)?;
+        Ok((reference, rec))
+    }
+
+    fn probe_task(&self, task: &Task, reference: &Reference) -> Result<(ProbeResult, TaskRecord)> {
+        if let Some((r, m)) = self.lookup::<ProbeResult>(task)? {
+            return Ok((r, reused(task, &m)));
+        }
+        let job = task.probe.context("probe task without a probe")?;
+        let started = Instant::now();
+        let (mut monitor, log) = self.open_log(task, true)?;
+        let relax = &self.spec.probe.relax;
+        let p0 = self.spec.prepare.pressure;
+        let result = probe(
+            reference,
+            job.direction,
+            job.sign,
+            job.amplitude,
+            relax,
+            |system, r| {
+                monitor.sample(
+                    &Sample {
+                        stage: "probe",
+                        step: r.iterations,
+                        gamma: None,
+                        gamma_over_delta0: task.end,
+                        eps_v: None,
+                        p0,
+                        relax_iterations: r.iterations,
+                        observables: Observables::of(system),
+                    },
+                    system,
+                )
+            },
+        );
+        if let Ok(r) = &result {
+            let (i, j) = job.direction.indices();
+            monitor.event(
+                if r.converged() {
+                    Level::Info
+                } else {
+                    Level::Warning
+                },
+                &format!(
+                    "dEps{} = {:+.3e}: dSigma{} = {:.4e} Pa, modulus {:.4e} Pa; {} iterations, unbalanced {:.2e} (converged: {}); contacts opened {}, closed {}, started sliding {}, stopped sliding {}",
+                    job.direction.label(),
+                    r.increment,
+                    job.direction.label(),
+                    r.dsigma[(i, j)],
+                    r.modulus(i, j),
+                    r.probed.iterations,
+                    r.probed.unbalanced,
+                    r.converged(),
+                    r.changes.opened,
+                    r.changes.closed,
+                    r.changes.started_sliding,
+                    r.changes.stopped_sliding
+                ),
+            );
+            let mut meta = BTreeMap::new();
+            for a in 0..3 {
+                for b in a..3 {
+                    meta.insert(
+                        format!("dsigma{}{}", a + 1, b + 1),
+                        format!("{:e}", r.dsigma[(a, b)]),
+                    );
                 }
             }
+            meta.insert("increment".into(), format!("{:e}", r.increment));
+            meta.insert("iterations".into(), r.probed.iterations.to_string());
+            meta.insert("converged".into(), r.converged().to_string());
+            monitor.metadata("shearband.probe", &meta);
         }
-        let pts = |f: fn(&TrajectoryRow) -> f64| -> Vec<(f64, f64)> {
-            std::iter::once((0.0, 0.0))
-                .chain(rows.iter().map(|r| (r.gamma_over_delta0, f(r))))
-                .collect()
+        let result = close_log(task, monitor, result)?;
+        let notes = if result.converged() {
+            vec![]
+        } else {
+            vec![format!(
+                "relaxation hit its cap: probe {:?}, reference {:?}",
+                result.probed, result.reference
+            )]
         };
-        LineFigure {
-            title: "Triaxial compression at constant pressure",
-            x_label: "gamma / Delta0",
-            y_label: "stress / p0",
-            series: vec![
-                Series {
-                    name: "q/p0",
-                    color: RGBColor(0, 0, 0),
-                    points: pts(|r| r.q_over_p0),
-                },
-                Series {
-                    name: "qN/p0",
-                    color: RGBColor(200, 0, 200),
-                    points: pts(|r| r.qn_over_p0),
-                },
-                Series {
-                    name: "qT/p0",
-                    color: RGBColor(0, 0, 220),
-                    points: pts(|r| r.qt_over_p0),
-                },
-            ],
+        let key = ProbeKey {
+            direction: job.direction,
+            sign: job.sign,
+            amplitude: job.amplitude,
+            relax,
+        };
+        let outcome = Outcome::new(started, log, result.converged(), notes);
+        let rec = self.commit(task, &key, &result, outcome)?;
+        Ok((result, rec))
+    }
+
+    fn assemble_task(
+        &self,
+        task: &Task,
+        probes: &[LabelledProbe],
+    ) -> Result<(StateTensor, TaskRecord)> {
+        if let Some((t, m)) = self.lookup::<StateTensor>(task)? {
+            return Ok((t, reused(task, &m)));
         }
-        .write(&dir.join("figure2"))?;
-        Ok(())
+        let started = Instant::now();
+        let (mut monitor, log) = self.open_log(task, false)?;
+        let a = &self.spec.analysis;
+        let result = assemble(probes, &a.plateau, a.plateau_used);
+        if let Ok(t) = &result {
+            for s in &t.sweeps {
+                let show = |p: &Option<crate::analysis::plateau::Plateau>| {
+                    p.as_ref().map_or("none".to_string(), |p| {
+                        format!(
+                            "{:.4e} Pa on [{:.2e}, {:.2e}] (spread {:.2}%)",
+                            p.value,
+                            p.first_amplitude,
+                            p.last_amplitude,
+                            100.0 * p.spread
+                        )
+                    })
+                };
+                monitor.event(
+                    Level::Info,
+                    &format!(
+                        "{} {:?}: elastic {}, inelastic {}",
+                        s.component,
+                        s.sign,
+                        show(&s.plateaus.elastic),
+                        show(&s.plateaus.inelastic)
+                    ),
+                );
+            }
+        }
+        let tensor = close_log(task, monitor, result)?;
+        let key = AssembleKey {
+            plateau: &a.plateau,
+            plateau_used: a.plateau_used,
+        };
+        let notes = tensor
+            .unconverged
+            .iter()
+            .map(|l| format!("left out (not converged): {l}"))
+            .collect();
+        let outcome = Outcome::new(started, log, tensor.unconverged.is_empty(), notes);
+        let rec = self.commit(task, &key, &tensor, outcome)?;
+        Ok((tensor, rec))
+    }
+
+    fn evaluate_task(&self, task: &Task, input: &EvaluateInput) -> Result<(Report, TaskRecord)> {
+        if let Some((r, m)) = self.lookup::<Report>(task)? {
+            return Ok((r, reused(task, &m)));
+        }
+        let started = Instant::now();
+        let (mut monitor, log) = self.open_log(task, false)?;
+        let params = plan::localization_params(&self.spec);
+        let result = evaluate(input, &params);
+        if let Ok(r) = &result {
+            for n in &r.notes {
+                monitor.event(Level::Info, n);
+            }
+        }
+        let report = close_log(task, monitor, result)?;
+        let targets = plan::snapshot_targets(&self.spec);
+        let key = EvaluateKey {
+            localization: &params,
+            snapshots: &targets,
+        };
+        let outcome = Outcome::new(
+            started,
+            log,
+            report.unconverged_probes.is_empty(),
+            report.notes.clone(),
+        );
+        let rec = self.commit(task, &key, &report, outcome)?;
+        Ok((report, rec))
     }
 }
 
@@ -521,6 +737,21 @@ struct Outcome {
     notes: Vec<String>,
 }
 
+impl Outcome {
+    fn new(started: Instant, log: String, converged: bool, notes: Vec<String>) -> Self {
+        Self {
+            started,
+            log,
+            status: if converged {
+                Status::Ok
+            } else {
+                Status::NotConverged
+            },
+            notes,
+        }
+    }
+}
+
 fn reused(task: &Task, m: &Manifest) -> TaskRecord {
     TaskRecord {
         task: task.clone(),
@@ -544,6 +775,76 @@ fn report_task(rec: &TaskRecord) {
         &rec.task.id.to_hex()[..16],
         rec.wall_time_s
     );
+}
+
+/// One line per state for the probe sweep (hundreds of tasks).
+fn report_sweep(probes: &[(ProbeResult, TaskRecord)]) {
+    let mut by_state: BTreeMap<String, (usize, usize, f64)> = BTreeMap::new();
+    for (_, rec) in probes {
+        let state = rec
+            .task
+            .end
+            .map_or("?".to_string(), |g| format!("probes@{g:.3}"));
+        let e = by_state.entry(state).or_default();
+        if rec.computed {
+            e.0 += 1;
+            e.2 += rec.wall_time_s;
+        } else {
+            e.1 += 1;
+        }
+    }
+    for (state, (computed, reused, seconds)) in by_state {
+        eprintln!("{state:<23} {computed} computed ({seconds:.2} s of work), {reused} reused");
+    }
+}
+
+/// Progress of the probe sweep: a bar on a terminal, a line every 10%
+/// otherwise.
+struct SweepProgress {
+    total: usize,
+    bar: Option<indicatif::ProgressBar>,
+    last: AtomicUsize,
+}
+
+impl SweepProgress {
+    fn new(total: usize) -> Self {
+        use std::io::IsTerminal;
+        let bar = (total > 0 && std::io::stderr().is_terminal()).then(|| {
+            let bar = indicatif::ProgressBar::new(total as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{prefix:>14} [{bar:40}] {pos}/{len} {elapsed_precise} (eta {eta})",
+                )
+                .expect("valid template")
+                .progress_chars("=> "),
+            );
+            bar.set_prefix("probes");
+            bar
+        });
+        Self {
+            total,
+            bar,
+            last: AtomicUsize::new(0),
+        }
+    }
+
+    fn tick(&self, done: usize) {
+        match &self.bar {
+            Some(bar) => bar.set_position(done as u64),
+            None => {
+                let decile = 10 * done / self.total.max(1);
+                if self.last.fetch_max(decile, Ordering::Relaxed) < decile {
+                    eprintln!("probes: {done}/{}", self.total);
+                }
+            }
+        }
+    }
+
+    fn finish(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish_and_clear();
+        }
+    }
 }
 
 /// Keys whose values differ between two JSON objects, as dotted paths.

@@ -49,6 +49,21 @@ impl LogMonitor {
         }
     }
 
+    /// A monitor that writes the log but shows no progress: for tasks run
+    /// many at once (probes), whose progress the runner shows as a whole.
+    pub fn quiet(log: StageLog, task: &str, scene_every: u64) -> Self {
+        Self {
+            log: Some(log),
+            task: task.to_string(),
+            scene_every,
+            samples: 0,
+            last_time: 0,
+            error: None,
+            bar: None,
+            last_line: f64::INFINITY,
+        }
+    }
+
     fn record(&mut self, result: Result<(), log::LogError>) {
         if let (Err(e), None) = (result, &self.error) {
             self.error = Some(e);

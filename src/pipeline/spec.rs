@@ -1,7 +1,10 @@
 //! Pipeline files: TOML, every key documented with its default in
 //! `pipelines/README.md`; unknown keys are errors.
 
+use crate::analysis::plateau::PlateauParams;
+use crate::stages::assemble::PlateauChoice;
 use crate::stages::prepare::PrepareParams;
+use crate::stages::probe::{Direction, ProbeParams, Sign};
 use crate::stages::shear::ShearParams;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -19,7 +22,79 @@ pub struct PipelineSpec {
     #[serde(default)]
     pub states: StatesSpec,
     #[serde(default)]
+    pub probe: ProbeSpec,
+    #[serde(default)]
+    pub analysis: AnalysisSpec,
+    #[serde(default)]
     pub log: LogSpec,
+}
+
+/// The probe sweep run at every frozen state (SPEC 6).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ProbeSpec {
+    /// Strain components probed: any of "11", "22", "33", "12", "13" (an
+    /// empty list runs no probes, and no tensor or localization).
+    pub directions: Vec<Direction>,
+    /// "forward" (along the loading path, the paper's) and/or "reverse".
+    pub signs: Vec<Sign>,
+    /// Smallest and largest amplitude of the sweep, in (0, 0.1].
+    pub amplitude_min: f64,
+    pub amplitude_max: f64,
+    /// Log-spaced amplitudes per decade.
+    pub per_decade: u32,
+    /// Relaxation of probes and of their reference (tolerance rule).
+    pub relax: ProbeParams,
+}
+
+impl Default for ProbeSpec {
+    fn default() -> Self {
+        Self {
+            directions: Direction::ALL.to_vec(),
+            signs: vec![Sign::Forward],
+            amplitude_min: 1e-8,
+            amplitude_max: 1e-3,
+            per_decade: 3,
+            relax: ProbeParams::default(),
+        }
+    }
+}
+
+impl ProbeSpec {
+    pub fn amplitudes(&self) -> Vec<f64> {
+        crate::stages::probe::amplitudes(self.amplitude_min, self.amplitude_max, self.per_decade)
+    }
+}
+
+/// Plateaus, the acoustic tensor and the figures: changing these recomputes
+/// only the assemble and evaluate tasks, never a probe.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AnalysisSpec {
+    pub plateau: PlateauParams,
+    /// Which plateau feeds the acoustic tensor: "inelastic" (the paper's) or
+    /// "elastic".
+    pub plateau_used: PlateauChoice,
+    /// |T1|, |T2| below this fraction of the squared largest modulus is the
+    /// isotropic degeneracy (no band, discriminant 0).
+    pub isotropy_rel_tol: f64,
+    /// |D| below this fraction of T2^2 + 4|T1 T3| counts as D = 0.
+    pub double_root_rel_tol: f64,
+    /// gamma/Delta0 of the state shown in Figure 3 (the nearest snapshot).
+    pub figure3_state: f64,
+}
+
+impl Default for AnalysisSpec {
+    fn default() -> Self {
+        let l = crate::analysis::acoustic::LocalizationParams::default();
+        Self {
+            plateau: PlateauParams::default(),
+            plateau_used: PlateauChoice::Inelastic,
+            isotropy_rel_tol: l.isotropy_rel_tol,
+            double_root_rel_tol: l.double_root_rel_tol,
+            figure3_state: 0.4,
+        }
+    }
 }
 
 /// The frozen states along the shear.
@@ -192,6 +267,96 @@ impl PipelineSpec {
                 "states.segment",
                 st.segment.to_string(),
                 "must be > 0 (gamma/Delta0)",
+            ));
+        }
+        let pr = &self.probe;
+        for (key, a) in [
+            ("probe.amplitude_min", pr.amplitude_min),
+            ("probe.amplitude_max", pr.amplitude_max),
+        ] {
+            if !(a > 0.0 && a <= 0.1) {
+                return Err(invalid(key, a.to_string(), "must lie in (0, 0.1]"));
+            }
+        }
+        if pr.amplitude_max < pr.amplitude_min {
+            return Err(invalid(
+                "probe.amplitude_max",
+                pr.amplitude_max.to_string(),
+                "must be >= probe.amplitude_min",
+            ));
+        }
+        if !(1..=20).contains(&pr.per_decade) {
+            return Err(invalid(
+                "probe.per_decade",
+                pr.per_decade.to_string(),
+                "must lie in 1..=20",
+            ));
+        }
+        if !pr.directions.is_empty() && pr.signs.is_empty() {
+            return Err(invalid(
+                "probe.signs",
+                "[]".into(),
+                "at least one of \"forward\", \"reverse\" when directions are probed",
+            ));
+        }
+        let r = &pr.relax;
+        if !(r.unbalanced_per_amplitude > 0.0 && r.unbalanced_per_amplitude.is_finite()) {
+            return Err(invalid(
+                "probe.relax.unbalanced_per_amplitude",
+                r.unbalanced_per_amplitude.to_string(),
+                "must be > 0",
+            ));
+        }
+        if !(r.unbalanced_max > 0.0 && r.unbalanced_max.is_finite()) {
+            return Err(invalid(
+                "probe.relax.unbalanced_max",
+                r.unbalanced_max.to_string(),
+                "must be > 0",
+            ));
+        }
+        if r.max_iterations == 0 {
+            return Err(invalid(
+                "probe.relax.max_iterations",
+                "0".into(),
+                "must be >= 1",
+            ));
+        }
+        let an = &self.analysis;
+        if let Err(crate::analysis::AnalysisError::InvalidParameter {
+            name,
+            value,
+            reason,
+        }) = an.plateau.validate()
+        {
+            return Err(invalid(
+                &format!("analysis.plateau.{name}"),
+                value.to_string(),
+                reason,
+            ));
+        }
+        let points = pr.amplitudes().len();
+        if !pr.directions.is_empty() && an.plateau.min_points > points {
+            return Err(invalid(
+                "analysis.plateau.min_points",
+                an.plateau.min_points.to_string(),
+                &format!(
+                    "selects nothing: the sweep has only {points} amplitudes (probe.amplitude_min .. probe.amplitude_max at probe.per_decade)"
+                ),
+            ));
+        }
+        for (key, v) in [
+            ("analysis.isotropy_rel_tol", an.isotropy_rel_tol),
+            ("analysis.double_root_rel_tol", an.double_root_rel_tol),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(invalid(key, v.to_string(), "must be >= 0"));
+            }
+        }
+        if !(an.figure3_state >= 0.0 && an.figure3_state.is_finite()) {
+            return Err(invalid(
+                "analysis.figure3_state",
+                an.figure3_state.to_string(),
+                "must be >= 0 (gamma/Delta0)",
             ));
         }
         for &g in &st.snapshots {

@@ -13,14 +13,26 @@ pub struct Series<'a> {
     pub name: &'a str,
     pub color: RGBColor,
     pub points: Vec<(f64, f64)>,
+    /// Mark each point with a circle (measured values, not a continuum).
+    pub markers: bool,
 }
 
-/// A line figure: title, axis labels, curves.
+/// A shaded vertical strip, e.g. a plateau's amplitude range or the region
+/// where the discriminant changes sign.
+pub struct Band<'a> {
+    pub name: &'a str,
+    pub color: RGBColor,
+    pub x0: f64,
+    pub x1: f64,
+}
+
+/// A line figure: title, axis labels, curves and shaded strips.
 pub struct LineFigure<'a> {
     pub title: &'a str,
     pub x_label: &'a str,
     pub y_label: &'a str,
     pub series: Vec<Series<'a>>,
+    pub bands: Vec<Band<'a>>,
 }
 
 impl LineFigure<'_> {
@@ -77,17 +89,35 @@ impl LineFigure<'_> {
             .y_desc(self.y_label)
             .label_style(("sans-serif", 16))
             .draw()?;
+        let (ylo, yhi) = (y0 - py, y1 + py);
+        for b in &self.bands {
+            let color = b.color;
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(b.x0, ylo), (b.x1, yhi)],
+                    color.mix(0.25).filled(),
+                )))?
+                .label(b.name)
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 6), (x + 20, y + 6)], color.mix(0.25).filled())
+                });
+        }
         for s in &self.series {
             let color = s.color;
+            let finite = s
+                .points
+                .iter()
+                .copied()
+                .filter(|(x, y)| x.is_finite() && y.is_finite());
             chart
-                .draw_series(LineSeries::new(
-                    s.points.iter().copied(),
-                    color.stroke_width(2),
-                ))?
+                .draw_series(LineSeries::new(finite.clone(), color.stroke_width(2)))?
                 .label(s.name)
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
                 });
+            if s.markers {
+                chart.draw_series(finite.map(|p| Circle::new(p, 4, color.filled())))?;
+            }
         }
         chart
             .configure_series_labels()

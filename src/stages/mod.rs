@@ -1,7 +1,9 @@
 //! The pipeline's stages, each a pure function from inputs and parameters to
-//! outputs (no store, no files): prepare, shear (with its snapshots), and the
-//! observables they share.
+//! outputs (no store, no files): prepare, shear (with its snapshots), probe,
+//! assemble and evaluate, and the observables they share.
 
+pub mod assemble;
+pub mod evaluate;
 pub mod prepare;
 pub mod probe;
 pub mod shear;

@@ -39,6 +39,17 @@ impl Direction {
         }
     }
 
+    /// "11", "22", "33", "12" or "13", as in pipeline files.
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::E11 => "11",
+            Self::E22 => "22",
+            Self::E33 => "33",
+            Self::E12 => "12",
+            Self::E13 => "13",
+        }
+    }
+
     pub fn is_shear(self) -> bool {
         matches!(self, Self::E12 | Self::E13)
     }
@@ -101,6 +112,122 @@ impl ProbeParams {
     }
 }
 
+/// The sign (+1 or -1) of each strain component's increment along the
+/// loading path at a state (SPEC 6): 11 is compressive (-1); 22 and 33 follow
+/// the lateral strain the servo was applying over the last steps before the
+/// snapshot (+1, extension, at the isotropic state, where compression at
+/// constant mean pressure starts); shear components are +1 by convention.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ForwardSigns {
+    pub e11: f64,
+    pub e22: f64,
+    pub e33: f64,
+    pub e12: f64,
+    pub e13: f64,
+}
+
+impl ForwardSigns {
+    /// Steps over which the lateral strain rate is read (the servo's last
+    /// increments fluctuate; a short window gives the trend).
+    pub const WINDOW: usize = 5;
+
+    /// Signs at the isotropic state, before any shear.
+    pub const ISOTROPIC: ForwardSigns = ForwardSigns {
+        e11: -1.0,
+        e22: 1.0,
+        e33: 1.0,
+        e12: 1.0,
+        e13: 1.0,
+    };
+
+    /// Signs at the end of a shear trajectory, from its last rows
+    /// `(eps11, eps22, eps33)`; the isotropic signs when it is empty.
+    pub fn from_strains(rows: &[[f64; 3]]) -> Self {
+        let Some(last) = rows.last() else {
+            return Self::ISOTROPIC;
+        };
+        let first = rows[rows.len().saturating_sub(Self::WINDOW + 1)];
+        // a component that did not move keeps the isotropic convention
+        let sign = |k: usize, default: f64| {
+            let d = last[k] - first[k];
+            if d == 0.0 { default } else { d.signum() }
+        };
+        Self {
+            e11: sign(0, -1.0),
+            e22: sign(1, 1.0),
+            e33: sign(2, 1.0),
+            e12: 1.0,
+            e13: 1.0,
+        }
+    }
+
+    pub fn of(&self, direction: Direction) -> f64 {
+        match direction {
+            Direction::E11 => self.e11,
+            Direction::E22 => self.e22,
+            Direction::E33 => self.e33,
+            Direction::E12 => self.e12,
+            Direction::E13 => self.e13,
+        }
+    }
+}
+
+/// A frozen state relaxed at fixed cell to the tightest probe tolerance: the
+/// common starting point and reference of every probe of the state.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Reference {
+    pub state: PackingState,
+    pub report: RelaxReport,
+    pub forward: ForwardSigns,
+    /// Stress of the relaxed reference (Pa, tension positive).
+    pub stress: Matrix3<f64>,
+}
+
+/// Contacts that changed between the reference and the relaxed probe.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ContactChanges {
+    pub opened: usize,
+    pub closed: usize,
+    pub started_sliding: usize,
+    pub stopped_sliding: usize,
+}
+
+impl ContactChanges {
+    /// Compare two sorted lists of (i, j, sliding) (see `System::contact_states`).
+    pub fn between(before: &[(u32, u32, bool)], after: &[(u32, u32, bool)]) -> Self {
+        let mut c = Self::default();
+        let (mut a, mut b) = (0, 0);
+        while a < before.len() || b < after.len() {
+            let ka = before.get(a).map(|x| (x.0, x.1));
+            let kb = after.get(b).map(|x| (x.0, x.1));
+            match (ka, kb) {
+                (Some(x), Some(y)) if x == y => {
+                    match (before[a].2, after[b].2) {
+                        (false, true) => c.started_sliding += 1,
+                        (true, false) => c.stopped_sliding += 1,
+                        _ => {}
+                    }
+                    a += 1;
+                    b += 1;
+                }
+                (Some(x), Some(y)) if x < y => {
+                    c.closed += 1;
+                    a += 1;
+                }
+                (Some(_), None) => {
+                    c.closed += 1;
+                    a += 1;
+                }
+                _ => {
+                    c.opened += 1;
+                    b += 1;
+                }
+            }
+        }
+        c
+    }
+}
+
 /// The outcome of one probe.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ProbeResult {
@@ -113,12 +240,15 @@ pub struct ProbeResult {
     pub dsigma: Matrix3<f64>,
     pub dsigma_normal: Matrix3<f64>,
     pub dsigma_tangential: Matrix3<f64>,
+    /// Unbalanced-force ratio right after the affine strain, before relaxing.
+    pub unbalanced_start: f64,
     pub reference: RelaxReport,
     pub probed: RelaxReport,
     pub contacts_before: usize,
     pub contacts_after: usize,
     pub sliding_before: usize,
     pub sliding_after: usize,
+    pub changes: ContactChanges,
 }
 
 impl ProbeResult {
@@ -134,54 +264,68 @@ impl ProbeResult {
     }
 }
 
-/// Relax a frozen state at fixed cell to the tolerance of `amplitude`: the
-/// reference every probe of that amplitude is measured against.
+/// Relax a frozen state at fixed cell to the tolerance of `amplitude` (the
+/// smallest of the sweep): the reference its probes start from and are
+/// measured against. A tighter reference than a probe needs only removes
+/// noise: the error of a probe is its own residual, which scales with it.
 pub fn relax_reference(
     state: &PackingState,
     amplitude: f64,
+    forward: ForwardSigns,
     params: &ProbeParams,
-) -> Result<(PackingState, RelaxReport), StageError> {
+) -> Result<Reference, StageError> {
     check_amplitude(amplitude)?;
-    let mut reference = state.clone();
-    let r = relax_in_rounds(
-        &mut reference.system,
+    let mut relaxed = state.clone();
+    let report = relax_in_rounds(
+        &mut relaxed.system,
         &params.criteria(amplitude),
         &params.fire,
         &mut FixedCell,
         |_, _| {},
     )?;
-    Ok((reference, r))
+    let stress = relaxed.system.stress().total();
+    Ok(Reference {
+        state: relaxed,
+        report,
+        forward,
+        stress,
+    })
 }
 
-/// One probe from a relaxed reference. `forward` is the sign (+1 or -1) of
-/// the component's increment along the loading path.
+/// One probe from a relaxed reference: the component `direction` is strained
+/// by `amplitude` in the direction `sign` (relative to the loading path) and
+/// the packing relaxed at fixed cell to the amplitude's tolerance.
+/// `on_round` sees the system after every round of relaxation (for logs).
 pub fn probe(
-    reference: &PackingState,
-    reference_report: &RelaxReport,
+    reference: &Reference,
     direction: Direction,
     sign: Sign,
-    forward: f64,
     amplitude: f64,
     params: &ProbeParams,
+    on_round: impl FnMut(&crate::physics::System, &RelaxReport),
 ) -> Result<ProbeResult, StageError> {
     check_amplitude(amplitude)?;
-    let before = reference.system.stress();
-    let contacts_before = reference.system.contact_count();
-    let sliding_before = reference.system.sliding_count();
-    let mut system = reference.system.clone();
+    let start = &reference.state.system;
+    let before = start.stress();
+    let states_before = start.contact_states();
+    let forward = reference.forward.of(direction);
+    let mut system = start.clone();
     let increment = match sign {
         Sign::Forward => forward.signum() * amplitude,
         Sign::Reverse => -forward.signum() * amplitude,
     };
     system.apply_affine_strain(&direction.strain(increment))?;
+    let unbalanced_start = system.unbalanced_force_ratio();
     let probed = relax_in_rounds(
         &mut system,
         &params.criteria(amplitude),
         &params.fire,
         &mut FixedCell,
-        |_, _| {},
+        on_round,
     )?;
     let after = system.stress();
+    let states_after = system.contact_states();
+    let sliding = |s: &[(u32, u32, bool)]| s.iter().filter(|c| c.2).count();
     Ok(ProbeResult {
         direction,
         sign,
@@ -190,16 +334,33 @@ pub fn probe(
         dsigma: after.total() - before.total(),
         dsigma_normal: after.normal - before.normal,
         dsigma_tangential: after.tangential - before.tangential,
-        reference: *reference_report,
+        unbalanced_start,
+        reference: reference.report,
         probed,
-        contacts_before,
-        contacts_after: system.contact_count(),
-        sliding_before,
-        sliding_after: system.sliding_count(),
+        contacts_before: states_before.len(),
+        contacts_after: states_after.len(),
+        sliding_before: sliding(&states_before),
+        sliding_after: sliding(&states_after),
+        changes: ContactChanges::between(&states_before, &states_after),
     })
 }
 
-fn check_amplitude(amplitude: f64) -> Result<(), StageError> {
+/// The sweep's amplitudes: log-spaced from `min` to `max` (both included
+/// when `max / min` is a whole number of steps), `per_decade` per decade,
+/// rounded to three significant digits so that they read well and hash the
+/// same on every platform.
+pub fn amplitudes(min: f64, max: f64, per_decade: u32) -> Vec<f64> {
+    let decades = (max / min).log10();
+    let steps = (decades * per_decade as f64 + 1e-9).floor() as i64;
+    (0..=steps)
+        .map(|k| {
+            let a = min * 10f64.powf(k as f64 / per_decade as f64);
+            format!("{a:.2e}").parse::<f64>().expect("formatted float")
+        })
+        .collect()
+}
+
+pub fn check_amplitude(amplitude: f64) -> Result<(), StageError> {
     if amplitude > 0.0 && amplitude <= 0.1 {
         Ok(())
     } else {

@@ -1,0 +1,221 @@
+//! `shearband explain PIPELINE.toml A1111@0.4`: the provenance of one
+//! modulus at one state: the probes whose plateau gave it (direction, sign,
+//! amplitude, hash, relaxation figures), their reference, the snapshot, the
+//! shear stretches and the preparation, with parameters and the MCAP logs.
+
+use super::{Runner, Task, plan};
+use crate::stages::assemble::{PlateauChoice, StateTensor};
+use crate::stages::probe::ProbeResult;
+use crate::store::{Lookup, ObjectId};
+use anyhow::{Context, Result, bail};
+use std::collections::BTreeMap;
+use std::fmt::Write;
+
+/// A modulus at a state, e.g. `A1111@0.4`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModulusQuery {
+    pub component: String,
+    pub gamma_over_delta0: f64,
+}
+
+impl std::str::FromStr for ModulusQuery {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || {
+            format!(
+                "`{s}`: expected COMPONENT@STATE, e.g. A1111@0.4 (a component Aijpq with indices 1-3, a state gamma/Delta0 >= 0)"
+            )
+        };
+        let (c, g) = s.split_once('@').ok_or_else(bad)?;
+        let digits = c.strip_prefix('A').ok_or_else(bad)?;
+        if digits.len() != 4 || !digits.chars().all(|d| ('1'..='3').contains(&d)) {
+            return Err(bad());
+        }
+        let g: f64 = g.parse().map_err(|_| bad())?;
+        if !(g >= 0.0 && g.is_finite()) {
+            return Err(bad());
+        }
+        Ok(Self {
+            component: c.to_string(),
+            gamma_over_delta0: g,
+        })
+    }
+}
+
+/// The provenance report, as text.
+pub fn explain(runner: &Runner, query: &ModulusQuery) -> Result<String> {
+    let tasks = plan(&runner.spec)?;
+    let by_id: BTreeMap<ObjectId, &Task> = tasks.iter().map(|t| (t.id, t)).collect();
+    let by_name: BTreeMap<&str, &Task> = tasks.iter().map(|t| (t.name.as_str(), t)).collect();
+    let states: Vec<f64> = tasks
+        .iter()
+        .filter(|t| t.kind == "assemble")
+        .filter_map(|t| t.end)
+        .collect();
+    if states.is_empty() {
+        bail!(
+            "pipeline {} probes nothing (probe.directions is empty): no modulus to explain",
+            runner.spec.name
+        );
+    }
+    let Some(assemble) = tasks.iter().find(|t| {
+        t.kind == "assemble"
+            && t.end
+                .is_some_and(|g| (g - query.gamma_over_delta0).abs() < 1e-6)
+    }) else {
+        bail!(
+            "no frozen state at gamma/Delta0 = {} in pipeline {}; its states are {:?} (states.snapshots)",
+            query.gamma_over_delta0,
+            runner.spec.name,
+            states
+        );
+    };
+    let tensor: StateTensor = match runner.store.get(assemble.id)? {
+        Lookup::Found(t, _) => t,
+        Lookup::Missing => bail!(
+            "{} is not computed yet: run `shearband run` on this pipeline first",
+            assemble.name
+        ),
+        Lookup::Corrupt { reason } => bail!(
+            "{} is corrupt in the store ({reason}): rerun the pipeline",
+            assemble.name
+        ),
+    };
+    let Some(sweep) = tensor.forward(&query.component) else {
+        let measured: Vec<&str> = tensor.sweeps.iter().map(|s| s.component.as_str()).collect();
+        bail!(
+            "{} is not measured at this state; the measured components are {:?} (probe.directions)",
+            query.component,
+            measured
+        );
+    };
+    let mut out = String::new();
+    let w = &mut out;
+    writeln!(
+        w,
+        "{} at gamma/Delta0 = {} (pipeline {}, store {})",
+        query.component,
+        query.gamma_over_delta0,
+        runner.spec.name,
+        runner.store.root().display()
+    )?;
+    writeln!(
+        w,
+        "assembled by {} {} (plateau used: {:?})",
+        assemble.name, assemble.id, tensor.plateau_used
+    )?;
+    for (choice, plateau) in [
+        (PlateauChoice::Elastic, &sweep.plateaus.elastic),
+        (PlateauChoice::Inelastic, &sweep.plateaus.inelastic),
+    ] {
+        let used = if choice == tensor.plateau_used {
+            " <- used"
+        } else {
+            ""
+        };
+        match plateau {
+            None => writeln!(w, "  {choice:?} plateau: none found{used}")?,
+            Some(p) => writeln!(
+                w,
+                "  {choice:?} plateau: {:.5e} Pa, amplitudes {:.2e} .. {:.2e}, spread {:.2}%, {} probes{used}",
+                p.value,
+                p.first_amplitude,
+                p.last_amplitude,
+                100.0 * p.spread,
+                p.indices.len()
+            )?,
+        }
+    }
+    if tensor.plateau_used == PlateauChoice::AtReference {
+        match sweep.plateau_value(PlateauChoice::AtReference) {
+            Some(v) => writeln!(w, "  value at the reference amplitude: {v:.5e} Pa <- used")?,
+            None => writeln!(
+                w,
+                "  no converged probe near the reference amplitude <- used"
+            )?,
+        }
+    }
+    for n in &sweep.plateaus.notes {
+        writeln!(w, "  note: {n}")?;
+    }
+    writeln!(w, "\nprobes of the used plateau:")?;
+    let used = sweep.plateau_points(tensor.plateau_used);
+    if used.is_empty() {
+        writeln!(w, "  (none: no {:?} plateau)", tensor.plateau_used)?;
+    }
+    let mut reference = None;
+    for point in used {
+        let task = by_name
+            .get(point.probe.as_str())
+            .with_context(|| format!("probe {} is not in the plan", point.probe))?;
+        reference = task.inputs.first().copied();
+        let manifest = runner.store.manifest(task.id)?;
+        let result: Option<ProbeResult> = match runner.store.get(task.id)? {
+            Lookup::Found(r, _) => Some(r),
+            _ => None,
+        };
+        writeln!(w, "  {}  {}", task.name, task.id)?;
+        if let Some(r) = result {
+            writeln!(
+                w,
+                "    direction {} {}, amplitude {:.2e} (dEps = {:+.3e}): value {:.5e} Pa; {} iterations to unbalanced {:.2e} (converged {}); contacts opened {}, closed {}, started sliding {}, stopped sliding {}",
+                r.direction.label(),
+                match r.sign {
+                    crate::stages::probe::Sign::Forward => "forward",
+                    crate::stages::probe::Sign::Reverse => "reverse",
+                },
+                r.amplitude,
+                r.increment,
+                point.value,
+                r.probed.iterations,
+                r.probed.unbalanced,
+                r.converged(),
+                r.changes.opened,
+                r.changes.closed,
+                r.changes.started_sliding,
+                r.changes.stopped_sliding
+            )?;
+        }
+        if let Some(m) = manifest {
+            writeln!(
+                w,
+                "    {:.2} s on {} threads, log {}",
+                m.wall_time_s,
+                m.threads,
+                m.log.as_deref().unwrap_or("-")
+            )?;
+        }
+    }
+    // the chain back to the preparation
+    writeln!(w, "\nfrom:")?;
+    let mut next = reference;
+    while let Some(id) = next {
+        let Some(task) = by_id.get(&id) else {
+            writeln!(w, "  {id} (not in this plan)")?;
+            break;
+        };
+        let m = runner.store.manifest(id)?;
+        writeln!(w, "  {:<14} {}", task.name, task.id)?;
+        writeln!(w, "    params {}", task.params)?;
+        if let Some(m) = m {
+            writeln!(
+                w,
+                "    status {:?}, {:.2} s on {} threads, physics {}, shearband {}, log {}",
+                m.status,
+                m.wall_time_s,
+                m.threads,
+                m.physics_version,
+                m.crate_version,
+                m.log.as_deref().unwrap_or("-")
+            )?;
+        }
+        next = task.inputs.first().copied();
+    }
+    writeln!(
+        w,
+        "\nlogs are in {} (open them in Foxglove)",
+        runner.store.log_path("").display()
+    )?;
+    Ok(out)
+}

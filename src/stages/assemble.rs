@@ -1,0 +1,253 @@
+//! Assemble: the probes of one frozen state become amplitude sweeps of every
+//! measured stiffness component, each with its elastic and inelastic plateau
+//! (SPEC 6, paper Fig. 3), and the axisymmetry checks of the state.
+//!
+//! A normal probe along pp gives A_11pp, A_22pp and A_33pp; a shear probe
+//! along pq gives A_pqpq = dSigma_pq / (2 dEps_pq). Probes that did not
+//! converge are left out of the sweeps (and listed), never averaged in.
+
+use super::StageError;
+use super::probe::{Direction, ProbeResult, Sign};
+use crate::analysis::plateau::{PlateauParams, PlateauReport, find_plateaus};
+use serde::{Deserialize, Serialize};
+
+/// Which value of a sweep feeds the acoustic tensor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlateauChoice {
+    /// The first plateau (no contact changes state).
+    Elastic,
+    /// The second, inelastic yet linear plateau (the paper's choice).
+    Inelastic,
+    /// The probe nearest the plateau finder's reference amplitude (5e-5 by
+    /// default), plateau or not: what the paper's text describes doing
+    /// ("values obtained with strain perturbations of about 5e-5").
+    AtReference,
+}
+
+/// A probe result with the label of the task that produced it (its object
+/// hash in the pipeline): the provenance a plateau carries.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LabelledProbe {
+    pub label: String,
+    pub result: ProbeResult,
+}
+
+/// One point of a sweep.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SweepPoint {
+    pub amplitude: f64,
+    /// Modulus (Pa).
+    pub value: f64,
+    /// Label of the probe (its object hash).
+    pub probe: String,
+}
+
+/// One stiffness component against probe amplitude, for one sign.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ComponentSweep {
+    /// e.g. "A1111" (1-based indices i j p q).
+    pub component: String,
+    pub direction: Direction,
+    pub sign: Sign,
+    /// Converged probes, by increasing amplitude; plateau indices refer here.
+    pub points: Vec<SweepPoint>,
+    /// Probes left out because their relaxation hit its cap.
+    pub excluded: Vec<SweepPoint>,
+    pub plateaus: PlateauReport,
+    /// Index in `points` of the probe nearest the reference amplitude (in
+    /// log amplitude).
+    pub at_reference: Option<usize>,
+}
+
+impl ComponentSweep {
+    /// The plateau value (Pa) of `choice`, if that plateau was found.
+    pub fn plateau_value(&self, choice: PlateauChoice) -> Option<f64> {
+        match choice {
+            PlateauChoice::Elastic => self.plateaus.elastic.as_ref().map(|p| p.value),
+            PlateauChoice::Inelastic => self.plateaus.inelastic.as_ref().map(|p| p.value),
+            PlateauChoice::AtReference => self.at_reference.map(|k| self.points[k].value),
+        }
+    }
+
+    /// The sweep points a plateau was taken from.
+    pub fn plateau_points(&self, choice: PlateauChoice) -> Vec<&SweepPoint> {
+        let p = match choice {
+            PlateauChoice::Elastic => self.plateaus.elastic.as_ref(),
+            PlateauChoice::Inelastic => self.plateaus.inelastic.as_ref(),
+            PlateauChoice::AtReference => {
+                return self
+                    .at_reference
+                    .map(|k| &self.points[k])
+                    .into_iter()
+                    .collect();
+            }
+        };
+        p.map_or_else(Vec::new, |p| {
+            p.indices.iter().map(|&k| &self.points[k]).collect()
+        })
+    }
+}
+
+/// An axisymmetry check: two components equal by symmetry about y1.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AxisymmetryCheck {
+    /// e.g. "A1122/A1133".
+    pub pair: String,
+    /// |a - b| / max(|a|, |b|) of the elastic and of the used plateaus
+    /// (None where a plateau is missing).
+    pub elastic: Option<f64>,
+    pub used: Option<f64>,
+}
+
+/// The assembled stiffness of one state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StateTensor {
+    pub plateau_used: PlateauChoice,
+    pub sweeps: Vec<ComponentSweep>,
+    pub axisymmetry: Vec<AxisymmetryCheck>,
+    /// Labels of probes that did not converge.
+    pub unconverged: Vec<String>,
+}
+
+impl StateTensor {
+    /// The forward sweep of a component, e.g. "A1111".
+    pub fn forward(&self, component: &str) -> Option<&ComponentSweep> {
+        self.sweeps
+            .iter()
+            .find(|s| s.component == component && s.sign == Sign::Forward)
+    }
+
+    /// The used (forward) plateau value of a component (Pa).
+    pub fn used(&self, component: &str) -> Option<f64> {
+        self.forward(component)
+            .and_then(|s| s.plateau_value(self.plateau_used))
+    }
+
+    /// The elastic (forward) plateau value of a component (Pa).
+    pub fn elastic(&self, component: &str) -> Option<f64> {
+        self.forward(component)
+            .and_then(|s| s.plateau_value(PlateauChoice::Elastic))
+    }
+}
+
+/// Name of component (i, j, p, q), zero-based, e.g. (0, 0, 2, 2) -> "A1133".
+pub fn component_name(i: usize, j: usize, p: usize, q: usize) -> String {
+    format!("A{}{}{}{}", i + 1, j + 1, p + 1, q + 1)
+}
+
+/// The stress components (i, j) a probe along `direction` measures.
+pub fn measured(direction: Direction) -> Vec<(usize, usize)> {
+    if direction.is_shear() {
+        vec![direction.indices()]
+    } else {
+        vec![(0, 0), (1, 1), (2, 2)]
+    }
+}
+
+/// The pairs SPEC 6 checks (equal by symmetry about the compression axis).
+pub const AXISYMMETRY_PAIRS: [(&str, &str); 4] = [
+    ("A1122", "A1133"),
+    ("A2222", "A3333"),
+    ("A2211", "A3311"),
+    ("A1212", "A1313"),
+];
+
+/// Build every sweep of a state from its probes (any order).
+pub fn assemble(
+    probes: &[LabelledProbe],
+    params: &PlateauParams,
+    plateau_used: PlateauChoice,
+) -> Result<StateTensor, StageError> {
+    let fail = |message: String| StageError::Failed {
+        stage: "assemble",
+        message,
+    };
+    let mut keys: Vec<(Direction, Sign)> = probes
+        .iter()
+        .map(|p| (p.result.direction, p.result.sign))
+        .collect();
+    keys.sort();
+    keys.dedup();
+    let mut sweeps = Vec::new();
+    for (direction, sign) in keys {
+        let mut group: Vec<&LabelledProbe> = probes
+            .iter()
+            .filter(|p| p.result.direction == direction && p.result.sign == sign)
+            .collect();
+        group.sort_by(|a, b| a.result.amplitude.total_cmp(&b.result.amplitude));
+        if let Some(w) = group
+            .windows(2)
+            .find(|w| w[0].result.amplitude == w[1].result.amplitude)
+        {
+            return Err(fail(format!(
+                "two probes {direction:?} {sign:?} at amplitude {:e} ({} and {})",
+                w[0].result.amplitude, w[0].label, w[1].label
+            )));
+        }
+        for (i, j) in measured(direction) {
+            let (p, q) = direction.indices();
+            let (mut points, mut excluded) = (Vec::new(), Vec::new());
+            for probe in &group {
+                let point = SweepPoint {
+                    amplitude: probe.result.amplitude,
+                    value: probe.result.modulus(i, j),
+                    probe: probe.label.clone(),
+                };
+                if probe.result.converged() {
+                    points.push(point);
+                } else {
+                    excluded.push(point);
+                }
+            }
+            let sweep: Vec<(f64, f64)> = points.iter().map(|p| (p.amplitude, p.value)).collect();
+            let mut plateaus = find_plateaus(&sweep, params)
+                .map_err(|e| fail(format!("{}: {e}", component_name(i, j, p, q))))?;
+            if !excluded.is_empty() {
+                plateaus.notes.push(format!(
+                    "{} unconverged probe(s) left out of the sweep",
+                    excluded.len()
+                ));
+            }
+            let log_gap = |a: f64| (a / params.reference_amplitude).ln().abs();
+            let at_reference = (0..points.len()).min_by(|&x, &y| {
+                log_gap(points[x].amplitude).total_cmp(&log_gap(points[y].amplitude))
+            });
+            sweeps.push(ComponentSweep {
+                component: component_name(i, j, p, q),
+                direction,
+                sign,
+                points,
+                excluded,
+                plateaus,
+                at_reference,
+            });
+        }
+    }
+    let mut tensor = StateTensor {
+        plateau_used,
+        sweeps,
+        axisymmetry: Vec::new(),
+        unconverged: probes
+            .iter()
+            .filter(|p| !p.result.converged())
+            .map(|p| p.label.clone())
+            .collect(),
+    };
+    let rel = |a: Option<f64>, b: Option<f64>| match (a, b) {
+        (Some(a), Some(b)) if a.abs().max(b.abs()) > 0.0 => {
+            Some((a - b).abs() / a.abs().max(b.abs()))
+        }
+        _ => None,
+    };
+    tensor.axisymmetry = AXISYMMETRY_PAIRS
+        .iter()
+        .filter(|(a, b)| tensor.forward(a).is_some() && tensor.forward(b).is_some())
+        .map(|&(a, b)| AxisymmetryCheck {
+            pair: format!("{a}/{b}"),
+            elastic: rel(tensor.elastic(a), tensor.elastic(b)),
+            used: rel(tensor.used(a), tensor.used(b)),
+        })
+        .collect();
+    Ok(tensor)
+}

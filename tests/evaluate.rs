@@ -1,0 +1,231 @@
+//! The assemble and evaluate stages on synthetic probes with known answers:
+//! probes whose stress changes come from a chosen transversely isotropic
+//! tensor (linear in the strain, so every sweep is one flat plateau), along
+//! a family of states whose discriminant changes sign at a known point.
+
+use nalgebra::Matrix3;
+use shearband::analysis::acoustic::{
+    Coefficients, LocalizationParams, Moduli, StiffnessTensor, Verdict,
+};
+use shearband::analysis::plateau::PlateauParams;
+use shearband::physics::relax::RelaxReport;
+use shearband::stages::assemble::{
+    LabelledProbe, PlateauChoice, StateTensor, assemble, component_name,
+};
+use shearband::stages::evaluate::{EvaluateInput, PreparedSummary, StateInput, evaluate};
+use shearband::stages::probe::{ContactChanges, Direction, ProbeResult, Sign, amplitudes};
+
+const GS: f64 = 29e9;
+
+/// Eta coefficients with prescribed moduli and A2323 (inverse of the moduli
+/// relations of `StiffnessTensor::transversely_isotropic`).
+fn eta_from_moduli(m: &Moduli, a2323: f64) -> [f64; 6] {
+    let e3 = a2323;
+    let e6 = m.a1212 - e3;
+    let e2 = m.a3333 - 2.0 * e3;
+    let e4 = m.a1133 - e2;
+    let e5 = m.a3311 - e2;
+    let e1 = m.a1111 - e2 - 2.0 * e3 - e4 - e5 - 4.0 * e6;
+    [e1, e2, e3, e4, e5, e6]
+}
+
+fn relaxed(converged: bool) -> RelaxReport {
+    RelaxReport {
+        iterations: 100,
+        unbalanced: 1e-9,
+        kinetic_ratio: 0.0,
+        pressure: 2e5,
+        stress_error: 0.0,
+        converged,
+    }
+}
+
+/// The probes of a state whose response is `a` : dEps exactly.
+fn probes_of(a: &StiffnessTensor, state: &str) -> Vec<LabelledProbe> {
+    let mut out = Vec::new();
+    for d in Direction::ALL {
+        for amp in amplitudes(1e-7, 1e-4, 2) {
+            let e = -amp; // any sign: the response is linear
+            let deps = d.strain(e);
+            let dsigma = Matrix3::from_fn(|i, j| {
+                let mut s = 0.0;
+                for p in 0..3 {
+                    for q in 0..3 {
+                        s += a.get(i, j, p, q) * deps[(p, q)];
+                    }
+                }
+                s
+            });
+            out.push(LabelledProbe {
+                label: format!("probe@{state}/{}+/{amp:.2e}", d.label()),
+                result: ProbeResult {
+                    direction: d,
+                    sign: Sign::Forward,
+                    amplitude: amp,
+                    increment: e,
+                    dsigma,
+                    dsigma_normal: dsigma,
+                    dsigma_tangential: Matrix3::zeros(),
+                    unbalanced_start: 1e-3,
+                    reference: relaxed(true),
+                    probed: relaxed(true),
+                    contacts_before: 100,
+                    contacts_after: 100,
+                    sliding_before: 0,
+                    sliding_after: 0,
+                    changes: ContactChanges::default(),
+                },
+            });
+        }
+    }
+    out
+}
+
+/// Moduli on a path through onset: A3311 grows with t and reaches the value
+/// that makes the quadratic in c^2 a perfect square (D = 0, double root at
+/// psi_star) at t = 1.
+fn moduli_at(t: f64, psi_star: f64) -> Moduli {
+    let a3333 = 3.0e8;
+    let a1111 = a3333 * psi_star.to_radians().tan().powi(4);
+    let (a1212, a1133) = (1.0e8, 1.5e8);
+    let b = ((a1111 * a3333).sqrt() + a1212).powi(2);
+    let a3311_star = b / (a1212 + a1133) - a1212;
+    Moduli {
+        a1111,
+        a3333,
+        a1133,
+        a3311: a3311_star * (0.7 + 0.3 * t),
+        a1212,
+    }
+}
+
+fn tensor_state(a: &StiffnessTensor, state: &str) -> StateTensor {
+    let params = PlateauParams::default();
+    assemble(&probes_of(a, state), &params, PlateauChoice::Elastic).unwrap()
+}
+
+#[test]
+fn assemble_recovers_every_measured_component() {
+    let m = moduli_at(0.5, 50.0);
+    let a = StiffnessTensor::transversely_isotropic(eta_from_moduli(&m, 0.6e8));
+    let t = tensor_state(&a, "0.5");
+    assert_eq!(t.sweeps.len(), 3 * 3 + 2);
+    for s in &t.sweeps {
+        let p = s
+            .plateaus
+            .elastic
+            .as_ref()
+            .expect("flat sweep is a plateau");
+        assert_eq!(p.indices.len(), 7, "{}", s.component);
+        let d = s.component.as_bytes();
+        let idx = |k: usize| (d[k] - b'1') as usize;
+        let exact = a.get(idx(1), idx(2), idx(3), idx(4));
+        assert!(
+            (p.value - exact).abs() <= 1e-9 * exact.abs(),
+            "{}: {} vs {exact}",
+            s.component,
+            p.value
+        );
+        assert!(s.plateaus.inelastic.is_none());
+    }
+    // exact transverse isotropy: every axisymmetry check is ~0
+    assert_eq!(t.axisymmetry.len(), 4);
+    for c in &t.axisymmetry {
+        assert!(c.elastic.unwrap() < 1e-9, "{c:?}");
+    }
+    assert_eq!(component_name(0, 0, 2, 2), "A1133");
+}
+
+#[test]
+fn evaluate_finds_the_onset_and_its_angle_and_the_scan_agrees() {
+    let psi_star = 50.0;
+    // states: isotropic, then t = 0, 0.5, 1.5, 2 (the double root at t = 1
+    // lies between the third and fourth)
+    let iso = StiffnessTensor::isotropic(2e8, 1.2e8);
+    let ts = [0.0, 0.5, 1.5, 2.0];
+    let mut tensors = vec![tensor_state(&iso, "0.0")];
+    for &t in &ts {
+        let m = moduli_at(t, psi_star);
+        let a = StiffnessTensor::transversely_isotropic(eta_from_moduli(&m, 0.6e8));
+        tensors.push(tensor_state(&a, &t.to_string()));
+    }
+    let gammas = [0.0, 0.1, 0.2, 0.3, 0.4];
+    let states: Vec<StateInput> = gammas
+        .iter()
+        .zip(&tensors)
+        .map(|(&g, tensor)| StateInput {
+            target_gamma_over_delta0: g,
+            gamma_over_delta0: g,
+            q_over_p0: g,
+            qn_over_p0: g,
+            qt_over_p0: 0.0,
+            snapshot: "0".repeat(64),
+            tensor,
+        })
+        .collect();
+    let input = EvaluateInput {
+        pipeline: "synthetic".into(),
+        prepared: PreparedSummary {
+            phi: 0.64,
+            z: 6.0,
+            z_no_rattlers: 6.1,
+            p: 2e5,
+            delta0: 1e-3,
+        },
+        states,
+        peak_q_over_p0: Some(1.0),
+        peak_gamma_over_delta0: Some(0.8),
+        peak_reached: true,
+        qt_peak_gamma_over_delta0: Some(0.25),
+    };
+    let report = evaluate(&input, &LocalizationParams::default()).unwrap();
+
+    // the isotropic state: D exactly 0, no band, no NaN
+    let s0 = &report.states[0];
+    assert_eq!(s0.verdict, Some(Verdict::Isotropic));
+    assert_eq!(s0.discriminant_over_gs4, Some(0.0));
+    assert_eq!(s0.cos2_psi, None);
+
+    // the sign of D against the closed form on the designed moduli
+    for (k, &t) in ts.iter().enumerate() {
+        let c = Coefficients::from_moduli(&moduli_at(t, psi_star));
+        let s = &report.states[k + 1];
+        let d = s.discriminant_over_gs4.unwrap();
+        assert!(
+            (d - c.discriminant() / GS.powi(4)).abs() <= 1e-9 * d.abs(),
+            "state {k}: {d:e}"
+        );
+        assert_eq!(d < 0.0, t < 1.0, "state t = {t}: D/Gs^4 = {d:e}");
+        assert!(s.scan.unwrap().agrees, "state t = {t}: {:?}", s.scan);
+    }
+    // onset interpolated between t = 0.5 (gamma 0.2) and t = 1.5 (gamma 0.3)
+    let onset = report.onset_gamma_over_delta0.expect("an onset");
+    assert!((0.2..=0.3).contains(&onset), "onset {onset}");
+    let scan_onset = report.onset_scan_gamma_over_delta0.expect("a scan onset");
+    assert!((0.2..=0.3).contains(&scan_onset), "scan onset {scan_onset}");
+    // the angle near the designed double root (interpolated between states
+    // on either side of it)
+    let psi = report.psi_deg.unwrap();
+    assert!((psi - psi_star).abs() < 3.0, "psi {psi} vs {psi_star}");
+    assert_eq!(report.onset_before_peak, Some(true));
+    assert!(report.unconverged_probes.is_empty());
+    let text = report.summary();
+    assert!(text.contains("onset of localization"), "{text}");
+}
+
+#[test]
+fn unconverged_probes_are_left_out_and_named() {
+    let a = StiffnessTensor::isotropic(2e8, 1.2e8);
+    let mut probes = probes_of(&a, "0.0");
+    probes[3].result.probed.converged = false;
+    probes[3].result.dsigma *= 5.0; // a wrong value that must not be used
+    let name = probes[3].label.clone();
+    let t = assemble(&probes, &PlateauParams::default(), PlateauChoice::Elastic).unwrap();
+    assert_eq!(t.unconverged, [name]);
+    let s = t.forward("A1111").unwrap();
+    assert_eq!(s.excluded.len(), 1);
+    assert_eq!(s.points.len(), 6);
+    let v = s.plateau_value(PlateauChoice::Elastic).unwrap();
+    assert!((v - a.get(0, 0, 0, 0)).abs() < 1e-9 * v);
+    assert!(s.plateaus.notes.iter().any(|n| n.contains("unconverged")));
+}
