@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use shearband::pipeline::explain::{ModulusQuery, explain};
+use shearband::pipeline::explain::{ModulusQuery, explain, probe_snapshot};
 use shearband::pipeline::spec::PipelineSpec;
 use shearband::pipeline::{Runner, TaskState, plan};
 use shearband::store::Store;
@@ -51,6 +51,20 @@ enum Command {
         modulus: ModulusQuery,
         #[arg(long, default_value = "results")]
         results: PathBuf,
+    },
+    /// Probe one stored frozen state by hand (read-only: nothing is stored).
+    Probe {
+        /// Object hash of the state (a prepare or shear task; see `status`).
+        snapshot: String,
+        /// Strain component: 11, 22, 33, 12 or 13.
+        #[arg(long, value_parser = ["11", "22", "33", "12", "13"])]
+        direction: String,
+        /// forward (along the loading path) or reverse.
+        #[arg(long, default_value = "forward", value_parser = ["forward", "reverse"])]
+        sign: String,
+        /// Strain amplitude, in (0, 0.1].
+        #[arg(long)]
+        amplitude: f64,
     },
     /// Check or clean the store.
     Store {
@@ -166,6 +180,54 @@ fn main() -> Result<()> {
             let spec = PipelineSpec::load(&pipeline)?;
             let store = open_store(cli.store.as_deref())?;
             print_status(&Runner::new(spec, store, &results, 1))?;
+        }
+        Command::Probe {
+            snapshot,
+            direction,
+            sign,
+            amplitude,
+        } => {
+            use shearband::stages::probe::{Direction, ProbeParams, Sign};
+            let direction = Direction::ALL
+                .into_iter()
+                .find(|d| d.label() == direction)
+                .context("direction")?;
+            let sign = if sign == "reverse" {
+                Sign::Reverse
+            } else {
+                Sign::Forward
+            };
+            let store = open_store(cli.store.as_deref())?;
+            let r = probe_snapshot(
+                &store,
+                &snapshot,
+                direction,
+                sign,
+                amplitude,
+                &ProbeParams::default(),
+            )?;
+            println!(
+                "dEps{} = {:+e}: {} iterations, unbalanced {:.2e}, converged {}",
+                direction.label(),
+                r.increment,
+                r.probed.iterations,
+                r.probed.unbalanced,
+                r.converged()
+            );
+            for i in 0..3 {
+                for j in i..3 {
+                    println!(
+                        "  dSigma{}{} = {:+.6e} Pa  A{}{}{} = {:.6e} Pa",
+                        i + 1,
+                        j + 1,
+                        r.dsigma[(i, j)],
+                        i + 1,
+                        j + 1,
+                        direction.label(),
+                        r.modulus(i, j)
+                    );
+                }
+            }
         }
         Command::Store { action } => {
             let store = open_store(cli.store.as_deref())?;

@@ -507,3 +507,84 @@ fn explain_traces_a_modulus_to_its_simulations() {
         assert!(text(&o).contains(expected), "{query}: {}", text(&o));
     }
 }
+
+/// `shearband probe` on a stored state, and its bad input: a hash not in the
+/// store, a direction that is not a strain component, an amplitude of 0.
+#[test]
+fn probe_a_stored_state_by_hand() {
+    let (dir, _) = setup(TINY);
+    let d = dir.path();
+    run_ok(d, &["run", "p.toml"]);
+    let run: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("results/tiny/run.json")).unwrap()).unwrap();
+    let prepare_id = run["tasks"][0]["id"].as_str().unwrap().to_string();
+    let before = objects(&d.join(".shearband"));
+    let out = run_ok(
+        d,
+        &[
+            "probe",
+            &prepare_id,
+            "--direction",
+            "11",
+            "--amplitude",
+            "1e-6",
+        ],
+    );
+    assert!(out.contains("A1111 = "), "{out}");
+    assert!(out.contains("converged true"), "{out}");
+    let missing = "ab".repeat(32);
+    for (args, expected) in [
+        (
+            vec![
+                "probe",
+                missing.as_str(),
+                "--direction",
+                "11",
+                "--amplitude",
+                "1e-6",
+            ],
+            "is not in the store",
+        ),
+        (
+            vec![
+                "probe",
+                &prepare_id,
+                "--direction",
+                "14",
+                "--amplitude",
+                "1e-6",
+            ],
+            "invalid value '14'",
+        ),
+        (
+            vec![
+                "probe",
+                &prepare_id,
+                "--direction",
+                "11",
+                "--amplitude",
+                "0",
+            ],
+            "(0, 0.1]",
+        ),
+        (
+            vec![
+                "probe",
+                "nothex",
+                "--direction",
+                "11",
+                "--amplitude",
+                "1e-6",
+            ],
+            "64-digit hex",
+        ),
+    ] {
+        let o = shearband(d, &args);
+        assert!(!o.status.success(), "{args:?} accepted");
+        assert!(text(&o).contains(expected), "{args:?}: {}", text(&o));
+    }
+    assert!(
+        before == objects(&d.join(".shearband")),
+        "the store changed"
+    );
+}

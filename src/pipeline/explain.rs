@@ -219,3 +219,53 @@ pub fn explain(runner: &Runner, query: &ModulusQuery) -> Result<String> {
     )?;
     Ok(out)
 }
+
+/// One probe of a stored frozen state (a `prepare` or `shear` object), for
+/// trying a direction or amplitude by hand: read-only, nothing is stored.
+pub fn probe_snapshot(
+    store: &crate::store::Store,
+    snapshot: &str,
+    direction: crate::stages::probe::Direction,
+    sign: crate::stages::probe::Sign,
+    amplitude: f64,
+    params: &crate::stages::probe::ProbeParams,
+) -> Result<ProbeResult> {
+    use crate::stages::prepare::Prepared;
+    use crate::stages::probe::{ForwardSigns, probe, relax_reference};
+    use crate::stages::shear::ShearSegment;
+    let id: ObjectId = snapshot.parse().map_err(|e| {
+        anyhow::anyhow!(
+            "snapshot `{snapshot}`: {e} (a 64-digit hex object hash, as `shearband status` prints)"
+        )
+    })?;
+    let Some(manifest) = store.manifest(id)? else {
+        bail!(
+            "snapshot {id} is not in the store {} (`shearband status PIPELINE` lists the hashes of its states)",
+            store.root().display()
+        );
+    };
+    let (state, forward) = match manifest.kind.as_str() {
+        "prepare" => match store.get::<Prepared>(id)? {
+            Lookup::Found(p, _) => (p.state, ForwardSigns::ISOTROPIC),
+            _ => bail!("snapshot {id} is unreadable (corrupt): rerun its pipeline"),
+        },
+        "shear" => match store.get::<ShearSegment>(id)? {
+            Lookup::Found(s, _) => {
+                let strains: Vec<[f64; 3]> =
+                    s.rows.iter().map(|r| [r.eps11, r.eps22, r.eps33]).collect();
+                (s.state, ForwardSigns::from_strains(&strains))
+            }
+            _ => bail!("snapshot {id} is unreadable (corrupt): rerun its pipeline"),
+        },
+        other => bail!("object {id} is a {other}, not a frozen state (a prepare or shear object)"),
+    };
+    let reference = relax_reference(&state, amplitude, forward, params)?;
+    Ok(probe(
+        &reference,
+        direction,
+        sign,
+        amplitude,
+        params,
+        |_, _| {},
+    )?)
+}
