@@ -8,6 +8,7 @@ use crate::stages::assemble::StateTensor;
 use crate::stages::evaluate::Report;
 use crate::stages::shear::TrajectoryRow;
 use anyhow::{Context, Result};
+use plotters::chart::SeriesLabelPosition;
 use plotters::style::RGBColor;
 use std::path::Path;
 
@@ -141,6 +142,7 @@ fn figure2(rows: &[TrajectoryRow], stem: &Path) -> Result<()> {
             line("qT/p0", BLUE, pts(|r| r.qt_over_p0)),
         ],
         bands: vec![],
+        legend: SeriesLabelPosition::LowerRight,
     }
     .write(stem)
 }
@@ -181,6 +183,7 @@ fn figure3(tensor: &StateTensor, g: f64, stem: &Path) -> Result<()> {
             markers: true,
         }],
         bands,
+        legend: SeriesLabelPosition::UpperRight,
     }
     .write(stem)
 }
@@ -225,6 +228,7 @@ fn figure4(report: &Report, stem: &Path) -> Result<()> {
             },
         ],
         bands,
+        legend: SeriesLabelPosition::LowerRight,
     }
     .write(stem)
 }
@@ -248,6 +252,7 @@ fn figure_psi(report: &Report, stem: &Path) -> Result<()> {
             markers: true,
         }],
         bands: vec![],
+        legend: SeriesLabelPosition::LowerRight,
     }
     .write(stem)
 }

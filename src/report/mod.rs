@@ -33,6 +33,8 @@ pub struct LineFigure<'a> {
     pub y_label: &'a str,
     pub series: Vec<Series<'a>>,
     pub bands: Vec<Band<'a>>,
+    /// Where the legend goes (clear of the data).
+    pub legend: SeriesLabelPosition,
 }
 
 impl LineFigure<'_> {
@@ -83,10 +85,23 @@ impl LineFigure<'_> {
             .x_label_area_size(45)
             .y_label_area_size(70)
             .build_cartesian_2d((x0 - px)..(x1 + px), (y0 - py)..(y1 + py))?;
+        // tiny or huge values (a discriminant over Gs^4) need exponents
+        let big = y0.abs().max(y1.abs());
+        let scientific = big > 0.0 && !(1e-2..1e5).contains(&big);
+        let y_format = |v: &f64| {
+            if v.abs() <= 1e-9 * big {
+                "0".to_string()
+            } else if scientific {
+                format!("{v:.1e}")
+            } else {
+                format!("{v}")
+            }
+        };
         chart
             .configure_mesh()
             .x_desc(self.x_label)
             .y_desc(self.y_label)
+            .y_label_formatter(&y_format)
             .label_style(("sans-serif", 16))
             .draw()?;
         let (ylo, yhi) = (y0 - py, y1 + py);
@@ -124,7 +139,7 @@ impl LineFigure<'_> {
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
             .label_font(("sans-serif", 16))
-            .position(SeriesLabelPosition::LowerRight)
+            .position(self.legend.clone())
             .draw()?;
         root.present()?;
         Ok(())
