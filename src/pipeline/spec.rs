@@ -15,6 +15,9 @@ use std::path::Path;
 pub struct PipelineSpec {
     /// Name of the study; results go to `results/<name>/`.
     pub name: String,
+    /// A preset of the speed/accuracy knobs; keys set in the file win.
+    #[serde(default)]
+    pub quality: Quality,
     #[serde(default)]
     pub prepare: PrepareParams,
     #[serde(default)]
@@ -97,6 +100,74 @@ impl Default for AnalysisSpec {
     }
 }
 
+/// Presets of the knobs that trade speed for accuracy (docs/tradeoff.md has
+/// the measurements behind them). A preset only fills keys the file leaves
+/// out: any knob can still be set by hand.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Quality {
+    Fast,
+    #[default]
+    Default,
+    Accurate,
+}
+
+impl Quality {
+    /// The preset's keys, as pipeline TOML.
+    pub fn preset(self) -> &'static str {
+        match self {
+            // twice the strain step, 3x looser relaxations
+            Quality::Fast => {
+                "[shear]\nstrain_step = -8e-6\n[shear.relax]\nunbalanced = 3e-3\n\
+                 [probe.relax]\nunbalanced_per_amplitude = 0.3\nunbalanced_max = 3e-4\n"
+            }
+            Quality::Default => "",
+            // half the strain step, 3x tighter relaxations
+            Quality::Accurate => {
+                "[shear]\nstrain_step = -2e-6\n[shear.relax]\nunbalanced = 3e-4\nstress = 3e-4\n\
+                 [probe.relax]\nunbalanced_per_amplitude = 0.03\nunbalanced_max = 3e-5\n"
+            }
+        }
+    }
+}
+
+/// Fill the keys of `preset` that `user` lacks, recursively (tables merge;
+/// a value the user set is kept).
+fn fill_missing(user: &mut toml::Table, preset: &toml::Table) {
+    for (k, v) in preset {
+        match (user.get_mut(k), v) {
+            (None, _) => {
+                user.insert(k.clone(), v.clone());
+            }
+            (Some(toml::Value::Table(u)), toml::Value::Table(p)) => fill_missing(u, p),
+            _ => {}
+        }
+    }
+}
+
+/// Every stage's defaults as a TOML table (what a pipeline file's missing
+/// keys mean).
+fn stage_defaults() -> toml::Table {
+    #[derive(Serialize)]
+    struct Defaults {
+        prepare: PrepareParams,
+        shear: ShearParams,
+        states: StatesSpec,
+        probe: ProbeSpec,
+        analysis: AnalysisSpec,
+        log: LogSpec,
+    }
+    toml::Table::try_from(Defaults {
+        prepare: PrepareParams::default(),
+        shear: ShearParams::default(),
+        states: StatesSpec::default(),
+        probe: ProbeSpec::default(),
+        analysis: AnalysisSpec::default(),
+        log: LogSpec::default(),
+    })
+    .expect("the defaults serialize to TOML")
+}
+
 /// The frozen states along the shear.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -160,10 +231,27 @@ impl PipelineSpec {
             path: shown.clone(),
             source,
         })?;
-        let spec: PipelineSpec = toml::from_str(&text).map_err(|e| SpecError::Parse {
+        let parse_error = |e: &dyn std::fmt::Display| SpecError::Parse {
             path: shown.clone(),
             message: e.to_string().trim_end().to_string(),
-        })?;
+        };
+        let mut table: toml::Table = text.parse().map_err(|e| parse_error(&e))?;
+        let quality = match table.get("quality") {
+            None => Quality::Default,
+            Some(q) => Quality::deserialize(q.clone()).map_err(|_| SpecError::Invalid {
+                path: shown.clone(),
+                key: "quality".into(),
+                value: q.to_string(),
+                allowed: "one of \"fast\", \"default\", \"accurate\"".into(),
+            })?,
+        };
+        let preset: toml::Table = quality.preset().parse().expect("presets are valid TOML");
+        fill_missing(&mut table, &preset);
+        // A key missing from a nested table takes the default of the stage
+        // that owns it (shear.relax.kinetic is 1e-6, not RelaxCriteria's own
+        // default), so fill from the stages' defaults before deserializing.
+        fill_missing(&mut table, &stage_defaults());
+        let spec = PipelineSpec::deserialize(table).map_err(|e| parse_error(&e))?;
         spec.validate(&shown)?;
         Ok(spec)
     }

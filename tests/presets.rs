@@ -1,0 +1,59 @@
+//! Quality presets: a preset fills the knobs a file leaves out, a knob set by
+//! hand wins, and a bad preset name is a named error.
+
+use shearband::pipeline::spec::{PipelineSpec, Quality};
+
+fn load(text: &str) -> Result<PipelineSpec, String> {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("q.toml");
+    std::fs::write(&path, text).unwrap();
+    PipelineSpec::load(&path).map_err(|e| e.to_string())
+}
+
+#[test]
+fn presets_fill_what_the_file_leaves_out() {
+    let default = load("name = \"q\"").unwrap();
+    let fast = load("name = \"q\"\nquality = \"fast\"").unwrap();
+    let accurate = load("name = \"q\"\nquality = \"accurate\"").unwrap();
+    assert_eq!(default.quality, Quality::Default);
+    assert_eq!(fast.quality, Quality::Fast);
+    // the default preset is the documented defaults
+    assert_eq!(
+        load("name = \"q\"\nquality = \"default\"").unwrap().shear,
+        default.shear
+    );
+    // fast is coarser and looser, accurate finer and tighter, in every knob
+    assert!(fast.shear.strain_step.abs() > default.shear.strain_step.abs());
+    assert!(accurate.shear.strain_step.abs() < default.shear.strain_step.abs());
+    assert!(fast.shear.relax.unbalanced > default.shear.relax.unbalanced);
+    assert!(accurate.shear.relax.unbalanced < default.shear.relax.unbalanced);
+    let per_amp = |s: &PipelineSpec| s.probe.relax.unbalanced_per_amplitude;
+    assert!(per_amp(&fast) > per_amp(&default) && per_amp(&accurate) < per_amp(&default));
+    // what the preset does not name keeps its default
+    assert_eq!(fast.prepare, default.prepare);
+    assert_eq!(fast.shear.relax.kinetic, default.shear.relax.kinetic);
+}
+
+#[test]
+fn a_knob_set_by_hand_wins_over_the_preset() {
+    let s = load(
+        "name = \"q\"\nquality = \"fast\"\n[shear]\nstrain_step = -3e-6\n[shear.relax]\nkinetic = 1e-7",
+    )
+    .unwrap();
+    assert_eq!(s.shear.strain_step, -3e-6);
+    assert_eq!(s.shear.relax.kinetic, 1e-7);
+    // the preset still sets the rest of the table
+    assert_eq!(s.shear.relax.unbalanced, 3e-3);
+}
+
+#[test]
+fn a_bad_preset_is_a_named_error() {
+    let e = load("name = \"q\"\nquality = \"turbo\"").unwrap_err();
+    assert!(
+        e.contains("q.toml") && e.contains("quality") && e.contains("\"accurate\""),
+        "{e}"
+    );
+    // unknown keys are still errors under a preset
+    let e = load("name = \"q\"\nquality = \"fast\"\n[shear]\nstrain_stepp = 1").unwrap_err();
+    assert!(e.contains("strain_stepp"), "{e}");
+}
