@@ -172,3 +172,37 @@ fn sweep_amplitudes_are_log_spaced_and_rounded() {
     assert_eq!(a[15], 1e-3);
     assert!(a.windows(2).all(|w| w[1] > w[0]));
 }
+
+#[test]
+fn damped_dynamics_relaxes_to_the_same_modulus_as_fire() {
+    use shearband::physics::relax::{FireParams, Scheme};
+    let state = isotropic_state();
+    let go = |scheme: Scheme| {
+        let params = ProbeParams {
+            fire: FireParams {
+                scheme,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let a = 1e-6;
+        let reference = relax_reference(state, a, ForwardSigns::ISOTROPIC, &params).unwrap();
+        let r = probe(
+            &reference,
+            Direction::E11,
+            Sign::Forward,
+            a,
+            &params,
+            |_, _| {},
+        )
+        .unwrap();
+        assert!(r.converged(), "{scheme:?}: {:?}", r.probed);
+        (r.modulus(0, 0), r.probed.iterations)
+    };
+    let (fire, n_fire) = go(Scheme::Fire);
+    let (damped, n_damped) = go(Scheme::DampedDynamics);
+    println!(
+        "A1111 at 1e-6: FIRE {fire:.5e} Pa in {n_fire} iterations, damped dynamics {damped:.5e} Pa in {n_damped}"
+    );
+    assert!((damped / fire - 1.0).abs() < 2e-3, "{damped:e} vs {fire:e}");
+}

@@ -38,6 +38,15 @@ impl Default for RelaxCriteria {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FireParams {
+    /// The minimiser: FIRE (default) or damped dynamics. Not part of a task
+    /// key when it is the default, so stores made before it existed stay valid.
+    #[serde(skip_serializing_if = "Scheme::is_fire")]
+    pub scheme: Scheme,
+    /// Cundall's local non-viscous damping coefficient of the damped-dynamics
+    /// scheme, in (0, 1): each force component is reduced by
+    /// local_damping x |F| against the velocity (PFC and YADE use 0.7).
+    #[serde(skip_serializing_if = "is_default_damping")]
+    pub local_damping: f64,
     pub dt_max_factor: f64,
     pub n_delay: u32,
     pub f_inc: f64,
@@ -46,9 +55,37 @@ pub struct FireParams {
     pub f_alpha: f64,
 }
 
+/// How a state is relaxed.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Scheme {
+    /// FIRE (Bitzek et al. 2006): inertial descent with velocity mixing and
+    /// an adaptive time step.
+    #[default]
+    Fire,
+    /// Plain dynamics at the engine's time step with local non-viscous
+    /// damping (Cundall and Strack 1979): the classic DEM quasi-static scheme.
+    DampedDynamics,
+}
+
+impl Scheme {
+    fn is_fire(&self) -> bool {
+        *self == Scheme::Fire
+    }
+}
+
+/// Default of [`FireParams::local_damping`].
+pub const DEFAULT_LOCAL_DAMPING: f64 = 0.7;
+
+fn is_default_damping(v: &f64) -> bool {
+    *v == DEFAULT_LOCAL_DAMPING
+}
+
 impl Default for FireParams {
     fn default() -> Self {
         Self {
+            scheme: Scheme::Fire,
+            local_damping: DEFAULT_LOCAL_DAMPING,
             dt_max_factor: 2.5,
             n_delay: 5,
             f_inc: 1.1,
@@ -302,6 +339,115 @@ pub struct RelaxReport {
     pub converged: bool,
 }
 
+/// Relax `system` with the scheme of `params` until `criteria` hold (or the
+/// cap is hit: then `converged` is false).
+pub fn relax(
+    system: &mut System,
+    criteria: &RelaxCriteria,
+    params: &FireParams,
+    servo: Option<&mut dyn Servo>,
+) -> Result<RelaxReport, PhysicsError> {
+    match params.scheme {
+        Scheme::Fire => fire(system, criteria, params, servo),
+        Scheme::DampedDynamics => damped_dynamics(system, criteria, params, servo),
+    }
+}
+
+/// What a relaxation has reached after `iterations`; an error when the servo
+/// has lost its target.
+fn measure(
+    system: &System,
+    iterations: u64,
+    servo: Option<&dyn Servo>,
+    criteria: &RelaxCriteria,
+) -> Result<RelaxReport, PhysicsError> {
+    let stress = system.stress();
+    let elastic = system.elastic_energy();
+    let mut report = RelaxReport {
+        iterations,
+        unbalanced: system.unbalanced_force_ratio(),
+        // a state with no elastic energy is relaxed only when at rest
+        kinetic_ratio: match (elastic > 0.0, system.kinetic_energy()) {
+            (true, k) => k / elastic,
+            (false, 0.0) => 0.0,
+            _ => f64::INFINITY,
+        },
+        pressure: stress.pressure(),
+        stress_error: servo.map_or(0.0, |s| s.error(system, &stress)),
+        converged: false,
+    };
+    if !report.stress_error.is_finite() || (iterations > 1000 && report.stress_error > 10.0) {
+        return Err(PhysicsError::ServoLost {
+            iterations,
+            error: report.stress_error,
+        });
+    }
+    report.converged = report.unbalanced <= criteria.unbalanced
+        && report.kinetic_ratio <= criteria.kinetic
+        && report.stress_error <= criteria.stress;
+    Ok(report)
+}
+
+/// Damped dynamics: velocity-Verlet steps at the engine's time step, after
+/// each of which every velocity component loses local_damping x |F| dt / m
+/// (never more than it has: damping stops a particle, it does not reverse
+/// it); the same for spins with torques when the system is frictional. A
+/// particle with no contact is stopped outright.
+pub fn damped_dynamics(
+    system: &mut System,
+    criteria: &RelaxCriteria,
+    params: &FireParams,
+    mut servo: Option<&mut dyn Servo>,
+) -> Result<RelaxReport, PhysicsError> {
+    let c = params.local_damping;
+    check("local_damping", c, c > 0.0 && c < 1.0, "must lie in (0, 1)")?;
+    let frictional = system.frictional();
+    let mut report = measure(system, 0, servo.as_deref(), criteria)?;
+    if report.converged {
+        return Ok(report);
+    }
+    for it in 0..criteria.max_iterations {
+        if let Some(s) = servo.as_deref_mut() {
+            let stress = system.stress();
+            let d = s.strain(system, &stress);
+            system.deform(&d)?;
+        }
+        system.step()?;
+        let dt = system.dt();
+        let damp = |v: &mut Vector3<f64>, f: &Vector3<f64>, inv_m: f64| {
+            for k in 0..3 {
+                let dv = c * f[k].abs() * dt * inv_m;
+                v[k] = if v[k].abs() <= dv {
+                    0.0
+                } else {
+                    v[k] - dv * v[k].signum()
+                };
+            }
+        };
+        let p = &mut system.particles;
+        for i in 0..p.len() {
+            // a particle with no contact (a rattler in its cage) feels no
+            // force, so local damping never stops it: stop it here
+            if p.force[i] == Vector3::zeros() {
+                p.velocity[i] = Vector3::zeros();
+                p.spin[i] = Vector3::zeros();
+                continue;
+            }
+            damp(&mut p.velocity[i], &p.force[i], p.inv_mass[i]);
+            if frictional {
+                damp(&mut p.spin[i], &p.torque[i], p.inv_inertia[i]);
+            }
+        }
+        if it % 10 == 0 || it + 1 == criteria.max_iterations {
+            report = measure(system, it + 1, servo.as_deref(), criteria)?;
+            if report.converged {
+                break;
+            }
+        }
+    }
+    Ok(report)
+}
+
 /// Relax `system` with FIRE until `criteria` hold (or the cap is hit: then
 /// `converged` is false, and the caller decides whether that is an error).
 pub fn fire(
@@ -376,33 +522,8 @@ pub fn fire(
         system.set_dt(dt)?;
         system.step()?;
         if it % 10 == 0 || it + 1 == criteria.max_iterations {
-            let stress = system.stress();
-            let elastic = system.elastic_energy();
-            report = RelaxReport {
-                iterations: it + 1,
-                unbalanced: system.unbalanced_force_ratio(),
-                // a state with no elastic energy is relaxed only when at rest
-                kinetic_ratio: match (elastic > 0.0, system.kinetic_energy()) {
-                    (true, k) => k / elastic,
-                    (false, 0.0) => 0.0,
-                    _ => f64::INFINITY,
-                },
-                pressure: stress.pressure(),
-                stress_error: servo.as_deref().map_or(0.0, |s| s.error(system, &stress)),
-                converged: false,
-            };
-            if !report.stress_error.is_finite() || (it > 1000 && report.stress_error > 10.0) {
-                return Err(PhysicsError::ServoLost {
-                    iterations: it + 1,
-                    error: report.stress_error,
-                });
-            }
-            let stress_ok = report.stress_error <= criteria.stress;
-            if report.unbalanced <= criteria.unbalanced
-                && report.kinetic_ratio <= criteria.kinetic
-                && stress_ok
-            {
-                report.converged = true;
+            report = measure(system, it + 1, servo.as_deref(), criteria)?;
+            if report.converged {
                 break;
             }
         }

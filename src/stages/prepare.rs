@@ -8,7 +8,7 @@ use super::{
 use crate::physics::packing::random_gas;
 use crate::physics::relax::{
     CappedVolumeServo, FireParams, FixedCell, PressureServo, RelaxCriteria, RelaxReport, Servo,
-    fire,
+    relax,
 };
 use crate::physics::{EngineParams, Material, Particles, System};
 use nalgebra::Matrix3;
@@ -177,7 +177,7 @@ pub(crate) fn relax_in_rounds(
             max_iterations: ROUND.min(criteria.max_iterations - total),
             ..*criteria
         };
-        let mut r = fire(system, &round, fire_params, Some(servo))?;
+        let mut r = relax(system, &round, fire_params, Some(servo))?;
         total += r.iterations;
         r.iterations = total;
         on_round(system, &r);
