@@ -52,6 +52,16 @@ enum Command {
         #[arg(long, default_value = "results")]
         results: PathBuf,
     },
+    /// Speed against accuracy: run a study's variants of a pipeline and
+    /// tabulate cost and errors against its reference variant.
+    Tradeoff {
+        study: PathBuf,
+        /// Threads (default: all cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        #[arg(long, default_value = "results")]
+        results: PathBuf,
+    },
     /// Probe one stored frozen state by hand (read-only: nothing is stored).
     Probe {
         /// Object hash of the state (a prepare or shear task; see `status`).
@@ -180,6 +190,17 @@ fn main() -> Result<()> {
             let spec = PipelineSpec::load(&pipeline)?;
             let store = open_store(cli.store.as_deref())?;
             print_status(&Runner::new(spec, store, &results, 1))?;
+        }
+        Command::Tradeoff {
+            study,
+            jobs,
+            results,
+        } => {
+            let threads =
+                jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let root = Store::resolve_root(cli.store.as_deref());
+            let rows = shearband::pipeline::tradeoff::run_study(&study, &root, &results, threads)?;
+            print!("{}", shearband::pipeline::tradeoff::markdown(&rows));
         }
         Command::Probe {
             snapshot,

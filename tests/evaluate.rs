@@ -229,3 +229,40 @@ fn unconverged_probes_are_left_out_and_named() {
     assert!((v - a.get(0, 0, 0, 0)).abs() < 1e-9 * v);
     assert!(s.plateaus.notes.iter().any(|n| n.contains("unconverged")));
 }
+
+#[test]
+fn at_reference_reads_the_sweep_at_5e5_whatever_its_spacing() {
+    // A1111 linear in log10(amplitude): read at 5e-5 it is exact, for 2, 3 or
+    // 4 probes per decade
+    let value = |a: f64| 4e8 + 2e7 * a.log10();
+    for per_decade in [2, 3, 4] {
+        let template = probes_of(&StiffnessTensor::isotropic(2e8, 1.2e8), "x")[0].clone();
+        assert_eq!(template.result.direction, Direction::E11);
+        let mut probes = Vec::new();
+        for amp in amplitudes(1e-7, 1e-3, per_decade) {
+            let mut p = template.clone();
+            p.label = format!("{amp:e}");
+            p.result.amplitude = amp;
+            p.result.increment = -amp;
+            p.result.dsigma = Matrix3::zeros();
+            p.result.dsigma[(0, 0)] = value(amp) * -amp;
+            probes.push(p);
+        }
+        let t = assemble(
+            &probes,
+            &PlateauParams::default(),
+            PlateauChoice::AtReference,
+        )
+        .unwrap();
+        let s = t.forward("A1111").unwrap();
+        let r = s.at_reference.as_ref().unwrap();
+        assert!(
+            (r.value / value(5e-5) - 1.0).abs() < 1e-12,
+            "{per_decade} per decade: {} vs {}",
+            r.value,
+            value(5e-5)
+        );
+        assert_eq!(t.used("A1111"), Some(r.value));
+        assert!(!s.plateau_points(PlateauChoice::AtReference).is_empty());
+    }
+}

@@ -4,6 +4,12 @@
 //! Everything here is a pure function of its inputs; SI units (Pa for moduli,
 //! strains dimensionless, angles in degrees unless a name says otherwise).
 
+/// Version of the post-processing (plateaus, assembly, the localization
+/// test), part of the keys of the assemble and evaluate tasks: bump it when
+/// their results would change. Kept apart from the physics version so that a
+/// change here reruns no simulation.
+pub const ANALYSIS_VERSION: u32 = 2;
+
 pub mod acoustic;
 pub mod plateau;
 

@@ -8,6 +8,7 @@ pub mod monitor;
 pub mod plan;
 pub mod results;
 pub mod spec;
+pub mod tradeoff;
 
 pub use plan::{ProbeJob, Task, plan};
 
@@ -666,6 +667,7 @@ impl Runner {
         }
         let tensor = close_log(task, monitor, result)?;
         let key = AssembleKey {
+            analysis_version: crate::analysis::ANALYSIS_VERSION,
             plateau: &a.plateau,
             plateau_used: a.plateau_used,
         };
@@ -695,6 +697,7 @@ impl Runner {
         let report = close_log(task, monitor, result)?;
         let targets = plan::snapshot_targets(&self.spec);
         let key = EvaluateKey {
+            analysis_version: crate::analysis::ANALYSIS_VERSION,
             localization: &params,
             snapshots: &targets,
         };

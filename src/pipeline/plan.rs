@@ -43,6 +43,7 @@ pub(crate) struct ProbeKey<'a> {
 /// The key of an assembled tensor (its probes are its inputs).
 #[derive(Serialize)]
 pub(crate) struct AssembleKey<'a> {
+    pub analysis_version: u32,
     pub plateau: &'a PlateauParams,
     pub plateau_used: PlateauChoice,
 }
@@ -51,6 +52,7 @@ pub(crate) struct AssembleKey<'a> {
 /// assembled tensor are its inputs; the snapshot targets fix their order).
 #[derive(Serialize)]
 pub(crate) struct EvaluateKey<'a> {
+    pub analysis_version: u32,
     pub localization: &'a LocalizationParams,
     pub snapshots: &'a [f64],
 }
@@ -213,6 +215,7 @@ pub fn plan(spec: &PipelineSpec) -> Result<Vec<Task>> {
             format!("assemble@{g:.3}"),
             "assemble",
             &AssembleKey {
+                analysis_version: crate::analysis::ANALYSIS_VERSION,
                 plateau: &spec.analysis.plateau,
                 plateau_used: spec.analysis.plateau_used,
             },
@@ -229,6 +232,7 @@ pub fn plan(spec: &PipelineSpec) -> Result<Vec<Task>> {
         "evaluate".into(),
         "evaluate",
         &EvaluateKey {
+            analysis_version: crate::analysis::ANALYSIS_VERSION,
             localization: &localization_params(spec),
             snapshots: &targets,
         },

@@ -145,6 +145,18 @@ fn fill_missing(user: &mut toml::Table, preset: &toml::Table) {
     }
 }
 
+/// Lay `over` on `base`: its values replace base's, tables merge.
+pub fn overlay(base: &mut toml::Table, over: &toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => overlay(b, o),
+            _ => {
+                base.insert(k.clone(), v.clone());
+            }
+        }
+    }
+}
+
 /// Every stage's defaults as a TOML table (what a pipeline file's missing
 /// keys mean).
 fn stage_defaults() -> toml::Table {
@@ -226,6 +238,12 @@ pub enum SpecError {
 
 impl PipelineSpec {
     pub fn load(path: &Path) -> Result<Self, SpecError> {
+        Self::load_with(path, &toml::Table::new())
+    }
+
+    /// Load a pipeline file with `overrides` laid over it (their keys win,
+    /// tables merge): a variant of a study.
+    pub fn load_with(path: &Path, overrides: &toml::Table) -> Result<Self, SpecError> {
         let shown = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| SpecError::Read {
             path: shown.clone(),
@@ -236,6 +254,7 @@ impl PipelineSpec {
             message: e.to_string().trim_end().to_string(),
         };
         let mut table: toml::Table = text.parse().map_err(|e| parse_error(&e))?;
+        overlay(&mut table, overrides);
         let quality = match table.get("quality") {
             None => Quality::Default,
             Some(q) => Quality::deserialize(q.clone()).map_err(|_| SpecError::Invalid {

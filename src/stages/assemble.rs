@@ -19,9 +19,10 @@ pub enum PlateauChoice {
     Elastic,
     /// The second, inelastic yet linear plateau (the paper's choice).
     Inelastic,
-    /// The probe nearest the plateau finder's reference amplitude (5e-5 by
-    /// default), plateau or not: what the paper's text describes doing
-    /// ("values obtained with strain perturbations of about 5e-5").
+    /// The sweep read at the plateau finder's reference amplitude (5e-5 by
+    /// default), interpolated in log amplitude between the probes around it,
+    /// plateau or not: what the paper's text describes doing ("values
+    /// obtained with strain perturbations of about 5e-5").
     AtReference,
 }
 
@@ -55,9 +56,42 @@ pub struct ComponentSweep {
     /// Probes left out because their relaxation hit its cap.
     pub excluded: Vec<SweepPoint>,
     pub plateaus: PlateauReport,
-    /// Index in `points` of the probe nearest the reference amplitude (in
-    /// log amplitude).
-    pub at_reference: Option<usize>,
+    /// The modulus at the reference amplitude: interpolated linearly in log
+    /// amplitude between the two converged probes around it (so it does not
+    /// depend on the sweep's spacing); None outside the sweep.
+    pub at_reference: Option<AtReference>,
+}
+
+/// A sweep read at the reference amplitude.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AtReference {
+    pub amplitude: f64,
+    /// Pa.
+    pub value: f64,
+    /// Indices in `points` of the probes it was interpolated between (one
+    /// when the reference amplitude is a sweep point).
+    pub indices: Vec<usize>,
+}
+
+/// `points` read at `amplitude`, interpolated in log amplitude.
+fn read_at(points: &[SweepPoint], amplitude: f64) -> Option<AtReference> {
+    if let Some(k) = points.iter().position(|p| p.amplitude == amplitude) {
+        return Some(AtReference {
+            amplitude,
+            value: points[k].value,
+            indices: vec![k],
+        });
+    }
+    let k = points
+        .windows(2)
+        .position(|w| w[0].amplitude < amplitude && amplitude < w[1].amplitude)?;
+    let (a, b) = (&points[k], &points[k + 1]);
+    let t = (amplitude / a.amplitude).ln() / (b.amplitude / a.amplitude).ln();
+    Some(AtReference {
+        amplitude,
+        value: a.value + t * (b.value - a.value),
+        indices: vec![k, k + 1],
+    })
 }
 
 impl ComponentSweep {
@@ -66,7 +100,7 @@ impl ComponentSweep {
         match choice {
             PlateauChoice::Elastic => self.plateaus.elastic.as_ref().map(|p| p.value),
             PlateauChoice::Inelastic => self.plateaus.inelastic.as_ref().map(|p| p.value),
-            PlateauChoice::AtReference => self.at_reference.map(|k| self.points[k].value),
+            PlateauChoice::AtReference => self.at_reference.as_ref().map(|r| r.value),
         }
     }
 
@@ -76,11 +110,9 @@ impl ComponentSweep {
             PlateauChoice::Elastic => self.plateaus.elastic.as_ref(),
             PlateauChoice::Inelastic => self.plateaus.inelastic.as_ref(),
             PlateauChoice::AtReference => {
-                return self
-                    .at_reference
-                    .map(|k| &self.points[k])
-                    .into_iter()
-                    .collect();
+                return self.at_reference.as_ref().map_or_else(Vec::new, |r| {
+                    r.indices.iter().map(|&k| &self.points[k]).collect()
+                });
             }
         };
         p.map_or_else(Vec::new, |p| {
@@ -209,10 +241,7 @@ pub fn assemble(
                     excluded.len()
                 ));
             }
-            let log_gap = |a: f64| (a / params.reference_amplitude).ln().abs();
-            let at_reference = (0..points.len()).min_by(|&x, &y| {
-                log_gap(points[x].amplitude).total_cmp(&log_gap(points[y].amplitude))
-            });
+            let at_reference = read_at(&points, params.reference_amplitude);
             sweeps.push(ComponentSweep {
                 component: component_name(i, j, p, q),
                 direction,

@@ -1,0 +1,306 @@
+//! `shearband tradeoff STUDY.toml`: speed against accuracy. A study names a
+//! base pipeline and variants of it, each changing one knob (or a preset);
+//! every variant runs as a pipeline on one store, so what variants share is
+//! computed once. For each variant: its cost (the summed wall time of every
+//! task it needs, as if computed alone) and the quantities users care about
+//! (A1111 at one state, the onset, Delta0, the peak of q), with their errors
+//! against the study's reference variant. Output under `results/<study>/`:
+//! tradeoff.csv, tradeoff.md and a Pareto figure (error against cost).
+
+use super::spec::{PipelineSpec, SpecError};
+use super::{Runner, plan};
+use crate::report::{LineFigure, Series};
+use crate::store::Store;
+use anyhow::{Context, Result, bail};
+use plotters::chart::SeriesLabelPosition;
+use plotters::style::RGBColor;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// A study file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StudySpec {
+    pub name: String,
+    /// The pipeline every variant starts from (relative to the study file).
+    pub base: PathBuf,
+    /// The variant errors are measured against (the tightest settings).
+    pub reference: String,
+    /// gamma/Delta0 of the state whose A1111 is compared.
+    pub state: f64,
+    pub variant: Vec<VariantSpec>,
+}
+
+/// One variant: a name, the knob it turns, and the pipeline keys it sets.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VariantSpec {
+    pub name: String,
+    pub knob: String,
+    #[serde(default)]
+    pub set: toml::Table,
+}
+
+/// What one variant gave.
+#[derive(Debug, Clone, Serialize)]
+pub struct TradeoffRow {
+    pub variant: String,
+    pub knob: String,
+    /// Summed wall time of every task of the variant (s).
+    pub cost_s: f64,
+    pub tasks: usize,
+    pub converged: bool,
+    pub a1111_elastic: Option<f64>,
+    pub a1111_inelastic: Option<f64>,
+    pub a1111_used: Option<f64>,
+    pub onset: Option<f64>,
+    pub delta0: f64,
+    pub peak_q_over_p0: Option<f64>,
+    /// Relative errors against the reference (onset: absolute, gamma/Delta0).
+    pub err_a1111_elastic: Option<f64>,
+    pub err_a1111_inelastic: Option<f64>,
+    pub err_a1111_used: Option<f64>,
+    pub err_onset: Option<f64>,
+    pub err_delta0: Option<f64>,
+    pub err_peak_q: Option<f64>,
+    pub speedup: Option<f64>,
+}
+
+impl StudySpec {
+    pub fn load(path: &Path) -> Result<Self, SpecError> {
+        let shown = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| SpecError::Read {
+            path: shown.clone(),
+            source,
+        })?;
+        let s: StudySpec = toml::from_str(&text).map_err(|e| SpecError::Parse {
+            path: shown.clone(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        let invalid = |key: &str, value: String, allowed: &str| SpecError::Invalid {
+            path: shown.clone(),
+            key: key.into(),
+            value,
+            allowed: allowed.into(),
+        };
+        if !s.variant.iter().any(|v| v.name == s.reference) {
+            return Err(invalid(
+                "reference",
+                s.reference.clone(),
+                "must name one of the variants",
+            ));
+        }
+        if !(s.state >= 0.0 && s.state.is_finite()) {
+            return Err(invalid(
+                "state",
+                s.state.to_string(),
+                "must be >= 0 (gamma/Delta0)",
+            ));
+        }
+        Ok(s)
+    }
+}
+
+/// Run every variant of a study on `store` and write its tables and figure.
+pub fn run_study(
+    study_path: &Path,
+    store_root: &Path,
+    results_root: &Path,
+    threads: usize,
+) -> Result<Vec<TradeoffRow>> {
+    let study = StudySpec::load(study_path)?;
+    let base = study_path
+        .parent()
+        .unwrap_or(Path::new("."))
+        .join(&study.base);
+    let out_dir = results_root.join(&study.name);
+    let mut rows = Vec::new();
+    for (k, v) in study.variant.iter().enumerate() {
+        let mut spec = PipelineSpec::load_with(&base, &v.set)
+            .with_context(|| format!("variant {:?} of {}", v.name, study_path.display()))?;
+        spec.name = format!("{}-{k:02}", study.name);
+        spec.validate(&base.display().to_string())?;
+        eprintln!("== variant {} ({}): {}", k, v.name, v.knob);
+        let store = Store::open(store_root)?;
+        let runner = Runner::new(spec, store, &out_dir.join("variants"), threads);
+        let out = runner.run()?;
+        let tasks = plan(&runner.spec)?;
+        let mut cost = 0.0;
+        let mut converged = true;
+        for t in &tasks {
+            let m = runner
+                .store
+                .manifest(t.id)?
+                .with_context(|| format!("{} missing after its run", t.name))?;
+            cost += m.wall_time_s;
+            converged &= m.status == crate::store::Status::Ok;
+        }
+        let Some(report) = &out.report else {
+            bail!("variant {:?} probes nothing: no moduli to compare", v.name);
+        };
+        let state = report
+            .states
+            .iter()
+            .min_by(|a, b| {
+                (a.target_gamma_over_delta0 - study.state)
+                    .abs()
+                    .total_cmp(&(b.target_gamma_over_delta0 - study.state).abs())
+            })
+            .context("no states")?;
+        let a = state.moduli.get("A1111");
+        rows.push(TradeoffRow {
+            variant: v.name.clone(),
+            knob: v.knob.clone(),
+            cost_s: cost,
+            tasks: tasks.len(),
+            converged,
+            a1111_elastic: a.and_then(|m| m.elastic),
+            a1111_inelastic: a.and_then(|m| m.inelastic),
+            a1111_used: a.and_then(|m| m.used),
+            onset: report.onset_gamma_over_delta0,
+            delta0: report.prepared.delta0,
+            peak_q_over_p0: report.peak_q_over_p0,
+            err_a1111_elastic: None,
+            err_a1111_inelastic: None,
+            err_a1111_used: None,
+            err_onset: None,
+            err_delta0: None,
+            err_peak_q: None,
+            speedup: None,
+        });
+    }
+    let reference = rows
+        .iter()
+        .find(|r| r.variant == study.reference)
+        .cloned()
+        .expect("validated");
+    let rel = |x: Option<f64>, r: Option<f64>| match (x, r) {
+        (Some(x), Some(r)) if r != 0.0 => Some((x - r).abs() / r.abs()),
+        _ => None,
+    };
+    for row in &mut rows {
+        row.err_a1111_elastic = rel(row.a1111_elastic, reference.a1111_elastic);
+        row.err_a1111_inelastic = rel(row.a1111_inelastic, reference.a1111_inelastic);
+        row.err_a1111_used = rel(row.a1111_used, reference.a1111_used);
+        row.err_onset = match (row.onset, reference.onset) {
+            (Some(x), Some(r)) => Some((x - r).abs()),
+            _ => None,
+        };
+        row.err_delta0 = rel(Some(row.delta0), Some(reference.delta0));
+        row.err_peak_q = rel(row.peak_q_over_p0, reference.peak_q_over_p0);
+        row.speedup = (row.cost_s > 0.0).then(|| reference.cost_s / row.cost_s);
+    }
+    write_outputs(&study, &out_dir, &rows)?;
+    Ok(rows)
+}
+
+fn cell(v: Option<f64>, f: impl Fn(f64) -> String) -> String {
+    v.map_or_else(|| "-".to_string(), f)
+}
+
+/// The markdown table (also printed by the command).
+pub fn markdown(rows: &[TradeoffRow]) -> String {
+    let mut s = String::from(
+        "| variant | knob | cost (s) | speed-up | A1111 elastic (MPa) | err | A1111 inelastic (MPa) | err | A1111 used (MPa) | err | onset | err | Delta0 err | peak q/p0 | err | converged |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    let pct = |v: Option<f64>| cell(v, |x| format!("{:.2}%", 100.0 * x));
+    let mpa = |v: Option<f64>| cell(v, |x| format!("{:.1}", x / 1e6));
+    for r in rows {
+        s.push_str(&format!(
+            "| {} | {} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            r.variant,
+            r.knob,
+            r.cost_s,
+            cell(r.speedup, |x| format!("{x:.2}x")),
+            mpa(r.a1111_elastic),
+            pct(r.err_a1111_elastic),
+            mpa(r.a1111_inelastic),
+            pct(r.err_a1111_inelastic),
+            mpa(r.a1111_used),
+            pct(r.err_a1111_used),
+            cell(r.onset, |x| format!("{x:.3}")),
+            cell(r.err_onset, |x| format!("{x:.3}")),
+            pct(r.err_delta0),
+            cell(r.peak_q_over_p0, |x| format!("{x:.4}")),
+            pct(r.err_peak_q),
+            r.converged
+        ));
+    }
+    s
+}
+
+fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut csv = String::from(
+        "variant,knob,cost_s,speedup,tasks,converged,a1111_elastic_pa,a1111_inelastic_pa,a1111_used_pa,onset,delta0,peak_q_over_p0,err_a1111_elastic,err_a1111_inelastic,err_a1111_used,err_onset,err_delta0,err_peak_q\n",
+    );
+    let o = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:e}"));
+    for r in rows {
+        csv.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            r.variant,
+            r.knob,
+            r.cost_s,
+            o(r.speedup),
+            r.tasks,
+            r.converged,
+            o(r.a1111_elastic),
+            o(r.a1111_inelastic),
+            o(r.a1111_used),
+            o(r.onset),
+            r.delta0,
+            o(r.peak_q_over_p0),
+            o(r.err_a1111_elastic),
+            o(r.err_a1111_inelastic),
+            o(r.err_a1111_used),
+            o(r.err_onset),
+            o(r.err_delta0),
+            o(r.err_peak_q),
+        ));
+    }
+    std::fs::write(dir.join("tradeoff.csv"), csv)?;
+    let md = format!(
+        "# Speed against accuracy: study `{}`\n\nErrors against the variant `{}`; A1111 at gamma/Delta0 = {}; cost = summed wall time of every task of the variant.\n\n{}",
+        study.name,
+        study.reference,
+        study.state,
+        markdown(rows)
+    );
+    std::fs::write(dir.join("tradeoff.md"), md)?;
+    // one series per variant so the legend names each point
+    const COLORS: [RGBColor; 8] = [
+        RGBColor(0, 0, 0),
+        RGBColor(220, 0, 0),
+        RGBColor(0, 0, 220),
+        RGBColor(0, 150, 0),
+        RGBColor(200, 0, 200),
+        RGBColor(230, 120, 0),
+        RGBColor(0, 170, 170),
+        RGBColor(120, 120, 120),
+    ];
+    let names: Vec<String> = rows.iter().map(|r| r.variant.clone()).collect();
+    let series = rows
+        .iter()
+        .zip(&names)
+        .enumerate()
+        .filter_map(|(k, (r, name))| {
+            let err = r.err_a1111_used.or(r.err_a1111_elastic)?;
+            Some(Series {
+                name,
+                color: COLORS[k % COLORS.len()],
+                points: vec![(r.cost_s, 100.0 * err)],
+                markers: true,
+            })
+        })
+        .collect();
+    LineFigure {
+        title: "Error of A1111 against cost",
+        x_label: "cost: summed task wall time (s)",
+        y_label: "|A1111 - reference| / reference (%)",
+        series,
+        bands: vec![],
+        legend: SeriesLabelPosition::UpperRight,
+    }
+    .write(&dir.join("pareto"))?;
+    Ok(())
+}
