@@ -206,7 +206,9 @@ impl System {
     }
 
     /// Change the friction coefficient (mu = 0 selects the frictionless kernel:
-    /// no tangential history, no torques, no rotations).
+    /// no tangential history, no torques, no rotations; the stored tangential
+    /// forces, spins and torques are cleared, and the kernel never touches
+    /// them again).
     pub fn set_friction(&mut self, friction: f64) -> Result<(), PhysicsError> {
         check_friction(friction)?;
         self.friction = friction;
@@ -214,10 +216,9 @@ impl System {
             for h in &mut self.history {
                 h.tangential = Vector3::zeros();
             }
-            self.particles
-                .spin
-                .iter_mut()
-                .for_each(|w| *w = Vector3::zeros());
+            for v in [&mut self.particles.spin, &mut self.particles.torque] {
+                v.iter_mut().for_each(|w| *w = Vector3::zeros());
+            }
         }
         self.evaluate(0.0, 0.0)
     }
@@ -631,14 +632,27 @@ impl System {
                         arm_i: ri - 0.5 * delta,
                         arm_j: rj - 0.5 * delta,
                         dv: p.velocity[j] - p.velocity[i],
-                        wi: p.spin[i],
-                        wj: p.spin[j],
+                        // a frictionless law never reads spins: do not load them
+                        wi: if L::FRICTIONAL {
+                            p.spin[i]
+                        } else {
+                            Vector3::zeros()
+                        },
+                        wj: if L::FRICTIONAL {
+                            p.spin[j]
+                        } else {
+                            Vector3::zeros()
+                        },
                     };
                     let cf = law.contact(&kin, h, dt);
-                    *h = cf.history;
                     o.force = cf.tangential - n * cf.normal;
                     if L::FRICTIONAL {
+                        *h = cf.history;
                         o.lever = n.cross(&cf.tangential);
+                    } else {
+                        // no tangential history to store (it stays zero),
+                        // no lever arm
+                        h.delta = cf.history.delta;
                     }
                 }
                 bad
@@ -707,8 +721,13 @@ impl System {
                         t[k] = ti;
                         w[k] += ti * (inv_inertia[i] * half);
                     }
-                    // NaN and inf propagate through the sum
-                    let finite = (fi.sum() + v[k].sum() + w[k].sum()).is_finite();
+                    // NaN and inf propagate through the sum (spins only
+                    // change, so can only turn non-finite, with torques)
+                    let finite = if FRICTIONAL {
+                        (fi.sum() + v[k].sum() + w[k].sum()).is_finite()
+                    } else {
+                        (fi.sum() + v[k].sum()).is_finite()
+                    };
                     if !finite && bad.is_none() {
                         bad = Some(i);
                     }
