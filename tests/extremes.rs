@@ -1,11 +1,16 @@
-//! The extremes of the scene (issue 6, speed against accuracy): the
-//! frictionless kernel against the frictional one.
+//! The extremes of the scene (issue 6, speed against accuracy): the Hertz
+//! scaling of Delta0 over four decades of pressure, a 50-sphere packing, a
+//! relaxation to an unbalanced-force ratio of 1e-10, and the frictionless
+//! kernel against the frictional one.
 //! Figures and commands: docs/extremes.md.
 
 use nalgebra::{Matrix3, Vector3};
-use shearband::physics::relax::RelaxCriteria;
+use shearband::physics::relax::{FireParams, FixedCell, RelaxCriteria, fire};
 use shearband::physics::rng::SplitMix64;
-use shearband::physics::{EngineParams, Material, System};
+use shearband::physics::{EngineParams, Material, PhysicsError, System};
+use shearband::stages::prepare::{PrepareParams, Prepared, prepare};
+use shearband::stages::{Silent, StageError};
+use std::sync::OnceLock;
 
 /// Small systems run fastest on one thread (no wake-ups of a pool).
 fn one_thread<T: Send>(f: impl FnOnce() -> T + Send) -> T {
@@ -14,6 +19,255 @@ fn one_thread<T: Send>(f: impl FnOnce() -> T + Send) -> T {
         .build()
         .unwrap()
         .install(f)
+}
+
+/// Least-squares slope of ln y against ln x.
+fn log_slope(x: &[f64], y: &[f64]) -> f64 {
+    let lx: Vec<f64> = x.iter().map(|v| v.ln()).collect();
+    let ly: Vec<f64> = y.iter().map(|v| v.ln()).collect();
+    let n = lx.len() as f64;
+    let (mx, my) = (lx.iter().sum::<f64>() / n, ly.iter().sum::<f64>() / n);
+    let sxy: f64 = lx.iter().zip(&ly).map(|(a, b)| (a - mx) * (b - my)).sum();
+    let sxx: f64 = lx.iter().map(|a| (a - mx).powi(2)).sum();
+    sxy / sxx
+}
+
+// ---------------------------------------------------------------------------
+// Delta0 against p0
+
+/// p0 from 1 kPa to 10 MPa.
+const PRESSURES: [f64; 4] = [1e3, 3e4, 1e6, 1e7];
+
+/// The preparation of one packing (100 spheres, seed 1) at each of PRESSURES.
+///
+/// Stage 1 is the same for every p0: frictionless compression to phi = 0.60,
+/// below the jamming of these packings (0.62-0.64), with a pressure cap of
+/// 500 Pa, below the smallest p0 (prepare requires cap < p0). With the same
+/// seed it ends in the same unjammed state whatever p0, and stage 2 (mu = 0.5,
+/// pressure servo) compresses that one state to each p0. The default stage 1
+/// (to phi = 0.64 with a cap of p0/20) cannot reach 1 kPa: at a cap of 50 Pa
+/// a quasi-static compression through jamming needs far more than its 4e5
+/// iterations (the time scale d sqrt(rho/p) grows as p falls) and it stops
+/// unrelaxed (K/E ~ 1e2) at phi ~ 0.58, which makes the 1 kPa packing a
+/// different, looser structure.
+///
+/// The decompression estimate of Delta0 takes 4 steps of
+/// `decompression_strain`, 1e-4 at 200 kPa, i.e. 0.1 Delta0 each: the step is
+/// scaled as p0^(2/3) to stay 0.1 Delta0, otherwise one step of 1e-4 would
+/// unload the 1 kPa packing (Delta0 ~ 4e-5) entirely. The estimate is still an
+/// extrapolation of the measured p^(2/3) to zero, free to come out anywhere.
+fn pressure_series() -> &'static Vec<Prepared> {
+    static SERIES: OnceLock<Vec<Prepared>> = OnceLock::new();
+    SERIES.get_or_init(|| {
+        one_thread(|| {
+            PRESSURES
+                .iter()
+                .map(|&p0| {
+                    let params = PrepareParams {
+                        particles: 100,
+                        seed: 1,
+                        pressure: p0,
+                        stage1_solid_fraction: 0.60,
+                        stage1_pressure_cap: 500.0,
+                        decompression_strain: 1e-4 * (p0 / 2e5).powf(2.0 / 3.0),
+                        ..Default::default()
+                    };
+                    prepare(&params, &mut Silent).unwrap()
+                })
+                .collect()
+        })
+    })
+}
+
+/// Hertz contacts: Delta0 ~ p0^(2/3). The exponent of the overlap estimate
+/// (and of the decompression one) comes out a few percent below 2/3, because
+/// the contact network gains contacts as p0 rises (Z from about 4 at 1 kPa to
+/// 5.7 at 10 MPa): the mean force per contact grows more slowly than p0. The
+/// virial gives p = Z phi <F> / (4 pi R^2) for equal spheres, so
+/// Delta0 (Z phi)^(2/3) must follow p0^(2/3) closely; it leaves only the shape
+/// of the overlap distribution, and the Hertz law itself, to move it.
+/// (The stage-2 volumetric strain is not a Delta0 here: from the loose start
+/// it contains the compaction of stage 2 up to jamming, most of it at 1 kPa.)
+#[test]
+fn delta0_scales_as_p0_to_the_two_thirds() {
+    let series = pressure_series();
+    let mut overlap = Vec::new();
+    let mut decompression = Vec::new();
+    let mut corrected = Vec::new();
+    for (p, &p0) in series.iter().zip(&PRESSURES) {
+        let r = &p.report;
+        println!(
+            "p0 = {p0:.0e} Pa: phi = {:.4}, Z = {:.3}, Z* = {:.3}, Delta0 overlap {:.4e} decompression {:.4e} stage2 {:.4e}; stage 1 {} iterations, stage 2 {}",
+            r.phi,
+            r.z,
+            r.z_no_rattlers,
+            r.delta0.overlap,
+            r.delta0.decompression,
+            r.delta0.stage2_volumetric,
+            r.stage1.iterations,
+            r.stage2.iterations
+        );
+        assert!(r.stage2.converged, "stage 2 at {p0} Pa: {:?}", r.stage2);
+        assert!((r.pressure / p0 - 1.0).abs() <= 1e-3, "p = {}", r.pressure);
+        // one and the same stage 1 for every p0
+        assert_eq!(r.stage1, series[0].report.stage1);
+        overlap.push(r.delta0.overlap);
+        decompression.push(r.delta0.decompression);
+        corrected.push(r.delta0.overlap * (r.z * r.phi).powf(2.0 / 3.0));
+    }
+    let two_thirds = 2.0 / 3.0;
+    let fits = [
+        (
+            "overlap 1.5 <delta>/R",
+            log_slope(&PRESSURES, &overlap),
+            0.05,
+        ),
+        ("decompression", log_slope(&PRESSURES, &decompression), 0.05),
+        (
+            "overlap x (Z phi)^(2/3)",
+            log_slope(&PRESSURES, &corrected),
+            0.02,
+        ),
+    ];
+    for (name, exponent, tol) in fits {
+        println!(
+            "Delta0 ({name}) ~ p0^{exponent:.4} ({:+.2}% from 2/3, tolerance {:.0}%)",
+            100.0 * (exponent / two_thirds - 1.0),
+            100.0 * tol
+        );
+        assert!(
+            (exponent / two_thirds - 1.0).abs() < tol,
+            "{name}: exponent {exponent}"
+        );
+    }
+}
+
+// ---------------------------------------------------------------------------
+// A 50-sphere packing
+
+/// N = 50 prepares, and the state is the paper's kind (SPEC: phi 0.63-0.66,
+/// Z* 5.5-6.5, Delta0 of order 1e-3 at 200 kPa) for every seed tried. Small
+/// packings jam lower and over a wider range (frictionless jamming of these 50
+/// spheres happens between phi = 0.607 and 0.64 with the seed), so stage 1
+/// needs a wider `stage1_solid_fraction_tolerance` than the default 0.02,
+/// which refuses 3 seeds out of 8, with an error that says so; the solid
+/// fraction range is widened to 0.60 for the same reason. Fewer spheres make a
+/// cell narrower than twice the neighbour cutoff, which is refused by name.
+#[test]
+fn fifty_spheres_prepare_to_a_sane_state() {
+    one_thread(|| {
+        for seed in 1..=8 {
+            let params = PrepareParams {
+                particles: 50,
+                seed,
+                stage1_solid_fraction_tolerance: 0.05,
+                ..Default::default()
+            };
+            let r = prepare(&params, &mut Silent).unwrap().report;
+            println!(
+                "N = 50, seed {seed}: phi = {:.4}, Z = {:.3}, Z* = {:.3} ({} rattlers), Delta0 = {:.3e}",
+                r.phi, r.z, r.z_no_rattlers, r.rattlers, r.delta0.overlap
+            );
+            assert!(r.stage2.converged);
+            assert!((r.pressure / 2e5 - 1.0).abs() <= 1e-3);
+            assert!((0.60..0.66).contains(&r.phi), "phi = {}", r.phi);
+            assert!(
+                (5.5..6.5).contains(&r.z_no_rattlers),
+                "Z* = {}",
+                r.z_no_rattlers
+            );
+            assert!(r.rattlers <= 5, "{} rattlers", r.rattlers);
+            for d in [r.delta0.overlap, r.delta0.decompression] {
+                assert!((5e-4..2e-3).contains(&d), "Delta0 {d}");
+            }
+        }
+        // the default tolerance refuses seed 1, naming what to change
+        let params = PrepareParams {
+            particles: 50,
+            ..Default::default()
+        };
+        let err = prepare(&params, &mut Silent).unwrap_err().to_string();
+        println!("{err}");
+        assert!(
+            err.contains("jams at phi = 0.60") && err.contains("stage1_solid_fraction_tolerance"),
+            "{err}"
+        );
+        // 10 spheres at phi = 0.64 make a cube of 4.0e-4 m < 2 x 2.1e-4 m
+        let params = PrepareParams {
+            particles: 10,
+            seed: 2,
+            ..Default::default()
+        };
+        match prepare(&params, &mut Silent) {
+            Err(StageError::Physics(e @ PhysicsError::CellTooSmall { .. })) => {
+                assert!(e.to_string().contains("cell too small"), "{e}")
+            }
+            other => panic!("expected CellTooSmall, got {other:?}"),
+        }
+    })
+}
+
+// ---------------------------------------------------------------------------
+// A deep relaxation
+
+/// FIRE at fixed cell reaches an unbalanced-force ratio of 1e-10, checked
+/// against net forces summed here from the contact forces, at 200 kPa (50
+/// spheres) and at 30 kPa (the loose packing of the pressure series). Rounding
+/// sets a floor that rises as the overlaps shrink and as the packing nears
+/// isostaticity (soft modes): measured, about 1e-14 at 200 kPa, 3e-12 at
+/// 30 kPa, 1e-10 at 1 kPa (there 1e-10 is reached only just, and 1e-11 not
+/// in 1e5 iterations), so 1e-10 is a deep target down to a few kPa.
+#[test]
+fn fire_reaches_an_unbalanced_force_ratio_of_1e_10() {
+    let prepared = one_thread(|| {
+        let params = PrepareParams {
+            particles: 50,
+            seed: 2,
+            ..Default::default()
+        };
+        prepare(&params, &mut Silent).unwrap()
+    });
+    let low = &pressure_series()[1];
+    for (name, state) in [("200 kPa", &prepared.state), ("30 kPa", &low.state)] {
+        let mut system = state.system.clone();
+        let before = system.stress().pressure();
+        let criteria = RelaxCriteria {
+            unbalanced: 1e-10,
+            kinetic: 1e-20,
+            stress: 1.0,
+            max_iterations: 200_000,
+        };
+        let r = one_thread(|| {
+            fire(
+                &mut system,
+                &criteria,
+                &FireParams::default(),
+                Some(&mut FixedCell),
+            )
+        })
+        .unwrap();
+        // the ratio from the contact forces directly
+        let n = system.len();
+        let mut net = vec![Vector3::zeros(); n];
+        let (mut contact, mut count) = (0.0, 0);
+        for (i, j, f, _) in system.contact_forces() {
+            net[i as usize] += f;
+            net[j as usize] -= f;
+            contact += f.norm();
+            count += 1;
+        }
+        let mean_net = net.iter().map(|f| f.norm()).sum::<f64>() / n as f64;
+        let ratio = mean_net / (contact / count as f64);
+        println!(
+            "{name}: {} iterations, unbalanced {:.3e} (engine {:.3e}), K/E {:.1e}, p {:.6e} -> {:.6e} Pa",
+            r.iterations, ratio, r.unbalanced, r.kinetic_ratio, before, r.pressure
+        );
+        assert!(r.converged, "{name}: {r:?}");
+        assert!(ratio <= 1e-10, "{name}: {ratio:e}");
+        assert!((ratio / r.unbalanced - 1.0).abs() < 1e-3);
+        // fixed cell: the pressure moves only by what the last relaxation removed
+        assert!((r.pressure / before - 1.0).abs() < 1e-3);
+    }
 }
 
 // ---------------------------------------------------------------------------
