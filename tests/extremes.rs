@@ -1,13 +1,19 @@
 //! The extremes of the scene (issue 6, speed against accuracy): the Hertz
 //! scaling of Delta0 over four decades of pressure, a 50-sphere packing, a
-//! relaxation to an unbalanced-force ratio of 1e-10, and the frictionless
-//! kernel against the frictional one.
+//! relaxation to an unbalanced-force ratio of 1e-10, the stability limit of
+//! the time step, and the frictionless kernel against the frictional one.
 //! Figures and commands: docs/extremes.md.
 
+mod common;
+
 use nalgebra::{Matrix3, Vector3};
-use shearband::physics::relax::{FireParams, FixedCell, RelaxCriteria, fire};
+use shearband::physics::contact::normal::hertz;
+use shearband::physics::material::effective_young;
+use shearband::physics::relax::{
+    FireParams, FixedCell, RelaxCriteria, ServoMode, TriaxialServo, fire,
+};
 use shearband::physics::rng::SplitMix64;
-use shearband::physics::{EngineParams, Material, PhysicsError, System};
+use shearband::physics::{Cell, EngineParams, Material, Particles, PhysicsError, System};
 use shearband::stages::prepare::{PrepareParams, Prepared, prepare};
 use shearband::stages::{Silent, StageError};
 use std::sync::OnceLock;
@@ -267,6 +273,196 @@ fn fire_reaches_an_unbalanced_force_ratio_of_1e_10() {
         assert!((ratio / r.unbalanced - 1.0).abs() < 1e-3);
         // fixed cell: the pressure moves only by what the last relaxation removed
         assert!((r.pressure / before - 1.0).abs() < 1e-3);
+    }
+}
+
+// ---------------------------------------------------------------------------
+// The stability limit of the time step
+
+fn glass_mass(r: f64) -> f64 {
+    Material::GLASS.sphere_mass(r)
+}
+
+/// The estimate of omega_max on two systems with known answers: a simple
+/// cubic lattice of frictionless spheres (nearest-neighbour springs:
+/// omega_max^2 = 4 k_n / m, the zone-boundary mode), and a frictional pair
+/// (the tangential sliding mode, omega^2 = k_t (2/m + 2 a^2/I)).
+#[test]
+fn stiffest_mode_of_a_lattice_and_of_a_pair() {
+    let m = Material::GLASS;
+    let r = 1e-4;
+    let delta = 1e-7;
+    let side = 4;
+    let spacing = 2.0 * r - delta;
+    let cell = Cell::cubic(side as f64 * spacing).unwrap();
+    let mut s = Vec::new();
+    for x in 0..side {
+        for y in 0..side {
+            for z in 0..side {
+                s.push(Vector3::new(x as f64, y as f64, z as f64).map(|c| (c + 0.5) / side as f64));
+            }
+        }
+    }
+    let n = s.len();
+    let p = Particles::new(s, vec![r; n], &m).unwrap();
+    let lattice = System::new(cell, p, m, 0.0, EngineParams::default()).unwrap();
+    assert_eq!(lattice.contact_count(), 3 * n);
+    let k_n = hertz(effective_young(&m, &m), r / 2.0, delta).stiffness;
+    let expected = (4.0 * k_n / glass_mass(r)).sqrt();
+    let w = lattice.max_frequency();
+    println!("lattice: omega_max {w:.6e} vs {expected:.6e} rad/s");
+    assert!((w / expected - 1.0).abs() < 1e-6);
+
+    let cell = Cell::cubic(1e-3).unwrap();
+    let si = Vector3::new(0.5, 0.5, 0.5);
+    let sj = si + Vector3::new(spacing / 1e-3, 0.0, 0.0);
+    let p = Particles::new(vec![si, sj], vec![r; 2], &m).unwrap();
+    let pair = System::new(cell, p, m, 0.5, EngineParams::default()).unwrap();
+    let a = (r / 2.0 * delta).sqrt();
+    let k_t = 8.0 * shearband::physics::material::effective_shear(&m, &m) * a;
+    let arm = r - delta / 2.0;
+    let inertia = 0.4 * glass_mass(r) * r * r;
+    let expected = (k_t * (2.0 / glass_mass(r) + 2.0 * arm * arm / inertia)).sqrt();
+    let w = pair.max_frequency();
+    println!("pair: omega_max {w:.6e} vs {expected:.6e} rad/s");
+    assert!((w / expected - 1.0).abs() < 1e-9);
+    // limit = 2 / omega_max
+    assert!((pair.stable_time_step() * w - 2.0).abs() < 1e-12);
+}
+
+/// At 10 MPa the stiffest mode of the 100-sphere packing (frictional: a
+/// rotational one) puts the stability limit below 1 t_R, the largest
+/// time_step_fraction the engine accepts: a step of 1.0 t_R, or one just
+/// above the limit, on the strained packing is refused before anything moves,
+/// with an error that names the step and the limit; 0.95 of the limit runs and
+/// stays bounded. FIRE grows its step to 2.5 time_step_fraction t_R, and is
+/// refused when that exceeds the limit; below it, two step sizes give the same
+/// quasi-static path. The limit falls as p0^(-1/6) (k ~ delta^(1/2) ~ p^(1/3)).
+///
+/// What the check replaces (measured with the check removed, docs/extremes.md):
+/// above the limit a frictionless packing blows up within ~100 steps (caught
+/// by the overlap limit), but a frictional one stays bounded, its energy
+/// growing by 3-60% with no error, up to about 1.5 times the limit; and FIRE
+/// with its largest step above the limit converged to q/p 20-30% off.
+#[test]
+fn time_steps_above_the_stability_limit_are_refused_and_below_it_run() {
+    let series = pressure_series();
+    let limits: Vec<f64> = series
+        .iter()
+        .map(|p| p.state.system.stable_time_step() / p.state.system.rayleigh_time())
+        .collect();
+    let slope = log_slope(&PRESSURES, &limits);
+    println!("stability limit / t_R at p0 = {PRESSURES:?}: {limits:.4?}, ~ p0^{slope:.4}");
+    assert!((slope / (-1.0 / 6.0) - 1.0).abs() < 0.1, "slope {slope}");
+    let state = &series[3].state;
+    let limit = limits[3];
+    assert!(limit < 1.0, "limit {limit} t_R at 10 MPa");
+
+    // the packing under strain: one axial step scaled like Delta0 from the
+    // paper's 4e-6 at 200 kPa
+    let mut strained = state.system.clone();
+    let mut d = Matrix3::zeros();
+    d[(0, 0)] = -4e-6 * (1e7f64 / 2e5).powf(2.0 / 3.0);
+    strained.apply_affine_strain(&d).unwrap();
+    let t_r = strained.rayleigh_time();
+
+    // time_step_fraction = 1.0, as a user would set it
+    let params = EngineParams {
+        time_step_fraction: 1.0,
+        ..Default::default()
+    };
+    let mut fresh = System::new(
+        strained.cell().clone(),
+        strained.particles.clone(),
+        *strained.material(),
+        strained.friction(),
+        params,
+    )
+    .unwrap();
+    let before = fresh.particles.position.clone();
+    let err = fresh.step().unwrap_err();
+    println!("{err}");
+    let text = err.to_string();
+    assert!(
+        text.contains("simulation unstable at step 0")
+            && text.contains("1.000 t_R")
+            && text.contains("lower time_step_fraction"),
+        "{text}"
+    );
+    assert_eq!(fresh.particles.position, before, "nothing may move");
+    assert_eq!(fresh.steps(), 0);
+
+    // just above the limit, on the strained state
+    let mut above = strained.clone();
+    above.set_dt(1.02 * limit * t_r).unwrap();
+    let n0 = above.steps();
+    match above.step() {
+        Err(PhysicsError::UnstableTimeStep {
+            step,
+            fraction,
+            limit_fraction,
+            ..
+        }) => {
+            assert_eq!(step, n0);
+            assert!((fraction / (1.02 * limit) - 1.0).abs() < 1e-12);
+            // the strain step moves the limit a little
+            assert!(
+                (limit_fraction / limit - 1.0).abs() < 0.02,
+                "{limit_fraction}"
+            );
+        }
+        other => panic!("expected UnstableTimeStep, got {other:?}"),
+    }
+
+    // just below it: stirred, 5000 steps, energy bounded (friction only takes)
+    let mut below = strained.clone();
+    below.set_dt(0.95 * limit * t_r).unwrap();
+    common::stir(&mut below, 1e-4, 11);
+    let energy = |s: &System| s.kinetic_energy() + s.elastic_energy();
+    let e0 = energy(&below);
+    let mut growth = 0.0f64;
+    one_thread(|| {
+        for _ in 0..50 {
+            below.run(100).unwrap();
+            growth = growth.max(energy(&below) / e0 - 1.0);
+        }
+    });
+    println!(
+        "0.95 of the limit: 5000 steps, largest energy growth {growth:.2e}, largest overlap {:.3e} R*",
+        below.max_overlap_ratio()
+    );
+    assert!(growth < 1e-4, "energy grew by {growth:e}");
+
+    // FIRE: its largest step 2.5 dt must be below the limit
+    let criteria = RelaxCriteria {
+        unbalanced: 1e-4,
+        kinetic: 1e-8,
+        stress: 1e-3,
+        max_iterations: 100_000,
+    };
+    let path = |fraction: f64| {
+        let mut s = state.system.clone();
+        s.set_dt(fraction * t_r).unwrap();
+        let mut servo = TriaxialServo::new(ServoMode::MeanPressure, 1e7, 0.5, 1e-4).unwrap();
+        let mut q = Vec::new();
+        for _ in 0..5 {
+            s.apply_affine_strain(&d)?;
+            let r = fire(&mut s, &criteria, &FireParams::default(), Some(&mut servo))?;
+            assert!(r.converged);
+            q.push(s.stress().q() / 1e7);
+        }
+        Ok::<_, PhysicsError>(q)
+    };
+    let err = one_thread(|| path(1.02 * limit / 2.5)).unwrap_err();
+    println!("{err}");
+    assert!(
+        matches!(err, PhysicsError::UnstableTimeStep { stepper, .. } if stepper == "largest FIRE"),
+        "{err}"
+    );
+    let (a, b) = one_thread(|| (path(0.1).unwrap(), path(0.95 * limit / 2.5).unwrap()));
+    println!("q/p0 along 5 axial steps: FIRE dt_max 0.25 t_R {a:.5?}, 0.95 of the limit {b:.5?}");
+    for (x, y) in a.iter().zip(&b) {
+        assert!((x / y - 1.0).abs() < 0.01, "{a:?} vs {b:?}");
     }
 }
 

@@ -35,6 +35,17 @@ pub enum PhysicsError {
         limit: f64,
     },
     #[error(
+        "simulation unstable at step {step}: the {stepper} time step {fraction:.3} t_R exceeds the stability limit {limit_fraction:.3} t_R of the current contacts (2/omega_max of their stiffest vibration mode, which falls as the pressure rises, ~ p^(-1/6)); lower time_step_fraction"
+    )]
+    UnstableTimeStep {
+        step: u64,
+        /// Which step: velocity Verlet's, or the largest FIRE may take.
+        stepper: &'static str,
+        /// The step and the limit, in units of the Rayleigh time t_R.
+        fraction: f64,
+        limit_fraction: f64,
+    },
+    #[error(
         "servo lost its target: relative stress error {error:.3e} after {iterations} relaxation iterations (gain too high or target unreachable)"
     )]
     ServoLost { iterations: u64, error: f64 },

@@ -11,6 +11,7 @@ pub mod par;
 pub mod particles;
 pub mod relax;
 pub mod rng;
+pub mod stability;
 pub mod stress;
 pub mod system;
 

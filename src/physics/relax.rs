@@ -368,6 +368,10 @@ pub fn fire(
             p.velocity.iter_mut().for_each(|v| *v = Vector3::zeros());
             p.spin.iter_mut().for_each(|w| *w = Vector3::zeros());
         }
+        if it % 100 == 0 {
+            // FIRE grows its step up to dt_max: that one must be stable
+            system.check_time_step(dt_max, "largest FIRE")?;
+        }
         if let Some(s) = servo.as_deref_mut() {
             let stress = system.stress();
             let d = s.strain(system, &stress);

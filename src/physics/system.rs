@@ -17,6 +17,7 @@ use super::material::{Material, effective_radius, effective_shear, effective_you
 use super::neighbor::NeighborList;
 use super::par::{CHUNK, chunked_sum};
 use super::particles::Particles;
+use super::stability::{ModeContact, max_omega2, omega2_upper_bound};
 use super::stress::Stress;
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
@@ -112,6 +113,43 @@ pub struct System {
     output: Vec<PairOutput>,
     #[serde(skip)]
     timings: PhaseTimes,
+    #[serde(skip)]
+    stability: StabilityCheck,
+}
+
+/// Steps between two checks of the time step against the stability limit
+/// (each costs a pass over the contacts; the limit is re-estimated only when
+/// the contacts have changed enough, see [`StabilityCheck`]).
+const STABILITY_INTERVAL: u64 = 128;
+
+/// The last estimate of the stiffest mode and the contacts it was made for.
+/// Not part of the state: a restarted system estimates again.
+#[derive(Debug, Clone, Copy)]
+struct StabilityCheck {
+    /// omega_max^2 (rad^2/s^2) of the last estimate, if any (a cleared set
+    /// of contacts, or a change of friction, drops it).
+    omega2: Option<f64>,
+    /// Touching contacts and mean overlap (m) when it was made. The limit goes
+    /// as k^(-1/2) ~ delta^(-1/4): a 20% change of the mean overlap moves it
+    /// by 5%, and a new estimate is made past that, or past 10% more or fewer
+    /// contacts.
+    contacts: usize,
+    mean_overlap: f64,
+    /// Check at the next step (a new system, a rebuild, a larger dt, a
+    /// change of friction).
+    due: bool,
+}
+
+impl Default for StabilityCheck {
+    /// No estimate, and a check at the next step (a new or restarted system).
+    fn default() -> Self {
+        Self {
+            omega2: None,
+            contacts: 0,
+            mean_overlap: 0.0,
+            due: true,
+        }
+    }
 }
 
 /// Wall time spent in each phase of the steps (for benchmarks and logs; not
@@ -163,6 +201,7 @@ impl System {
             history: Vec::new(),
             output: Vec::new(),
             timings: PhaseTimes::default(),
+            stability: StabilityCheck::default(),
             particles,
         };
         system.rebuild_neighbors()?;
@@ -212,6 +251,9 @@ impl System {
     pub fn set_friction(&mut self, friction: f64) -> Result<(), PhysicsError> {
         check_friction(friction)?;
         self.friction = friction;
+        // the stiffest mode is a rotational one only with friction
+        self.stability.omega2 = None;
+        self.stability.due = true;
         if friction == 0.0 {
             for h in &mut self.history {
                 h.tangential = Vector3::zeros();
@@ -234,17 +276,139 @@ impl System {
             .fold(f64::INFINITY, f64::min);
         let t_r = self.material.rayleigh_time(r_min);
         check("dt", dt, dt > 0.0 && dt <= t_r, "must lie in (0, t_R] s")?;
+        if dt > self.dt {
+            self.stability.due = true;
+        }
         self.dt = dt;
         Ok(())
+    }
+
+    /// Rayleigh time of the smallest particle (s).
+    pub fn rayleigh_time(&self) -> f64 {
+        let r_min = self
+            .particles
+            .radius
+            .iter()
+            .cloned()
+            .fold(f64::INFINITY, f64::min);
+        self.material.rayleigh_time(r_min)
+    }
+
+    /// Highest vibration frequency omega_max (rad/s) of the packing linearized
+    /// about its current contacts (see [`super::stability`]); 0 without contacts.
+    pub fn max_frequency(&self) -> f64 {
+        let p = &self.particles;
+        max_omega2(
+            &self.mode_contacts(),
+            &p.inv_mass,
+            &p.inv_inertia,
+            self.frictional(),
+        )
+        .sqrt()
+    }
+
+    /// Largest stable velocity-Verlet step for the current contacts,
+    /// 2 / omega_max (s); infinite without contacts. It falls as the contacts
+    /// stiffen, k ~ delta^(1/2) ~ p^(1/3), so as p^(-1/6).
+    pub fn stable_time_step(&self) -> f64 {
+        2.0 / self.max_frequency()
+    }
+
+    /// Fail if a step of `dt` (s) would be unstable for the current contacts;
+    /// `stepper` names the step in the message. A rigorous upper bound on
+    /// omega_max (one pass over the contacts) clears most steps; only above it
+    /// is omega_max estimated, and the estimate is kept until the contacts
+    /// have changed enough (see [`StabilityCheck`]).
+    pub fn check_time_step(&mut self, dt: f64, stepper: &'static str) -> Result<(), PhysicsError> {
+        self.stability.due = false;
+        let contacts = self.mode_contacts();
+        let p = &self.particles;
+        let frictional = self.frictional();
+        if dt * dt * omega2_upper_bound(&contacts, &p.inv_mass, &p.inv_inertia, frictional) <= 4.0 {
+            return Ok(());
+        }
+        let count = contacts.len();
+        let mean = if count > 0 {
+            contacts.iter().map(|c| c.delta).sum::<f64>() / count as f64
+        } else {
+            0.0
+        };
+        let c = self.stability;
+        let fresh = |now: f64, then: f64, tol: f64| (now / then - 1.0).abs() <= tol;
+        let omega2 = match c.omega2 {
+            Some(w2)
+                if fresh(count as f64, c.contacts as f64, 0.1)
+                    && fresh(mean, c.mean_overlap, 0.2) =>
+            {
+                w2
+            }
+            _ => {
+                let w2 = max_omega2(&contacts, &p.inv_mass, &p.inv_inertia, frictional);
+                self.stability = StabilityCheck {
+                    omega2: Some(w2),
+                    contacts: count,
+                    mean_overlap: mean,
+                    due: false,
+                };
+                w2
+            }
+        };
+        if dt * omega2.sqrt() > 2.0 {
+            let t_r = self.rayleigh_time();
+            return Err(PhysicsError::UnstableTimeStep {
+                step: self.step,
+                stepper,
+                fraction: dt / t_r,
+                limit_fraction: 2.0 / omega2.sqrt() / t_r,
+            });
+        }
+        Ok(())
+    }
+
+    /// The touching contacts, linearized.
+    fn mode_contacts(&self) -> Vec<ModeContact> {
+        let frictional = self.frictional();
+        let law = self.frictional_law();
+        let (nl, p) = (&self.neighbors, &self.particles);
+        self.history
+            .iter()
+            .enumerate()
+            .filter(|(_, h)| h.delta > 0.0)
+            .map(|(q, h)| {
+                let l = self.pair_branch(q);
+                let r_star = pair_r_star(nl, &p.radius, q);
+                let (i, j) = (nl.pair_i[q], nl.pair_j[q]);
+                ModeContact {
+                    i,
+                    j,
+                    normal: l / l.norm(),
+                    delta: h.delta,
+                    arm_i: p.radius[i as usize] - 0.5 * h.delta,
+                    arm_j: p.radius[j as usize] - 0.5 * h.delta,
+                    k_n: super::contact::hertz(self.e_star, r_star, h.delta).stiffness,
+                    k_t: if frictional {
+                        law.tangential_stiffness(r_star, h.delta)
+                    } else {
+                        0.0
+                    },
+                }
+            })
+            .collect()
     }
 
     pub fn frictional(&self) -> bool {
         self.friction > 0.0
     }
 
-    /// One velocity-Verlet step of length dt.
+    /// One velocity-Verlet step of length dt. Fails before moving anything if
+    /// dt exceeds the stability limit of the contacts (checked on the first
+    /// step, after each neighbour rebuild or increase of dt, and every
+    /// [`STABILITY_INTERVAL`] steps).
     pub fn step(&mut self) -> Result<(), PhysicsError> {
         let dt = self.dt;
+        if self.stability.due || self.step.is_multiple_of(STABILITY_INTERVAL) {
+            self.check_time_step(dt, "velocity-Verlet")?;
+        }
         let t0 = Instant::now();
         let moved = self.kick_drift(dt);
         let t1 = Instant::now();
@@ -813,6 +977,7 @@ impl System {
         self.neighbors = fresh;
         self.history = history;
         self.output = output;
+        self.stability.due = true;
         Ok(())
     }
 }
