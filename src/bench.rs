@@ -1,6 +1,9 @@
-//! `shearband bench`: time the engine on dense frictional glass packings at
-//! about 200 kPa, on 1 and 2 threads, printing one line per case that scripts
-//! can read.
+//! `shearband bench`: time the engine on dense glass packings at about
+//! 200 kPa, frictional (mu = 0.5: Hertz-Mindlin with rotations) and
+//! frictionless (mu = 0: the kernel without tangential history, torques or
+//! rotations), on 1 and 2 threads, printing one line per case that scripts
+//! can read, with the engine's heap per particle and the process's peak
+//! resident memory.
 
 use crate::physics::packing::{PackingSpec, compressed_packing};
 use crate::physics::relax::{FireParams, PressureServo, RelaxCriteria, fire};
@@ -19,13 +22,16 @@ pub struct BenchResult {
     pub us_per_contact_step: f64,
     pub bytes_per_particle: f64,
     pub neighbor_builds: u64,
+    /// Peak resident set of the process so far (bytes; Linux only), packing
+    /// construction included. See [`reset_peak_memory`].
+    pub peak_rss_bytes: Option<u64>,
 }
 
 impl std::fmt::Display for BenchResult {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "bench N={} threads={} mu={} Z={:.2} p={:.3e} us_per_particle_step={:.4} us_per_contact_step={:.4} bytes_per_particle={:.0} rebuilds={}",
+            "bench N={} threads={} mu={} Z={:.2} p={:.3e} us_per_particle_step={:.4} us_per_contact_step={:.4} bytes_per_particle={:.0} rebuilds={} peak_rss_mb={}",
             self.n,
             self.threads,
             self.friction,
@@ -34,10 +40,31 @@ impl std::fmt::Display for BenchResult {
             self.us_per_particle_step,
             self.us_per_contact_step,
             self.bytes_per_particle,
-            self.neighbor_builds
+            self.neighbor_builds,
+            match self.peak_rss_bytes {
+                Some(b) => format!("{:.1}", b as f64 / 1048576.0),
+                None => "n/a".into(),
+            }
         )
     }
 }
+
+/// Frictionless compression creeps towards denser states for a long time
+/// under constant pressure; a timing packing needs only the right density and
+/// Z, so it stops early and a second relaxation finishes the job.
+const LOOSE: RelaxCriteria = RelaxCriteria {
+    unbalanced: 2e-2,
+    kinetic: 1e-2,
+    stress: 2e-2,
+    max_iterations: 100_000,
+};
+
+/// What the second relaxation reaches before timing.
+const TIMED: RelaxCriteria = RelaxCriteria {
+    unbalanced: 1e-3,
+    kinetic: 1e-4,
+    ..LOOSE
+};
 
 /// A dense glass packing of `n` spheres (R = 0.1 mm) at about `pressure`,
 /// compressed frictionless, then relaxed again with friction `friction`.
@@ -47,20 +74,12 @@ pub fn dense_glass_packing(
     friction: f64,
     seed: u64,
 ) -> anyhow::Result<System> {
-    // Frictionless compression creeps towards denser states for a long time
-    // under constant pressure; a timing packing needs only the right density
-    // and Z, so it stops early and the frictional relaxation finishes the job.
-    let loose = RelaxCriteria {
-        unbalanced: 2e-2,
-        kinetic: 1e-2,
-        stress: 2e-2,
-        max_iterations: 100_000,
-    };
-    let criteria = RelaxCriteria {
-        unbalanced: 1e-3,
-        kinetic: 1e-4,
-        ..loose
-    };
+    let base = compressed_glass_packing(n, pressure, seed)?;
+    with_friction(&base, friction, pressure)
+}
+
+/// The frictionless compression of [`dense_glass_packing`], loosely relaxed.
+pub fn compressed_glass_packing(n: usize, pressure: f64, seed: u64) -> anyhow::Result<System> {
     let spec = PackingSpec {
         n,
         radius: 1e-4,
@@ -69,26 +88,60 @@ pub fn dense_glass_packing(
         pressure,
         seed,
     };
-    let (mut system, report) = compressed_packing(&spec, EngineParams::default(), &loose)?;
+    let (system, report) = compressed_packing(&spec, EngineParams::default(), &LOOSE)?;
     eprintln!(
         "packing N={n}: frictionless compression {} iterations, p={:.3e}, unbalanced={:.2e}",
         report.iterations, report.pressure, report.unbalanced
     );
-    if friction > 0.0 {
-        system.set_friction(friction)?;
-        let mut servo = PressureServo::new(pressure, 0.5, 2e-4)?;
-        let r = fire(
-            &mut system,
-            &criteria,
-            &FireParams::default(),
-            Some(&mut servo),
-        )?;
-        eprintln!(
-            "packing N={n}: frictional relaxation {} iterations, p={:.3e}, unbalanced={:.2e}",
-            r.iterations, r.pressure, r.unbalanced
-        );
-    }
     Ok(system)
+}
+
+/// The timed state from a [`compressed_glass_packing`], relaxed again with
+/// friction `friction` under the pressure servo. With friction this takes a
+/// hundred iterations; without, the packing creeps on (at N = 8000 it is not
+/// relaxed after 1e5 iterations, and at fixed volume it unjams), so the
+/// frictionless relaxation stops after 3e4 iterations and the timed steps
+/// may include a few neighbour rebuilds (the line counts them).
+pub fn with_friction(base: &System, friction: f64, pressure: f64) -> anyhow::Result<System> {
+    let mut system = base.clone();
+    let n = system.len();
+    system.set_friction(friction)?;
+    let mut servo = PressureServo::new(pressure, 0.5, 2e-4)?;
+    let criteria = if friction > 0.0 {
+        TIMED
+    } else {
+        RelaxCriteria {
+            max_iterations: 30_000,
+            ..TIMED
+        }
+    };
+    let r = fire(
+        &mut system,
+        &criteria,
+        &FireParams::default(),
+        Some(&mut servo),
+    )?;
+    eprintln!(
+        "packing N={n}: relaxation with mu={friction} {} iterations, p={:.3e}, unbalanced={:.2e}",
+        r.iterations, r.pressure, r.unbalanced
+    );
+    Ok(system)
+}
+
+/// Peak resident set of this process (bytes), from /proc/self/status (VmHWM);
+/// None where that is not available.
+pub fn peak_memory() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Restart the peak-memory count at the current resident set (Linux: writing
+/// 5 to /proc/self/clear_refs), so that [`peak_memory`] covers what follows.
+/// Returns whether it could.
+pub fn reset_peak_memory() -> bool {
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
 }
 
 /// Time `steps` velocity-Verlet steps of `system` on `threads` threads.
@@ -116,5 +169,28 @@ pub fn time_steps(system: &System, threads: usize, steps: u64) -> anyhow::Result
         us_per_contact_step: elapsed * 1e6 / (contacts.max(1) as f64 * steps as f64),
         bytes_per_particle: sys.memory_bytes() as f64 / n as f64,
         neighbor_builds: builds,
+        peak_rss_bytes: peak_memory(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The peak follows a 64 MiB allocation, and a reset brings it back down
+    /// once the allocation is freed.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn peak_memory_follows_allocations_and_resets() {
+        let before = peak_memory().expect("VmHWM");
+        let block = vec![1u8; 64 << 20];
+        std::hint::black_box(&block);
+        let with = peak_memory().unwrap();
+        assert!(with >= before.max(64 << 20), "{before} -> {with}");
+        drop(block);
+        if reset_peak_memory() {
+            let after = peak_memory().unwrap();
+            assert!(after + (32 << 20) < with, "{with} -> {after} after reset");
+        }
+    }
 }

@@ -48,7 +48,8 @@ enum Command {
         #[command(subcommand)]
         action: StoreAction,
     },
-    /// Time the engine on dense frictional glass packings at ~200 kPa.
+    /// Time the engine on dense glass packings at ~200 kPa, frictional and
+    /// frictionless, with the peak memory of each N.
     Bench {
         /// Particle counts.
         #[arg(long, value_delimiter = ',', default_values_t = vec![1000usize, 8000])]
@@ -59,9 +60,10 @@ enum Command {
         /// Timed steps per case.
         #[arg(long, default_value_t = 2000)]
         steps: u64,
-        /// Friction coefficient of the timed packing (0: the frictionless kernel).
-        #[arg(long, default_value_t = 0.5)]
-        friction: f64,
+        /// Friction coefficients of the timed packings (0: the frictionless
+        /// kernel), all from one compressed packing per N.
+        #[arg(long, value_delimiter = ',', default_values_t = vec![0.5, 0.0])]
+        friction: Vec<f64>,
         /// Target pressure (Pa).
         #[arg(long, default_value_t = 2e5)]
         pressure: f64,
@@ -181,17 +183,25 @@ fn main() -> Result<()> {
             friction,
             pressure,
         } => {
+            use shearband::bench;
             for &count in &n {
+                // peak memory per N (packing construction included)
+                bench::reset_peak_memory();
                 // run inside the pool: parallel regions then start without
                 // waking a pool thread from outside (a futex round trip each)
                 let pool = rayon::ThreadPoolBuilder::new()
                     .num_threads(*threads.iter().max().unwrap_or(&1))
                     .build()?;
-                let system = pool
-                    .install(|| shearband::bench::dense_glass_packing(count, pressure, friction, 1))
+                let base = pool
+                    .install(|| bench::compressed_glass_packing(count, pressure, 1))
                     .context("building the benchmark packing")?;
-                for &t in &threads {
-                    println!("{}", shearband::bench::time_steps(&system, t, steps)?);
+                for &mu in &friction {
+                    let system = pool
+                        .install(|| bench::with_friction(&base, mu, pressure))
+                        .context("relaxing the benchmark packing")?;
+                    for &t in &threads {
+                        println!("{}", bench::time_steps(&system, t, steps)?);
+                    }
                 }
             }
         }
