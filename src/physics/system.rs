@@ -318,7 +318,7 @@ impl System {
     /// `stepper` names the step in the message. A rigorous upper bound on
     /// omega_max (one pass over the contacts) clears most steps; only above it
     /// is omega_max estimated, and the estimate is kept until the contacts
-    /// have changed enough (see [`StabilityCheck`]).
+    /// have changed by 10% in number or 20% in mean overlap.
     pub fn check_time_step(&mut self, dt: f64, stepper: &'static str) -> Result<(), PhysicsError> {
         self.stability.due = false;
         let contacts = self.mode_contacts();
@@ -403,7 +403,7 @@ impl System {
     /// One velocity-Verlet step of length dt. Fails before moving anything if
     /// dt exceeds the stability limit of the contacts (checked on the first
     /// step, after each neighbour rebuild or increase of dt, and every
-    /// [`STABILITY_INTERVAL`] steps).
+    /// 128 steps).
     pub fn step(&mut self) -> Result<(), PhysicsError> {
         let dt = self.dt;
         if self.stability.due || self.step.is_multiple_of(STABILITY_INTERVAL) {
