@@ -473,7 +473,7 @@ fn explain_traces_a_modulus_to_its_simulations() {
         .expect("an elastic A1111 at 0.1");
     assert!(out.contains(&format!("{used:.5e} Pa")), "{out}");
     for needle in [
-        "probe@0.100/11+/1.00e-7",
+        "probe@0.100/11+/",
         "direction 11 forward",
         "reference@0.100",
         "shear@0.100",

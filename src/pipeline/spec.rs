@@ -116,15 +116,15 @@ impl Quality {
     /// The preset's keys, as pipeline TOML.
     pub fn preset(self) -> &'static str {
         match self {
-            // twice the strain step, 3x looser relaxations
+            // the paper's strain step, 3x looser relaxations
             Quality::Fast => {
-                "[shear]\nstrain_step = -8e-6\n[shear.relax]\nunbalanced = 3e-3\n\
+                "[shear]\nstrain_step = -4e-6\n[shear.relax]\nunbalanced = 3e-3\n\
                  [probe.relax]\nunbalanced_per_amplitude = 0.3\nunbalanced_max = 3e-4\n"
             }
             Quality::Default => "",
             // half the strain step, 3x tighter relaxations
             Quality::Accurate => {
-                "[shear]\nstrain_step = -2e-6\n[shear.relax]\nunbalanced = 3e-4\nstress = 3e-4\n\
+                "[shear]\nstrain_step = -1e-6\n[shear.relax]\nunbalanced = 3e-4\nstress = 3e-4\n\
                  [probe.relax]\nunbalanced_per_amplitude = 0.03\nunbalanced_max = 3e-5\n"
             }
         }

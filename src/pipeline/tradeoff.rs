@@ -168,17 +168,22 @@ pub fn run_study(
             err_peak_q: None,
             speedup: None,
         });
+        // tables after every variant, so a long study shows its progress
+        if let Some(reference) = rows.iter().find(|r| r.variant == study.reference).cloned() {
+            compare(&mut rows, &reference);
+            write_outputs(&study, &out_dir, &rows)?;
+        }
     }
-    let reference = rows
-        .iter()
-        .find(|r| r.variant == study.reference)
-        .cloned()
-        .expect("validated");
+    Ok(rows)
+}
+
+/// Fill each row's errors against the reference row.
+fn compare(rows: &mut [TradeoffRow], reference: &TradeoffRow) {
     let rel = |x: Option<f64>, r: Option<f64>| match (x, r) {
         (Some(x), Some(r)) if r != 0.0 => Some((x - r).abs() / r.abs()),
         _ => None,
     };
-    for row in &mut rows {
+    for row in rows.iter_mut() {
         row.err_a1111_elastic = rel(row.a1111_elastic, reference.a1111_elastic);
         row.err_a1111_inelastic = rel(row.a1111_inelastic, reference.a1111_inelastic);
         row.err_a1111_used = rel(row.a1111_used, reference.a1111_used);
@@ -190,8 +195,6 @@ pub fn run_study(
         row.err_peak_q = rel(row.peak_q_over_p0, reference.peak_q_over_p0);
         row.speedup = (row.cost_s > 0.0).then(|| reference.cost_s / row.cost_s);
     }
-    write_outputs(&study, &out_dir, &rows)?;
-    Ok(rows)
 }
 
 fn cell(v: Option<f64>, f: impl Fn(f64) -> String) -> String {

@@ -38,7 +38,9 @@ pub struct ShearParams {
 impl Default for ShearParams {
     fn default() -> Self {
         Self {
-            strain_step: -4e-6,
+            // the paper's step is -4e-6; half of it is converged to within 1% in
+            // the inelastic moduli and 0.01 in the onset (docs/tradeoff.md)
+            strain_step: -2e-6,
             servo: ServoMode::MeanPressure,
             servo_gain: 0.5,
             servo_max_strain: 1e-5,
