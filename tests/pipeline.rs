@@ -588,3 +588,77 @@ fn probe_a_stored_state_by_hand() {
         "the store changed"
     );
 }
+
+/// `shearband tradeoff`: every variant runs on one store, the table has the
+/// reference at zero error, the figures are written, and a study whose
+/// reference names no variant is refused.
+#[test]
+fn a_tradeoff_study_tabulates_cost_and_errors() {
+    let (dir, _) = setup(TINY);
+    let d = dir.path();
+    let study = r#"
+name = "study"
+base = "p.toml"
+reference = "tight"
+state = 0.1
+
+[[variant]]
+name = "tight"
+knob = "strain step -1e-6"
+[variant.set.shear]
+strain_step = -1e-6
+
+[[variant]]
+name = "default"
+knob = "defaults"
+
+[[variant]]
+name = "fast"
+knob = "quality = fast"
+[variant.set]
+quality = "fast"
+"#;
+    std::fs::write(d.join("study.toml"), study).unwrap();
+    let out = run_ok(d, &["tradeoff", "study.toml", "--jobs", "2"]);
+    println!("{out}");
+    let csv = std::fs::read_to_string(d.join("results/study/tradeoff.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    assert_eq!(rows.len(), 3, "{csv}");
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    // the reference compares with itself at zero error
+    assert_eq!(rows[0][0], "tight");
+    assert_eq!(
+        rows[0][col("err_a1111_elastic")].parse::<f64>().unwrap(),
+        0.0
+    );
+    for r in &rows {
+        assert!(r[col("cost_s")].parse::<f64>().unwrap() > 0.0, "{r:?}");
+    }
+    for f in [
+        "tradeoff.md",
+        "pareto.svg",
+        "pareto.png",
+        "pareto_onset.svg",
+    ] {
+        assert!(d.join("results/study").join(f).is_file(), "missing {f}");
+    }
+    assert!(out.contains("| tight |"), "{out}");
+
+    std::fs::write(
+        d.join("bad.toml"),
+        study.replace("reference = \"tight\"", "reference = \"nope\""),
+    )
+    .unwrap();
+    let o = shearband(d, &["tradeoff", "bad.toml"]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("bad.toml") && text(&o).contains("reference"),
+        "{}",
+        text(&o)
+    );
+}

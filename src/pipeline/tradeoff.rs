@@ -5,7 +5,8 @@
 //! task it needs, as if computed alone) and the quantities users care about
 //! (A1111 at one state, the onset, Delta0, the peak of q), with their errors
 //! against the study's reference variant. Output under `results/<study>/`:
-//! tradeoff.csv, tradeoff.md and a Pareto figure (error against cost).
+//! tradeoff.csv, tradeoff.md and Pareto figures (errors of A1111 and of the
+//! onset against cost).
 
 use super::spec::{PipelineSpec, SpecError};
 use super::{Runner, plan};
@@ -282,28 +283,37 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
         RGBColor(120, 120, 120),
     ];
     let names: Vec<String> = rows.iter().map(|r| r.variant.clone()).collect();
-    let series = rows
-        .iter()
-        .zip(&names)
-        .enumerate()
-        .filter_map(|(k, (r, name))| {
-            let err = r.err_a1111_used.or(r.err_a1111_elastic)?;
-            Some(Series {
-                name,
-                color: COLORS[k % COLORS.len()],
-                points: vec![(r.cost_s, 100.0 * err)],
-                markers: true,
+    let scatter = |error: &dyn Fn(&TradeoffRow) -> Option<f64>| -> Vec<Series> {
+        rows.iter()
+            .zip(&names)
+            .enumerate()
+            .filter_map(|(k, (r, name))| {
+                Some(Series {
+                    name,
+                    color: COLORS[k % COLORS.len()],
+                    points: vec![(r.cost_s, error(r)?)],
+                    markers: true,
+                })
             })
-        })
-        .collect();
+            .collect()
+    };
     LineFigure {
         title: "Error of A1111 against cost",
         x_label: "cost: summed task wall time (s)",
         y_label: "|A1111 - reference| / reference (%)",
-        series,
+        series: scatter(&|r| Some(100.0 * r.err_a1111_used.or(r.err_a1111_elastic)?)),
         bands: vec![],
         legend: SeriesLabelPosition::UpperRight,
     }
     .write(&dir.join("pareto"))?;
+    LineFigure {
+        title: "Error of the onset against cost",
+        x_label: "cost: summed task wall time (s)",
+        y_label: "|onset - reference| (gamma/Delta0)",
+        series: scatter(&|r| r.err_onset),
+        bands: vec![],
+        legend: SeriesLabelPosition::UpperRight,
+    }
+    .write(&dir.join("pareto_onset"))?;
     Ok(())
 }
