@@ -239,11 +239,19 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
         "variant,knob,cost_s,speedup,tasks,converged,a1111_elastic_pa,a1111_inelastic_pa,a1111_used_pa,onset,delta0,peak_q_over_p0,err_a1111_elastic,err_a1111_inelastic,err_a1111_used,err_onset,err_delta0,err_peak_q\n",
     );
     let o = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:e}"));
+    // RFC 4180: a field with a comma or a quote is quoted, quotes doubled
+    let text = |s: &str| {
+        if s.contains([',', '"', '\n']) {
+            format!("\"{}\"", s.replace('"', "\"\""))
+        } else {
+            s.to_string()
+        }
+    };
     for r in rows {
         csv.push_str(&format!(
             "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-            r.variant,
-            r.knob,
+            text(&r.variant),
+            text(&r.knob),
             r.cost_s,
             o(r.speedup),
             r.tasks,
