@@ -639,6 +639,12 @@ quality = "fast"
     for r in &rows {
         assert!(r[col("cost_s")].parse::<f64>().unwrap() > 0.0, "{r:?}");
     }
+    // the work (iterations x particles) falls from tight to default to fast
+    let work: Vec<f64> = rows
+        .iter()
+        .map(|r| r[col("work_gpi")].parse().unwrap())
+        .collect();
+    assert!(work[0] > work[1] && work[1] > work[2], "{work:?}");
     for f in [
         "tradeoff.md",
         "pareto.svg",

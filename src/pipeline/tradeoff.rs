@@ -47,8 +47,13 @@ pub struct VariantSpec {
 pub struct TradeoffRow {
     pub variant: String,
     pub knob: String,
-    /// Summed wall time of every task of the variant (s).
+    /// Summed wall time of every task of the variant (s), as measured when
+    /// each was computed (noisy on a shared machine).
     pub cost_s: f64,
+    /// Relaxation iterations x particles over every task (prepare stages 1
+    /// and 2, every shear step, references, probes): the machine-independent
+    /// measure of work, in units of 1e9 particle-iterations.
+    pub work_gpi: f64,
     pub tasks: usize,
     pub converged: bool,
     pub a1111_elastic: Option<f64>,
@@ -127,6 +132,7 @@ pub fn run_study(
         let out = runner.run()?;
         let tasks = plan(&runner.spec)?;
         let mut cost = 0.0;
+        let mut iterations = 0u64;
         let mut converged = true;
         for t in &tasks {
             let m = runner
@@ -135,7 +141,9 @@ pub fn run_study(
                 .with_context(|| format!("{} missing after its run", t.name))?;
             cost += m.wall_time_s;
             converged &= m.status == crate::store::Status::Ok;
+            iterations += task_iterations(&runner.store, t)?;
         }
+        let work_gpi = iterations as f64 * runner.spec.prepare.particles as f64 / 1e9;
         let Some(report) = &out.report else {
             bail!("variant {:?} probes nothing: no moduli to compare", v.name);
         };
@@ -153,6 +161,7 @@ pub fn run_study(
             variant: v.name.clone(),
             knob: v.knob.clone(),
             cost_s: cost,
+            work_gpi,
             tasks: tasks.len(),
             converged,
             a1111_elastic: a.and_then(|m| m.elastic),
@@ -194,8 +203,37 @@ fn compare(rows: &mut [TradeoffRow], reference: &TradeoffRow) {
         };
         row.err_delta0 = rel(Some(row.delta0), Some(reference.delta0));
         row.err_peak_q = rel(row.peak_q_over_p0, reference.peak_q_over_p0);
-        row.speedup = (row.cost_s > 0.0).then(|| reference.cost_s / row.cost_s);
+        // the deterministic work, not the noisy wall time, gives the speed-up
+        row.speedup = (row.work_gpi > 0.0).then(|| reference.work_gpi / row.work_gpi);
     }
+}
+
+/// Relaxation iterations of one stored task.
+fn task_iterations(store: &Store, task: &super::Task) -> Result<u64> {
+    use crate::stages::prepare::Prepared;
+    use crate::stages::probe::{ProbeResult, Reference};
+    use crate::stages::shear::ShearSegment;
+    use crate::store::Lookup;
+    fn get<T: serde::de::DeserializeOwned>(store: &Store, task: &super::Task) -> Result<T> {
+        match store.get::<T>(task.id)? {
+            Lookup::Found(v, _) => Ok(v),
+            _ => bail!("{} is not readable in the store", task.name),
+        }
+    }
+    Ok(match task.kind.as_str() {
+        "prepare" => {
+            let p: Prepared = get(store, task)?;
+            p.report.stage1.iterations + p.report.stage2.iterations
+        }
+        "shear" => get::<ShearSegment>(store, task)?
+            .rows
+            .iter()
+            .map(|r| r.relax_iterations)
+            .sum(),
+        "reference" => get::<Reference>(store, task)?.report.iterations,
+        "probe" => get::<ProbeResult>(store, task)?.probed.iterations,
+        _ => 0,
+    })
 }
 
 fn cell(v: Option<f64>, f: impl Fn(f64) -> String) -> String {
@@ -205,17 +243,18 @@ fn cell(v: Option<f64>, f: impl Fn(f64) -> String) -> String {
 /// The markdown table (also printed by the command).
 pub fn markdown(rows: &[TradeoffRow]) -> String {
     let mut s = String::from(
-        "| variant | knob | cost (s) | speed-up | A1111 elastic (MPa) | err | A1111 inelastic (MPa) | err | A1111 used (MPa) | err | onset | err | Delta0 err | peak q/p0 | err | converged |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| variant | knob | work (1e9 particle-it.) | speed-up | wall (s) | A1111 elastic (MPa) | err | A1111 inelastic (MPa) | err | A1111 used (MPa) | err | onset | err | Delta0 err | peak q/p0 | err | converged |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     let pct = |v: Option<f64>| cell(v, |x| format!("{:.2}%", 100.0 * x));
     let mpa = |v: Option<f64>| cell(v, |x| format!("{:.1}", x / 1e6));
     for r in rows {
         s.push_str(&format!(
-            "| {} | {} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {:.2} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             r.variant,
             r.knob,
-            r.cost_s,
+            r.work_gpi,
             cell(r.speedup, |x| format!("{x:.2}x")),
+            r.cost_s,
             mpa(r.a1111_elastic),
             pct(r.err_a1111_elastic),
             mpa(r.a1111_inelastic),
@@ -236,7 +275,7 @@ pub fn markdown(rows: &[TradeoffRow]) -> String {
 fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut csv = String::from(
-        "variant,knob,cost_s,speedup,tasks,converged,a1111_elastic_pa,a1111_inelastic_pa,a1111_used_pa,onset,delta0,peak_q_over_p0,err_a1111_elastic,err_a1111_inelastic,err_a1111_used,err_onset,err_delta0,err_peak_q\n",
+        "variant,knob,work_gpi,cost_s,speedup,tasks,converged,a1111_elastic_pa,a1111_inelastic_pa,a1111_used_pa,onset,delta0,peak_q_over_p0,err_a1111_elastic,err_a1111_inelastic,err_a1111_used,err_onset,err_delta0,err_peak_q\n",
     );
     let o = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:e}"));
     // RFC 4180: a field with a comma or a quote is quoted, quotes doubled
@@ -249,9 +288,10 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
     };
     for r in rows {
         csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             text(&r.variant),
             text(&r.knob),
+            r.work_gpi,
             r.cost_s,
             o(r.speedup),
             r.tasks,
@@ -272,7 +312,7 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
     }
     std::fs::write(dir.join("tradeoff.csv"), csv)?;
     let md = format!(
-        "# Speed against accuracy: study `{}`\n\nErrors against the variant `{}`; A1111 at gamma/Delta0 = {}; cost = summed wall time of every task of the variant.\n\n{}",
+        "# Speed against accuracy: study `{}`\n\nErrors against the variant `{}`; A1111 at gamma/Delta0 = {}; work = relaxation iterations x particles of every task of the variant (speed-up = reference work / work); wall = summed wall time of its tasks as measured when each was computed.\n\n{}",
         study.name,
         study.reference,
         study.state,
@@ -299,7 +339,7 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
                 Some(Series {
                     name,
                     color: COLORS[k % COLORS.len()],
-                    points: vec![(r.cost_s, error(r)?)],
+                    points: vec![(r.work_gpi, error(r)?)],
                     markers: true,
                 })
             })
@@ -307,7 +347,7 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
     };
     LineFigure {
         title: "Error of A1111 against cost",
-        x_label: "cost: summed task wall time (s)",
+        x_label: "work: relaxation iterations x particles (1e9)",
         y_label: "|A1111 - reference| / reference (%)",
         series: scatter(&|r| Some(100.0 * r.err_a1111_used.or(r.err_a1111_elastic)?)),
         bands: vec![],
@@ -316,7 +356,7 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
     .write(&dir.join("pareto"))?;
     LineFigure {
         title: "Error of the onset against cost",
-        x_label: "cost: summed task wall time (s)",
+        x_label: "work: relaxation iterations x particles (1e9)",
         y_label: "|onset - reference| (gamma/Delta0)",
         series: scatter(&|r| r.err_onset),
         bands: vec![],
