@@ -320,7 +320,7 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
     );
     std::fs::write(dir.join("tradeoff.md"), md)?;
     // one series per variant so the legend names each point
-    const COLORS: [RGBColor; 8] = [
+    const COLORS: [RGBColor; 16] = [
         RGBColor(0, 0, 0),
         RGBColor(220, 0, 0),
         RGBColor(0, 0, 220),
@@ -329,6 +329,14 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
         RGBColor(230, 120, 0),
         RGBColor(0, 170, 170),
         RGBColor(120, 120, 120),
+        RGBColor(140, 80, 20),
+        RGBColor(250, 190, 0),
+        RGBColor(120, 0, 160),
+        RGBColor(0, 90, 90),
+        RGBColor(255, 120, 160),
+        RGBColor(120, 200, 60),
+        RGBColor(80, 120, 255),
+        RGBColor(160, 0, 60),
     ];
     let names: Vec<String> = rows.iter().map(|r| r.variant.clone()).collect();
     let scatter = |error: &dyn Fn(&TradeoffRow) -> Option<f64>| -> Vec<Series> {
@@ -346,7 +354,7 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
             .collect()
     };
     LineFigure {
-        title: "Error of A1111 against cost",
+        title: "Error of A1111 against work",
         x_label: "work: relaxation iterations x particles (1e9)",
         y_label: "|A1111 - reference| / reference (%)",
         series: scatter(&|r| Some(100.0 * r.err_a1111_used.or(r.err_a1111_elastic)?)),
@@ -355,7 +363,7 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
     }
     .write(&dir.join("pareto"))?;
     LineFigure {
-        title: "Error of the onset against cost",
+        title: "Error of the onset against work",
         x_label: "work: relaxation iterations x particles (1e9)",
         y_label: "|onset - reference| (gamma/Delta0)",
         series: scatter(&|r| r.err_onset),
