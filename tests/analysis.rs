@@ -97,18 +97,6 @@ fn isotropic_tensor_has_no_band() {
     }
 }
 
-/// Eta coefficients with prescribed moduli and A2323 = eta3 (inverse of the
-/// moduli relations of `transversely_isotropic`).
-fn eta_from_moduli(m: &Moduli, a2323: f64) -> [f64; 6] {
-    let e3 = a2323;
-    let e6 = m.a1212 - e3;
-    let e2 = m.a3333 - 2.0 * e3;
-    let e4 = m.a1133 - e2;
-    let e5 = m.a3311 - e2;
-    let e1 = m.a1111 - e2 - 2.0 * e3 - e4 - e5 - 4.0 * e6;
-    [e1, e2, e3, e4, e5, e6]
-}
-
 #[test]
 fn double_root_at_chosen_angle() {
     for &psi_star in &[35.0_f64, 48.0, 55.0, 62.5] {
@@ -127,7 +115,7 @@ fn double_root_at_chosen_angle() {
             a3311,
             a1212,
         };
-        let a = StiffnessTensor::transversely_isotropic(eta_from_moduli(&target, 0.6e8));
+        let a = StiffnessTensor::transversely_isotropic_from_moduli(&target, 0.6e8);
         let m = Moduli::from_tensor(&a);
         for (x, y) in [
             (m.a1111, a1111),

@@ -17,18 +17,6 @@ use shearband::stages::probe::{ContactChanges, Direction, ProbeResult, Sign, amp
 
 const GS: f64 = 29e9;
 
-/// Eta coefficients with prescribed moduli and A2323 (inverse of the moduli
-/// relations of `StiffnessTensor::transversely_isotropic`).
-fn eta_from_moduli(m: &Moduli, a2323: f64) -> [f64; 6] {
-    let e3 = a2323;
-    let e6 = m.a1212 - e3;
-    let e2 = m.a3333 - 2.0 * e3;
-    let e4 = m.a1133 - e2;
-    let e5 = m.a3311 - e2;
-    let e1 = m.a1111 - e2 - 2.0 * e3 - e4 - e5 - 4.0 * e6;
-    [e1, e2, e3, e4, e5, e6]
-}
-
 fn relaxed(converged: bool) -> RelaxReport {
     RelaxReport {
         iterations: 100,
@@ -107,7 +95,7 @@ fn tensor_state(a: &StiffnessTensor, state: &str) -> StateTensor {
 #[test]
 fn assemble_recovers_every_measured_component() {
     let m = moduli_at(0.5, 50.0);
-    let a = StiffnessTensor::transversely_isotropic(eta_from_moduli(&m, 0.6e8));
+    let a = StiffnessTensor::transversely_isotropic_from_moduli(&m, 0.6e8);
     let t = tensor_state(&a, "0.5");
     assert_eq!(t.sweeps.len(), 3 * 3 + 2);
     for s in &t.sweeps {
@@ -146,7 +134,7 @@ fn evaluate_finds_the_onset_and_its_angle_and_the_scan_agrees() {
     let mut tensors = vec![tensor_state(&iso, "0.0")];
     for &t in &ts {
         let m = moduli_at(t, psi_star);
-        let a = StiffnessTensor::transversely_isotropic(eta_from_moduli(&m, 0.6e8));
+        let a = StiffnessTensor::transversely_isotropic_from_moduli(&m, 0.6e8);
         tensors.push(tensor_state(&a, &t.to_string()));
     }
     let gammas = [0.0, 0.1, 0.2, 0.3, 0.4];

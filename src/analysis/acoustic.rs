@@ -117,6 +117,18 @@ impl StiffnessTensor {
         })
     }
 
+    /// The transversely isotropic tensor with the five moduli `m` and the
+    /// out-of-plane shear modulus A2323 (inverting the relations above).
+    pub fn transversely_isotropic_from_moduli(m: &Moduli, a2323: f64) -> Self {
+        let e3 = a2323;
+        let e6 = m.a1212 - e3;
+        let e2 = m.a3333 - 2.0 * e3;
+        let e4 = m.a1133 - e2;
+        let e5 = m.a3311 - e2;
+        let e1 = m.a1111 - e2 - 2.0 * e3 - e4 - e5 - 4.0 * e6;
+        Self::transversely_isotropic([e1, e2, e3, e4, e5, e6])
+    }
+
     /// Largest |A_ijpq| (Pa): a scale for tolerances.
     pub fn max_abs(&self) -> f64 {
         self.c

@@ -159,7 +159,7 @@ pub fn explain(runner: &Runner, query: &ModulusQuery) -> Result<String> {
         if let Some(r) = result {
             writeln!(
                 w,
-                "    direction {} {}, amplitude {:.2e} (dEps = {:+.3e}): value {:.5e} Pa; {} iterations to unbalanced {:.2e} (converged {}); contacts opened {}, closed {}, started sliding {}, stopped sliding {}",
+                "    direction {} {}, amplitude {:.2e} (dEps = {:+.3e}): value {:.5e} Pa; {} iterations to unbalanced {:.2e} (converged {}); {}",
                 r.direction.label(),
                 match r.sign {
                     crate::stages::probe::Sign::Forward => "forward",
@@ -171,10 +171,7 @@ pub fn explain(runner: &Runner, query: &ModulusQuery) -> Result<String> {
                 r.probed.iterations,
                 r.probed.unbalanced,
                 r.converged(),
-                r.changes.opened,
-                r.changes.closed,
-                r.changes.started_sliding,
-                r.changes.stopped_sliding
+                r.changes
             )?;
         }
         if let Some(m) = manifest {

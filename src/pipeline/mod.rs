@@ -579,7 +579,7 @@ impl Runner {
                     Level::Warning
                 },
                 &format!(
-                    "dEps{} = {:+.3e}: dSigma{} = {:.4e} Pa, modulus {:.4e} Pa; {} iterations, unbalanced {:.2e} (converged: {}); contacts opened {}, closed {}, started sliding {}, stopped sliding {}",
+                    "dEps{} = {:+.3e}: dSigma{} = {:.4e} Pa, modulus {:.4e} Pa; {} iterations, unbalanced {:.2e} (converged: {}); {}",
                     job.direction.label(),
                     r.increment,
                     job.direction.label(),
@@ -588,10 +588,7 @@ impl Runner {
                     r.probed.iterations,
                     r.probed.unbalanced,
                     r.converged(),
-                    r.changes.opened,
-                    r.changes.closed,
-                    r.changes.started_sliding,
-                    r.changes.stopped_sliding
+                    r.changes
                 ),
             );
             let mut meta = BTreeMap::new();

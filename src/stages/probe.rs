@@ -192,6 +192,16 @@ pub struct ContactChanges {
     pub stopped_sliding: usize,
 }
 
+impl std::fmt::Display for ContactChanges {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "contacts opened {}, closed {}, started sliding {}, stopped sliding {}",
+            self.opened, self.closed, self.started_sliding, self.stopped_sliding
+        )
+    }
+}
+
 impl ContactChanges {
     /// Compare two sorted lists of (i, j, sliding) (see `System::contact_states`).
     pub fn between(before: &[(u32, u32, bool)], after: &[(u32, u32, bool)]) -> Self {
