@@ -268,13 +268,7 @@ impl System {
     /// Change the time step (s) directly, e.g. for an adaptive minimiser.
     /// Must stay within (0, t_R] of the smallest particle.
     pub fn set_dt(&mut self, dt: f64) -> Result<(), PhysicsError> {
-        let r_min = self
-            .particles
-            .radius
-            .iter()
-            .cloned()
-            .fold(f64::INFINITY, f64::min);
-        let t_r = self.material.rayleigh_time(r_min);
+        let t_r = self.rayleigh_time();
         check("dt", dt, dt > 0.0 && dt <= t_r, "must lie in (0, t_R] s")?;
         if dt > self.dt {
             self.stability.due = true;

@@ -38,14 +38,9 @@ impl LogMonitor {
             bar
         });
         Self {
-            log: Some(log),
-            task: task.to_string(),
-            scene_every,
-            samples: 0,
-            last_time: 0,
-            error: None,
             bar,
             last_line: -1.0,
+            ..Self::quiet(log, task, scene_every)
         }
     }
 
@@ -60,6 +55,7 @@ impl LogMonitor {
             last_time: 0,
             error: None,
             bar: None,
+            // never due: no quiet progress lines either
             last_line: f64::INFINITY,
         }
     }
