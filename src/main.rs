@@ -4,7 +4,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use shearband::pipeline::explain::{ModulusQuery, explain, probe_snapshot};
 use shearband::pipeline::spec::PipelineSpec;
-use shearband::pipeline::{Runner, TaskState, plan};
+use shearband::pipeline::{Runner, TaskState, plan, tradeoff};
 use shearband::store::Store;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -107,7 +107,8 @@ enum Command {
 enum StoreAction {
     /// Check every object against its manifest's hash.
     Verify,
-    /// Remove everything the named pipelines do not reach.
+    /// Remove everything the named pipelines (and every variant of the named
+    /// studies) do not reach.
     Gc { pipelines: Vec<PathBuf> },
 }
 
@@ -201,8 +202,8 @@ fn main() -> Result<()> {
             let threads =
                 jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
             let root = Store::resolve_root(cli.store.as_deref());
-            let rows = shearband::pipeline::tradeoff::run_study(&study, &root, &results, threads)?;
-            print!("{}", shearband::pipeline::tradeoff::markdown(&rows));
+            let rows = tradeoff::run_study(&study, &root, &results, threads)?;
+            print!("{}", tradeoff::markdown(&rows));
         }
         Command::Probe {
             snapshot,
@@ -277,8 +278,15 @@ fn main() -> Result<()> {
                 StoreAction::Gc { pipelines } => {
                     let mut keep = BTreeSet::new();
                     for p in &pipelines {
-                        let spec = PipelineSpec::load(p)?;
-                        keep.extend(plan(&spec)?.into_iter().map(|t| t.id));
+                        // a study keeps every variant's objects
+                        let specs = if tradeoff::is_study(p) {
+                            tradeoff::StudySpec::load(p)?.variant_pipelines(p)?
+                        } else {
+                            vec![PipelineSpec::load(p)?]
+                        };
+                        for spec in &specs {
+                            keep.extend(plan(spec)?.into_iter().map(|t| t.id));
+                        }
                     }
                     println!("{:#?}", store.gc(&keep)?);
                 }

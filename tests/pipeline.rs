@@ -655,6 +655,13 @@ quality = "fast"
     }
     assert!(out.contains("| tight |"), "{out}");
 
+    // gc with the study keeps every variant's objects; with one of its
+    // pipelines alone it would remove the other variants'
+    let before = run_ok(d, &["store", "verify"]);
+    let gc = run_ok(d, &["store", "gc", "study.toml"]);
+    assert!(gc.contains("entries_removed: 0"), "{gc}");
+    assert_eq!(run_ok(d, &["store", "verify"]), before);
+
     std::fs::write(
         d.join("bad.toml"),
         study.replace("reference = \"tight\"", "reference = \"nope\""),

@@ -57,3 +57,22 @@ fn a_bad_preset_is_a_named_error() {
     let e = load("name = \"q\"\nquality = \"fast\"\n[shear]\nstrain_stepp = 1").unwrap_err();
     assert!(e.contains("strain_stepp"), "{e}");
 }
+
+#[test]
+fn the_stage1_cap_follows_the_files_pressure() {
+    // missing: p0 / 20 of the file's p0, so a low p0 keeps a cap below it
+    let low = load("name = \"q\"\n[prepare]\npressure = 1e3").unwrap();
+    assert_eq!(low.prepare.stage1_pressure_cap, 50.0);
+    // at the default p0 it is the stage default (the same checkpoint keys)
+    let default = load("name = \"q\"").unwrap();
+    assert_eq!(default.prepare.stage1_pressure_cap, 1e4);
+    // set by hand, it stays
+    let set = load("name = \"q\"\n[prepare]\npressure = 1e6\nstage1_pressure_cap = 2e4").unwrap();
+    assert_eq!(set.prepare.stage1_pressure_cap, 2e4);
+}
+
+#[test]
+fn a_misspelled_material_key_is_an_error() {
+    let e = load("name = \"q\"\n[prepare.material]\nshear_modulis = 3e10").unwrap_err();
+    assert!(e.contains("q.toml") && e.contains("shear_modulis"), "{e}");
+}

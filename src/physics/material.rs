@@ -7,6 +7,7 @@ use std::f64::consts::PI;
 
 /// An isotropic elastic solid. SI units.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Material {
     /// Shear modulus G (Pa).
     pub shear_modulus: f64,

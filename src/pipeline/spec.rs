@@ -75,8 +75,9 @@ impl ProbeSpec {
 #[serde(deny_unknown_fields, default)]
 pub struct AnalysisSpec {
     pub plateau: PlateauParams,
-    /// Which plateau feeds the acoustic tensor: "inelastic" (the paper's) or
-    /// "elastic".
+    /// What feeds the acoustic tensor: "inelastic" (default), "elastic" or
+    /// "at_reference" (each sweep read at the reference amplitude, the
+    /// paper's stated practice).
     pub plateau_used: PlateauChoice,
     /// |T1|, |T2| below this fraction of the squared largest modulus is the
     /// isotropic degeneracy (no band, discriminant 0).
@@ -143,6 +144,29 @@ fn fill_missing(user: &mut toml::Table, preset: &toml::Table) {
             _ => {}
         }
     }
+}
+
+/// Stage 1 of the preparation stops compressing at "pressure ~ 0": a missing
+/// `prepare.stage1_pressure_cap` means p0 / 20 of the file's own p0 (1e4 Pa
+/// at the default 200 kPa), so a pipeline that only changes the pressure
+/// keeps a cap below it.
+fn default_stage1_cap(table: &mut toml::Table) {
+    let Some(toml::Value::Table(prepare)) = table.get_mut("prepare") else {
+        return;
+    };
+    if prepare.contains_key("stage1_pressure_cap") {
+        return;
+    }
+    let pressure = match prepare.get("pressure") {
+        Some(toml::Value::Float(p)) => *p,
+        Some(toml::Value::Integer(p)) => *p as f64,
+        // absent or malformed: the stage default (or the parse error) stands
+        _ => return,
+    };
+    prepare.insert(
+        "stage1_pressure_cap".into(),
+        toml::Value::Float(pressure / 20.0),
+    );
 }
 
 /// Lay `over` on `base`: its values replace base's, tables merge.
@@ -266,6 +290,7 @@ impl PipelineSpec {
         };
         let preset: toml::Table = quality.preset().parse().expect("presets are valid TOML");
         fill_missing(&mut table, &preset);
+        default_stage1_cap(&mut table);
         // A key missing from a nested table takes the default of the stage
         // that owns it (shear.relax.kinetic is 1e-6, not RelaxCriteria's own
         // default), so fill from the stages' defaults before deserializing.

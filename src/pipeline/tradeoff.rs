@@ -105,6 +105,33 @@ impl StudySpec {
         }
         Ok(s)
     }
+
+    /// Every variant's pipeline, named `<study>-<k>` as the study runs it.
+    pub fn variant_pipelines(&self, study_path: &Path) -> Result<Vec<PipelineSpec>> {
+        let base = study_path
+            .parent()
+            .unwrap_or(Path::new("."))
+            .join(&self.base);
+        self.variant
+            .iter()
+            .enumerate()
+            .map(|(k, v)| {
+                let mut spec = PipelineSpec::load_with(&base, &v.set)
+                    .with_context(|| format!("variant {:?} of {}", v.name, study_path.display()))?;
+                spec.name = format!("{}-{k:02}", self.name);
+                spec.validate(&base.display().to_string())?;
+                Ok(spec)
+            })
+            .collect()
+    }
+}
+
+/// Whether a TOML file is a study (it has `[[variant]]`s) rather than a pipeline.
+pub fn is_study(path: &Path) -> bool {
+    std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| t.parse::<toml::Table>().ok())
+        .is_some_and(|t| t.contains_key("variant"))
 }
 
 /// Run every variant of a study on `store` and write its tables and figure.
@@ -115,17 +142,10 @@ pub fn run_study(
     threads: usize,
 ) -> Result<Vec<TradeoffRow>> {
     let study = StudySpec::load(study_path)?;
-    let base = study_path
-        .parent()
-        .unwrap_or(Path::new("."))
-        .join(&study.base);
     let out_dir = results_root.join(&study.name);
     let mut rows = Vec::new();
-    for (k, v) in study.variant.iter().enumerate() {
-        let mut spec = PipelineSpec::load_with(&base, &v.set)
-            .with_context(|| format!("variant {:?} of {}", v.name, study_path.display()))?;
-        spec.name = format!("{}-{k:02}", study.name);
-        spec.validate(&base.display().to_string())?;
+    let specs = study.variant_pipelines(study_path)?;
+    for (k, (v, spec)) in study.variant.iter().zip(specs).enumerate() {
         eprintln!("== variant {} ({}): {}", k, v.name, v.knob);
         let store = Store::open(store_root)?;
         let runner = Runner::new(spec, store, &out_dir.join("variants"), threads);

@@ -34,7 +34,9 @@ pub struct PrepareParams {
     /// Solid fraction that ends stage 1 (just below or at jamming).
     pub stage1_solid_fraction: f64,
     /// Stage 1 stops compressing at this pressure (Pa): the packing has jammed
-    /// below the target solid fraction. "Pressure ~ 0": default p0 / 20.
+    /// below the target solid fraction. "Pressure ~ 0": 1e4 Pa here, p0 / 20
+    /// of the default p0; in a pipeline file a missing key means p0 / 20 of
+    /// the file's own p0.
     pub stage1_pressure_cap: f64,
     /// How far below `stage1_solid_fraction` jamming may happen before the
     /// target counts as unreachable.

@@ -38,8 +38,8 @@ pub struct ShearParams {
 impl Default for ShearParams {
     fn default() -> Self {
         Self {
-            // the paper's step is -4e-6; half of it is converged to within 1% in
-            // the inelastic moduli and 0.01 in the onset (docs/tradeoff.md)
+            // the paper's step is -4e-6; half of it is within about 1% of the
+            // converged inelastic moduli and 0.02 of the onset (docs/tradeoff.md)
             strain_step: -2e-6,
             servo: ServoMode::MeanPressure,
             servo_gain: 0.5,
