@@ -645,6 +645,13 @@ quality = "fast"
         .map(|r| r[col("work_gpi")].parse().unwrap())
         .collect();
     assert!(work[0] > work[1] && work[1] > work[2], "{work:?}");
+    // the split by stage adds up, and the variants share the preparation
+    for r in &rows {
+        let part = |c: &str| r[col(c)].parse::<f64>().unwrap();
+        let sum = part("work_prepare_gpi") + part("work_shear_gpi") + part("work_probe_gpi");
+        assert!((sum - part("work_gpi")).abs() <= 1e-9 * sum, "{r:?}");
+        assert_eq!(r[col("work_prepare_gpi")], rows[0][col("work_prepare_gpi")]);
+    }
     for f in [
         "tradeoff.md",
         "pareto.svg",

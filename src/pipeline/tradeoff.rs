@@ -54,6 +54,11 @@ pub struct TradeoffRow {
     /// and 2, every shear step, references, probes): the machine-independent
     /// measure of work, in units of 1e9 particle-iterations.
     pub work_gpi: f64,
+    /// The same split by stage: the preparation, the shear, and the probes
+    /// (with each state's reference relaxation).
+    pub work_prepare_gpi: f64,
+    pub work_shear_gpi: f64,
+    pub work_probe_gpi: f64,
     pub tasks: usize,
     pub converged: bool,
     pub a1111_elastic: Option<f64>,
@@ -70,6 +75,10 @@ pub struct TradeoffRow {
     pub err_delta0: Option<f64>,
     pub err_peak_q: Option<f64>,
     pub speedup: Option<f64>,
+    /// The reference's work after its preparation over this variant's: the
+    /// speed-up of what a variant recomputes when it reuses a stored
+    /// preparation.
+    pub speedup_after_prepare: Option<f64>,
 }
 
 impl StudySpec {
@@ -152,7 +161,8 @@ pub fn run_study(
         let out = runner.run()?;
         let tasks = plan(&runner.spec)?;
         let mut cost = 0.0;
-        let mut iterations = 0u64;
+        // particle-iterations by stage: prepare, shear, probes and references
+        let mut by_stage = [0u64; 3];
         let mut converged = true;
         for t in &tasks {
             let m = runner
@@ -161,9 +171,15 @@ pub fn run_study(
                 .with_context(|| format!("{} missing after its run", t.name))?;
             cost += m.wall_time_s;
             converged &= m.status == crate::store::Status::Ok;
-            iterations += task_iterations(&runner.store, t)?;
+            let stage = match t.kind.as_str() {
+                "prepare" => 0,
+                "shear" => 1,
+                _ => 2,
+            };
+            by_stage[stage] += task_iterations(&runner.store, t)?;
         }
-        let work_gpi = iterations as f64 * runner.spec.prepare.particles as f64 / 1e9;
+        let gpi = |it: u64| it as f64 * runner.spec.prepare.particles as f64 / 1e9;
+        let work_gpi = gpi(by_stage.iter().sum());
         let Some(report) = &out.report else {
             bail!("variant {:?} probes nothing: no moduli to compare", v.name);
         };
@@ -182,6 +198,9 @@ pub fn run_study(
             knob: v.knob.clone(),
             cost_s: cost,
             work_gpi,
+            work_prepare_gpi: gpi(by_stage[0]),
+            work_shear_gpi: gpi(by_stage[1]),
+            work_probe_gpi: gpi(by_stage[2]),
             tasks: tasks.len(),
             converged,
             a1111_elastic: a.and_then(|m| m.elastic),
@@ -197,6 +216,7 @@ pub fn run_study(
             err_delta0: None,
             err_peak_q: None,
             speedup: None,
+            speedup_after_prepare: None,
         });
         // tables after every variant, so a long study shows its progress
         if let Some(reference) = rows.iter().find(|r| r.variant == study.reference).cloned() {
@@ -225,6 +245,8 @@ fn compare(rows: &mut [TradeoffRow], reference: &TradeoffRow) {
         row.err_peak_q = rel(row.peak_q_over_p0, reference.peak_q_over_p0);
         // the deterministic work, not the noisy wall time, gives the speed-up
         row.speedup = (row.work_gpi > 0.0).then(|| reference.work_gpi / row.work_gpi);
+        let after = |r: &TradeoffRow| r.work_gpi - r.work_prepare_gpi;
+        row.speedup_after_prepare = (after(row) > 0.0).then(|| after(reference) / after(row));
     }
 }
 
@@ -263,17 +285,21 @@ fn cell(v: Option<f64>, f: impl Fn(f64) -> String) -> String {
 /// The markdown table (also printed by the command).
 pub fn markdown(rows: &[TradeoffRow]) -> String {
     let mut s = String::from(
-        "| variant | knob | work (1e9 particle-it.) | speed-up | wall (s) | A1111 elastic (MPa) | err | A1111 inelastic (MPa) | err | A1111 used (MPa) | err | onset | err | Delta0 err | peak q/p0 | err | converged |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| variant | knob | work (1e9 particle-it.) | prepare / shear / probes | speed-up | after prepare | wall (s) | A1111 elastic (MPa) | err | A1111 inelastic (MPa) | err | A1111 used (MPa) | err | onset | err | Delta0 err | peak q/p0 | err | converged |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     let pct = |v: Option<f64>| cell(v, |x| format!("{:.2}%", 100.0 * x));
     let mpa = |v: Option<f64>| cell(v, |x| format!("{:.1}", x / 1e6));
     for r in rows {
         s.push_str(&format!(
-            "| {} | {} | {:.2} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {:.2} | {:.2} / {:.2} / {:.2} | {} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             r.variant,
             r.knob,
             r.work_gpi,
+            r.work_prepare_gpi,
+            r.work_shear_gpi,
+            r.work_probe_gpi,
             cell(r.speedup, |x| format!("{x:.2}x")),
+            cell(r.speedup_after_prepare, |x| format!("{x:.2}x")),
             r.cost_s,
             mpa(r.a1111_elastic),
             pct(r.err_a1111_elastic),
@@ -295,7 +321,7 @@ pub fn markdown(rows: &[TradeoffRow]) -> String {
 fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut csv = String::from(
-        "variant,knob,work_gpi,cost_s,speedup,tasks,converged,a1111_elastic_pa,a1111_inelastic_pa,a1111_used_pa,onset,delta0,peak_q_over_p0,err_a1111_elastic,err_a1111_inelastic,err_a1111_used,err_onset,err_delta0,err_peak_q\n",
+        "variant,knob,work_gpi,cost_s,speedup,tasks,converged,a1111_elastic_pa,a1111_inelastic_pa,a1111_used_pa,onset,delta0,peak_q_over_p0,err_a1111_elastic,err_a1111_inelastic,err_a1111_used,err_onset,err_delta0,err_peak_q,work_prepare_gpi,work_shear_gpi,work_probe_gpi,speedup_after_prepare\n",
     );
     let o = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:e}"));
     // RFC 4180: a field with a comma or a quote is quoted, quotes doubled
@@ -308,7 +334,7 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
     };
     for r in rows {
         csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             text(&r.variant),
             text(&r.knob),
             r.work_gpi,
@@ -328,6 +354,10 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
             o(r.err_onset),
             o(r.err_delta0),
             o(r.err_peak_q),
+            r.work_prepare_gpi,
+            r.work_shear_gpi,
+            r.work_probe_gpi,
+            o(r.speedup_after_prepare),
         ));
     }
     std::fs::write(dir.join("tradeoff.csv"), csv)?;
