@@ -38,6 +38,15 @@ pub struct PrepareParams {
     /// of the default p0; in a pipeline file a missing key means p0 / 20 of
     /// the file's own p0.
     pub stage1_pressure_cap: f64,
+    /// Optional (absent: off). Stage 1 first compacts at this higher pressure
+    /// (Pa), then unloads to `stage1_pressure_cap` and relaxes there: a
+    /// frictionless packing held at the low cap keeps compacting slowly and
+    /// does not relax within the iteration cap at N = 4000 (its state is
+    /// then set by the cap); held at p0 it compacts faster, relaxes, and is
+    /// unloaded and relaxed again in about the same total iterations, so the
+    /// state no longer depends on the cap (docs/tradeoff.md).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stage1_compaction_pressure: Option<f64>,
     /// How far below `stage1_solid_fraction` jamming may happen before the
     /// target counts as unreachable.
     pub stage1_solid_fraction_tolerance: f64,
@@ -67,6 +76,7 @@ impl Default for PrepareParams {
             initial_solid_fraction: 0.3,
             stage1_solid_fraction: 0.64,
             stage1_pressure_cap: 1e4,
+            stage1_compaction_pressure: None,
             stage1_solid_fraction_tolerance: 0.02,
             stage1_relax: RelaxCriteria {
                 unbalanced: 1e-3,
@@ -139,6 +149,14 @@ impl PrepareParams {
             return bad(format!(
                 "stage1_pressure_cap = {}: must lie in (0, pressure = {}) Pa",
                 self.stage1_pressure_cap, self.pressure
+            ));
+        }
+        if let Some(pc) = self.stage1_compaction_pressure
+            && !(pc > self.stage1_pressure_cap && pc.is_finite())
+        {
+            return bad(format!(
+                "stage1_compaction_pressure = {pc}: must be above stage1_pressure_cap = {} Pa",
+                self.stage1_pressure_cap
             ));
         }
         if !(self.stage1_solid_fraction > self.initial_solid_fraction
@@ -226,10 +244,11 @@ pub fn prepare(params: &PrepareParams, monitor: &mut dyn Monitor) -> Result<Prep
     );
     let mut volume = CappedVolumeServo::new(
         p.stage1_solid_fraction,
-        p.stage1_pressure_cap,
+        p.stage1_compaction_pressure
+            .unwrap_or(p.stage1_pressure_cap),
         p.servo_max_strain,
     )?;
-    let stage1 = relax_in_rounds(
+    let mut stage1 = relax_in_rounds(
         &mut system,
         &p.stage1_relax,
         &p.fire,
@@ -242,6 +261,34 @@ pub fn prepare(params: &PrepareParams, monitor: &mut dyn Monitor) -> Result<Prep
             );
         },
     )?;
+    if let Some(pc) = p.stage1_compaction_pressure {
+        let phi = system.particles.solid_volume() / system.cell().volume();
+        monitor.event(
+            Level::Info,
+            &format!(
+                "stage 1: compacted at {pc:.3e} Pa to phi = {phi:.4} ({} iterations, converged: {}); unloading to {:.3e} Pa",
+                stage1.iterations, stage1.converged, p.stage1_pressure_cap
+            ),
+        );
+        let mut unload = PressureServo::new(p.stage1_pressure_cap, 0.5, p.servo_max_strain)?;
+        let compaction = stage1;
+        let unloaded = relax_in_rounds(
+            &mut system,
+            &p.stage1_relax,
+            &p.fire,
+            &mut unload,
+            |s, r| {
+                clock += ROUND;
+                sample(monitor, "prepare.stage1", s, r, clock);
+            },
+        )?;
+        // one stage-1 report: the unloaded state, both parts' iterations
+        stage1 = RelaxReport {
+            iterations: compaction.iterations + unloaded.iterations,
+            converged: compaction.converged && unloaded.converged,
+            ..unloaded
+        };
+    }
     let stage1_pressure = system.stress().pressure();
     let phi1 = system.particles.solid_volume() / system.cell().volume();
     if phi1 < p.stage1_solid_fraction - p.stage1_solid_fraction_tolerance {
