@@ -69,6 +69,18 @@ fn the_stage1_cap_follows_the_files_pressure() {
     // set by hand, it stays
     let set = load("name = \"q\"\n[prepare]\npressure = 1e6\nstage1_pressure_cap = 2e4").unwrap();
     assert_eq!(set.prepare.stage1_pressure_cap, 2e4);
+    // a cap at or above p0, or a compaction pressure at or below the cap, is
+    // refused with the file and the key
+    let e = load("name = \"q\"\n[prepare]\nstage1_pressure_cap = 3e5").unwrap_err();
+    assert!(
+        e.contains("q.toml") && e.contains("prepare.stage1_pressure_cap"),
+        "{e}"
+    );
+    let e = load("name = \"q\"\n[prepare]\nstage1_compaction_pressure = 5e3").unwrap_err();
+    assert!(
+        e.contains("q.toml") && e.contains("prepare.stage1_compaction_pressure"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -342,6 +342,25 @@ impl PipelineSpec {
                 "must be > 0 (m)",
             ));
         }
+        if !(p.stage1_pressure_cap > 0.0 && p.stage1_pressure_cap < p.pressure) {
+            return Err(invalid(
+                "prepare.stage1_pressure_cap",
+                p.stage1_pressure_cap.to_string(),
+                &format!("must lie in (0, prepare.pressure = {}) Pa", p.pressure),
+            ));
+        }
+        if let Some(pc) = p.stage1_compaction_pressure
+            && !(pc > p.stage1_pressure_cap && pc.is_finite())
+        {
+            return Err(invalid(
+                "prepare.stage1_compaction_pressure",
+                pc.to_string(),
+                &format!(
+                    "must be above prepare.stage1_pressure_cap = {} Pa",
+                    p.stage1_pressure_cap
+                ),
+            ));
+        }
         if !(p.friction >= 0.0 && p.friction.is_finite()) {
             return Err(invalid(
                 "prepare.friction",
