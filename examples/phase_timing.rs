@@ -1,15 +1,36 @@
 //! Where a step's time goes, on 1 and 2 threads:
-//! `cargo run --release --example phase_timing -- 8000`.
+//! `cargo run --release --example phase_timing -- 8000 [CACHE_FILE]`.
+//! With a cache file the packing is built once and read back on later runs
+//! (a quick loop for work on the kernel); it also prints a checksum of the
+//! state after the timed steps, so a kernel change that alters a single bit
+//! of the trajectory shows.
+use shearband::physics::System;
+use shearband::store::codec;
+
 fn main() {
-    let n: usize = std::env::args()
-        .nth(1)
-        .map(|s| s.parse().unwrap())
-        .unwrap_or(8000);
+    let mut args = std::env::args().skip(1);
+    let n: usize = args.next().map(|s| s.parse().unwrap()).unwrap_or(8000);
+    let cache = args.next();
     let pool2 = rayon::ThreadPoolBuilder::new()
         .num_threads(2)
         .build()
         .unwrap();
-    let sys = pool2.install(|| shearband::bench::dense_glass_packing(n, 2e5, 0.5, 1).unwrap());
+    let cached: Option<System> = cache
+        .as_ref()
+        .and_then(|path| std::fs::read(path).ok())
+        .and_then(|bytes| codec::decode(&bytes).ok());
+    let sys = match cached {
+        Some(s) if s.len() == n => s,
+        _ => {
+            let s = pool2
+                .install(|| shearband::bench::dense_glass_packing(n, 2e5, 0.5, 1))
+                .unwrap();
+            if let Some(path) = &cache {
+                std::fs::write(path, codec::encode(&s).unwrap()).unwrap();
+            }
+            s
+        }
+    };
     for threads in [1, 2, 1, 2] {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -20,12 +41,14 @@ fn main() {
         pool.install(|| s.run(3000).unwrap());
         let p = s.timings();
         let f = 1e6 / (n as f64 * 3000.0);
+        let digest = blake3::hash(&codec::encode(&s).unwrap());
         println!(
-            "threads {threads}: kick_drift {:.4} neighbours {:.4} pairs {:.4} gather {:.4} us/particle-step",
+            "threads {threads}: kick_drift {:.4} neighbours {:.4} pairs {:.4} gather {:.4} us/particle-step; state {}",
             p.kick_drift * f,
             p.neighbors * f,
             p.pairs * f,
-            p.gather * f
+            p.gather * f,
+            &digest.to_hex()[..16]
         );
     }
 }

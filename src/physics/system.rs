@@ -9,10 +9,11 @@
 
 use super::cell::{Cell, wrap};
 use super::contact::{
-    ContactHistory, ContactLaw, Frictionless, HertzMindlin, NormalDamping, PairKinematics,
+    ContactHistory, ContactLaw, Frictionless, HertzMindlin, NormalDamping,
     TangentialVariant, normal::hertz_energy,
 };
 use super::error::{PhysicsError, check};
+use super::kernel::{self, PairOutput};
 use super::material::{Material, effective_radius, effective_shear, effective_young};
 use super::neighbor::NeighborList;
 use super::par::{CHUNK, chunked_sum};
@@ -79,17 +80,6 @@ impl EngineParams {
         }
         Ok(())
     }
-}
-
-/// Latest evaluation of one pair of the neighbour list: what the particles
-/// gather. Kept small (the force loop streams it every step); the normal force
-/// magnitude is -force . n and the torques are lever arms times `lever`.
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
-struct PairOutput {
-    /// Force on i from j (N).
-    force: Vector3<f64>,
-    /// n x F_t (N): the torque on i is (R_i - delta/2) times it, on j (R_j - delta/2) times it.
-    lever: Vector3<f64>,
 }
 
 /// A packing of spheres in a periodic cell, and the engine that moves it.
@@ -772,63 +762,7 @@ impl System {
             .zip(self.output.par_chunks_mut(CHUNK))
             .enumerate()
             .filter_map(|(c, (hs, os))| {
-                let mut bad = None;
-                for (k, (h, o)) in hs.iter_mut().zip(os.iter_mut()).enumerate() {
-                    let pair = c * CHUNK + k;
-                    let i = nl.pair_i[pair] as usize;
-                    let j = nl.pair_j[pair] as usize;
-                    let l = cell.branch(&p.position[i], &p.position[j]);
-                    let (ri, rj) = (p.radius[i], p.radius[j]);
-                    let rsum = ri + rj;
-                    let d2 = l.norm_squared();
-                    if d2 >= rsum * rsum {
-                        // apart: clear once, when the contact opens
-                        if h.delta != 0.0 {
-                            *h = ContactHistory::default();
-                            *o = PairOutput::default();
-                        }
-                        continue;
-                    }
-                    let d = d2.sqrt();
-                    let n = l / d;
-                    let delta = rsum - d;
-                    let r_star = effective_radius(ri, rj);
-                    // NaN geometry is caught here too (reported as non-finite)
-                    if bad.is_none() && (delta > limit * r_star || delta.is_nan()) {
-                        bad = Some((pair, delta / r_star));
-                    }
-                    let kin = PairKinematics {
-                        normal: n,
-                        delta,
-                        r_star,
-                        inv_m_star: p.inv_mass[i] + p.inv_mass[j],
-                        arm_i: ri - 0.5 * delta,
-                        arm_j: rj - 0.5 * delta,
-                        dv: p.velocity[j] - p.velocity[i],
-                        // a frictionless law never reads spins: do not load them
-                        wi: if L::FRICTIONAL {
-                            p.spin[i]
-                        } else {
-                            Vector3::zeros()
-                        },
-                        wj: if L::FRICTIONAL {
-                            p.spin[j]
-                        } else {
-                            Vector3::zeros()
-                        },
-                    };
-                    let cf = law.contact(&kin, h, dt);
-                    o.force = cf.tangential - n * cf.normal;
-                    if L::FRICTIONAL {
-                        *h = cf.history;
-                        o.lever = n.cross(&cf.tangential);
-                    } else {
-                        // no tangential history to store (it stays zero),
-                        // no lever arm
-                        h.delta = cf.history.delta;
-                    }
-                }
-                bad
+                kernel::evaluate_chunk(law, cell, p, nl, c * CHUNK, hs, os, dt, limit)
             })
             .min_by_key(|(pair, _)| *pair);
         if let Some((pair, ratio)) = worst {

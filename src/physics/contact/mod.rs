@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 pub use damping::NormalDamping;
 pub use normal::{HertzNormal, hertz};
-pub use tangential::{TangentialStep, TangentialVariant, mindlin_step};
+pub use tangential::{TangentialStep, TangentialVariant, mindlin_step, mindlin_step_common};
 
 /// Memory of one contact between steps.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -60,6 +60,19 @@ pub struct ContactForce {
 pub trait ContactLaw: Sync + Send {
     const FRICTIONAL: bool;
     fn contact(&self, k: &PairKinematics, history: &ContactHistory, dt: f64) -> ContactForce;
+    /// The common case of [`Self::contact`], for the vectorized pair kernel:
+    /// the same answer when the flag is true; when it is false the caller
+    /// must call [`Self::contact`]. A law whose every case is cheap keeps
+    /// this default.
+    #[inline(always)]
+    fn contact_common(
+        &self,
+        k: &PairKinematics,
+        history: &ContactHistory,
+        dt: f64,
+    ) -> (ContactForce, bool) {
+        (self.contact(k, history, dt), true)
+    }
     /// Tangential stiffness at overlap `delta` for an imposed affine slip (N/m).
     fn tangential_stiffness(&self, r_star: f64, delta: f64) -> f64;
 }
@@ -108,11 +121,16 @@ pub struct HertzMindlin {
     pub variant: TangentialVariant,
 }
 
-impl ContactLaw for HertzMindlin {
-    const FRICTIONAL: bool = true;
-
+impl HertzMindlin {
+    /// The law; with `EXACT = false` its common case (see
+    /// [`mindlin_step_common`]), the flag saying whether that was the answer.
     #[inline(always)]
-    fn contact(&self, k: &PairKinematics, h: &ContactHistory, dt: f64) -> ContactForce {
+    fn contact_with<const EXACT: bool>(
+        &self,
+        k: &PairKinematics,
+        h: &ContactHistory,
+        dt: f64,
+    ) -> (ContactForce, bool) {
         let n = k.normal;
         let hz = hertz(self.e_star, k.r_star, k.delta);
         let damp = match self.damping {
@@ -122,7 +140,7 @@ impl ContactLaw for HertzMindlin {
         // velocity of j's material point relative to i's at the contact point
         let vc = k.dv - (k.wi * k.arm_i + k.wj * k.arm_j).cross(&n);
         let vt = vc - n * n.dot(&vc);
-        let t = mindlin_step(&TangentialStep {
+        let step = TangentialStep {
             force_old: h.tangential,
             delta_old: h.delta,
             delta: k.delta,
@@ -132,8 +150,13 @@ impl ContactLaw for HertzMindlin {
             stiffness: 8.0 * self.g_star * hz.contact_radius,
             limit: self.friction * hz.force,
             variant: self.variant,
-        });
-        ContactForce {
+        };
+        let (t, exact) = if EXACT {
+            (mindlin_step(&step), true)
+        } else {
+            mindlin_step_common(&step)
+        };
+        let force = ContactForce {
             normal: hz.force + damp,
             tangential: t.force,
             sliding: t.sliding,
@@ -141,7 +164,27 @@ impl ContactLaw for HertzMindlin {
                 tangential: t.force,
                 delta: k.delta,
             },
-        }
+        };
+        (force, exact)
+    }
+}
+
+impl ContactLaw for HertzMindlin {
+    const FRICTIONAL: bool = true;
+
+    #[inline(always)]
+    fn contact(&self, k: &PairKinematics, h: &ContactHistory, dt: f64) -> ContactForce {
+        self.contact_with::<true>(k, h, dt).0
+    }
+
+    #[inline(always)]
+    fn contact_common(
+        &self,
+        k: &PairKinematics,
+        h: &ContactHistory,
+        dt: f64,
+    ) -> (ContactForce, bool) {
+        self.contact_with::<false>(k, h, dt)
     }
 
     fn tangential_stiffness(&self, r_star: f64, delta: f64) -> f64 {

@@ -50,50 +50,83 @@ pub struct TangentialForce {
 
 /// Carry a stored tangential force into the tangent plane of `n`, keeping its
 /// magnitude, and turn it by `twist` about n (first order; the magnitude is restored).
+///
+/// Written without branches (each case is computed and the answer selected)
+/// so that the engine's pair kernel, which runs this over several pairs at
+/// once, vectorizes; the values are those of the plain branching form.
 #[inline(always)]
 pub fn rotate_into_plane(f: &Vector3<f64>, n: &Vector3<f64>, twist: f64) -> Vector3<f64> {
+    rotate::<true>(f, n, twist).0
+}
+
+/// [`rotate_into_plane`]; with `EXACT = false` the magnitude is restored by
+/// the series alone and the flag says whether that was exact.
+#[inline(always)]
+fn rotate<const EXACT: bool>(f: &Vector3<f64>, n: &Vector3<f64>, twist: f64) -> (Vector3<f64>, bool) {
     let mag2 = f.norm_squared();
-    if mag2 == 0.0 {
-        return *f;
-    }
     let mut p = f - n * n.dot(f);
     p += n.cross(&p) * twist;
     let p2 = p.norm_squared();
-    if p2 <= 0.0 {
-        return p;
-    }
     // sqrt(mag2/p2); per step the ratio is 1 to a few 1e-12, where the
-    // series 1 + x/2 - x^2/8 is exact in double precision and saves the sqrt
+    // series 1 + x/2 - x^2/8 is exact in double precision
     let x = mag2 / p2 - 1.0;
-    let scale = if x.abs() < 1e-6 {
-        1.0 + 0.5 * x - 0.125 * x * x
+    let in_series = x.abs() < 1e-6;
+    let series = 1.0 + 0.5 * x - 0.125 * x * x;
+    let scale = if EXACT {
+        select(in_series, series, (1.0 + x).sqrt())
     } else {
-        (1.0 + x).sqrt()
+        series
     };
-    p * scale
+    // no stored force: nothing to carry; a force along n: its projection is 0
+    let degenerate = mag2 == 0.0 || p2 <= 0.0;
+    let rotated = select3(mag2 == 0.0, f, &select3(p2 <= 0.0, &p, &(p * scale)));
+    (rotated, in_series || degenerate)
+}
+
+/// One step of the tangential spring. Branch-free like [`rotate_into_plane`].
+#[inline(always)]
+pub fn mindlin_step(s: &TangentialStep) -> TangentialForce {
+    step::<true>(s).0
+}
+
+/// The common case of [`mindlin_step`], without its two rare and costly
+/// branches: a stored force turned by more than ~1e-3 rad in one step (the
+/// magnitude then needs a square root) and the Coulomb truncation. The flag
+/// is true when the answer is that of [`mindlin_step`]; when it is false the
+/// caller must call [`mindlin_step`] (the pair kernel does, pair by pair).
+#[inline(always)]
+pub fn mindlin_step_common(s: &TangentialStep) -> (TangentialForce, bool) {
+    step::<false>(s)
 }
 
 #[inline(always)]
-pub fn mindlin_step(s: &TangentialStep) -> TangentialForce {
-    let mut f = rotate_into_plane(&s.force_old, &s.normal, s.twist);
-    if s.variant == TangentialVariant::Rescale && s.delta < s.delta_old {
-        // k_t ~ a ~ sqrt(delta)
-        f *= (s.delta / s.delta_old).sqrt();
-    }
+fn step<const EXACT: bool>(s: &TangentialStep) -> (TangentialForce, bool) {
+    let (mut f, rotation_exact) = rotate::<EXACT>(&s.force_old, &s.normal, s.twist);
+    // on unloading k_t ~ a ~ sqrt(delta) falls: scale F_t with it (x 1 is exact)
+    let unloading = s.variant == TangentialVariant::Rescale && s.delta < s.delta_old;
+    f *= select(unloading, (s.delta / s.delta_old).sqrt(), 1.0);
     f += s.slip * s.stiffness;
     let mag2 = f.norm_squared();
-    if mag2 > s.limit * s.limit {
+    let sliding = mag2 > s.limit * s.limit;
+    let force = if EXACT {
         let mag = mag2.sqrt();
-        TangentialForce {
-            force: if mag > 0.0 { f * (s.limit / mag) } else { f },
-            sliding: true,
-        }
+        let truncated = select3(mag > 0.0, &(f * (s.limit / mag)), &f);
+        select3(sliding, &truncated, &f)
     } else {
-        TangentialForce {
-            force: f,
-            sliding: false,
-        }
-    }
+        f
+    };
+    (TangentialForce { force, sliding }, rotation_exact && !sliding)
+}
+
+/// `if c { a } else { b }` on values both already computed (a select, not a jump).
+#[inline(always)]
+pub(crate) fn select(c: bool, a: f64, b: f64) -> f64 {
+    if c { a } else { b }
+}
+
+#[inline(always)]
+pub(crate) fn select3(c: bool, a: &Vector3<f64>, b: &Vector3<f64>) -> Vector3<f64> {
+    Vector3::new(select(c, a.x, b.x), select(c, a.y, b.y), select(c, a.z, b.z))
 }
 
 #[cfg(test)]

@@ -1,0 +1,403 @@
+//! The pair-force kernel: every pair of the neighbour list through a contact
+//! law, a few pairs at a time.
+//!
+//! Pairs are taken in blocks of [`LANES`]: their inputs are copied into
+//! structure-of-arrays form, the law runs once per lane in a loop with no
+//! branches (the laws are written branch-free), and the results are written
+//! back. The compiler turns that loop into SIMD instructions, one pair per
+//! vector lane; on CPUs with AVX2 or AVX-512 a copy of the kernel built for
+//! them is picked at run time. Every lane does exactly the IEEE operations of
+//! the scalar law (no fused multiply-add, no reordering), so the forces are
+//! bit-identical on every path, and to [`ContactLaw::contact`] called on one
+//! pair (`tests/kernel.rs` checks both).
+
+use super::cell::Cell;
+use super::contact::tangential::{select, select3};
+use super::contact::{ContactForce, ContactHistory, ContactLaw, PairKinematics};
+use super::material::effective_radius;
+use super::neighbor::NeighborList;
+use super::particles::Particles;
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+/// Pairs evaluated together: 8 doubles fill an AVX-512 register, and the
+/// narrower paths split a block into 2 or 4 vectors.
+pub const LANES: usize = 64;
+
+/// Latest evaluation of one pair of the neighbour list: what the particles
+/// gather. Kept small (the force loop streams it every step); the normal force
+/// magnitude is -force . n and the torques are lever arms times `lever`.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub struct PairOutput {
+    /// Force on i from j (N).
+    pub force: Vector3<f64>,
+    /// n x F_t (N): the torque on i is (R_i - delta/2) times it, on j (R_j - delta/2) times it.
+    pub lever: Vector3<f64>,
+}
+
+/// A pair whose overlap exceeds the limit (or whose geometry is NaN): its
+/// index and delta / R*.
+pub type BadPair = (usize, f64);
+
+/// Inputs of one block of pairs, one array entry per lane.
+struct Block {
+    si: [[f64; LANES]; 3],
+    sj: [[f64; LANES]; 3],
+    dv: [[f64; LANES]; 3],
+    wi: [[f64; LANES]; 3],
+    wj: [[f64; LANES]; 3],
+    ri: [f64; LANES],
+    rj: [f64; LANES],
+    inv_m: [f64; LANES],
+    ft: [[f64; LANES]; 3],
+    delta_old: [f64; LANES],
+}
+
+/// Results of one block.
+struct BlockOut {
+    touching: [bool; LANES],
+    exact: [bool; LANES],
+    delta: [f64; LANES],
+    r_star: [f64; LANES],
+    force: [[f64; LANES]; 3],
+    tangential: [[f64; LANES]; 3],
+    lever: [[f64; LANES]; 3],
+}
+
+const Z: [f64; LANES] = [0.0; LANES];
+const Z3: [[f64; LANES]; 3] = [Z; 3];
+
+impl Default for Block {
+    fn default() -> Self {
+        Self {
+            si: Z3,
+            sj: Z3,
+            dv: Z3,
+            wi: Z3,
+            wj: Z3,
+            ri: Z,
+            rj: Z,
+            inv_m: Z,
+            ft: Z3,
+            delta_old: Z,
+        }
+    }
+}
+
+impl Default for BlockOut {
+    fn default() -> Self {
+        Self {
+            touching: [false; LANES],
+            exact: [false; LANES],
+            delta: Z,
+            r_star: Z,
+            force: Z3,
+            tangential: Z3,
+            lever: Z3,
+        }
+    }
+}
+
+#[inline(always)]
+fn lane3(a: &[[f64; LANES]; 3], l: usize) -> Vector3<f64> {
+    Vector3::new(a[0][l], a[1][l], a[2][l])
+}
+
+#[inline(always)]
+fn set3(a: &mut [[f64; LANES]; 3], l: usize, v: &Vector3<f64>) {
+    a[0][l] = v.x;
+    a[1][l] = v.y;
+    a[2][l] = v.z;
+}
+
+/// Evaluate pairs `first..first + hs.len()` of the list (one parallel chunk)
+/// into their histories and outputs. Returns the first pair over the overlap
+/// limit, if any.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_chunk<L: ContactLaw>(
+    law: &L,
+    cell: &Cell,
+    p: &Particles,
+    nl: &NeighborList,
+    first: usize,
+    hs: &mut [ContactHistory],
+    os: &mut [PairOutput],
+    dt: f64,
+    limit: f64,
+) -> Option<BadPair> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has the features the copy was built for.
+            return unsafe { chunk_avx512(law, cell, p, nl, first, hs, os, dt, limit) };
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: as above.
+            return unsafe { chunk_avx2(law, cell, p, nl, first, hs, os, dt, limit) };
+        }
+    }
+    chunk_body::<L, false>(law, cell, p, nl, first, hs, os, dt, limit)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn chunk_avx512<L: ContactLaw>(
+    law: &L,
+    cell: &Cell,
+    p: &Particles,
+    nl: &NeighborList,
+    first: usize,
+    hs: &mut [ContactHistory],
+    os: &mut [PairOutput],
+    dt: f64,
+    limit: f64,
+) -> Option<BadPair> {
+    chunk_body::<L, true>(law, cell, p, nl, first, hs, os, dt, limit)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn chunk_avx2<L: ContactLaw>(
+    law: &L,
+    cell: &Cell,
+    p: &Particles,
+    nl: &NeighborList,
+    first: usize,
+    hs: &mut [ContactHistory],
+    os: &mut [PairOutput],
+    dt: f64,
+    limit: f64,
+) -> Option<BadPair> {
+    chunk_body::<L, false>(law, cell, p, nl, first, hs, os, dt, limit)
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool>(
+    law: &L,
+    cell: &Cell,
+    p: &Particles,
+    nl: &NeighborList,
+    first: usize,
+    hs: &mut [ContactHistory],
+    os: &mut [PairOutput],
+    dt: f64,
+    limit: f64,
+) -> Option<BadPair> {
+    let n = p.len();
+    // every index of the list is < n (the list was built for these particles);
+    // the arrays must still hold n entries for the unchecked loads below
+    assert!(
+        nl.first.len() == n + 1
+            && [p.velocity.len(), p.spin.len(), p.radius.len(), p.inv_mass.len()]
+                .iter()
+                .all(|&m| m == n),
+        "particle arrays and neighbour list disagree"
+    );
+    let mut block = Block::default();
+    let mut out = BlockOut::default();
+    let mut index_i = [0i32; LANES];
+    let mut index_j = [0i32; LANES];
+    let mut bad = None;
+    for start in (0..hs.len()).step_by(LANES) {
+        let valid = LANES.min(hs.len() - start);
+        // a short last block repeats its last pair
+        for l in 0..LANES {
+            let pair = first + start + l.min(valid - 1);
+            index_i[l] = nl.pair_i[pair] as i32;
+            index_j[l] = nl.pair_j[pair] as i32;
+        }
+        if WIDE_GATHER {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: only chunk_avx512 sets WIDE_GATHER; indices as below
+            unsafe {
+                gather_avx512(p, &index_i, &index_j, &mut block, L::FRICTIONAL)
+            };
+        } else {
+            for l in 0..LANES {
+                let (i, j) = (index_i[l] as usize, index_j[l] as usize);
+                // SAFETY: i, j < n = the length of every particle array (above).
+                unsafe {
+                    let (si, sj) = (p.position.get_unchecked(i), p.position.get_unchecked(j));
+                    set3(&mut block.si, l, si);
+                    set3(&mut block.sj, l, sj);
+                    let dv = p.velocity.get_unchecked(j) - p.velocity.get_unchecked(i);
+                    set3(&mut block.dv, l, &dv);
+                    if L::FRICTIONAL {
+                        // a frictionless law never reads spins: do not load them
+                        set3(&mut block.wi, l, p.spin.get_unchecked(i));
+                        set3(&mut block.wj, l, p.spin.get_unchecked(j));
+                    }
+                    block.ri[l] = *p.radius.get_unchecked(i);
+                    block.rj[l] = *p.radius.get_unchecked(j);
+                    block.inv_m[l] = p.inv_mass.get_unchecked(i) + p.inv_mass.get_unchecked(j);
+                }
+            }
+        }
+        for l in 0..LANES {
+            let h = &hs[start + l.min(valid - 1)];
+            set3(&mut block.ft, l, &h.tangential);
+            block.delta_old[l] = h.delta;
+        }
+        let (any_inexact, any_bad) = evaluate_block(law, cell, &block, &mut out, dt, limit);
+        if any_inexact {
+            // the rare lanes, through the full law one by one
+            for l in 0..valid {
+                if out.touching[l] && !out.exact[l] {
+                    let (_, kin, history) = lane_kinematics(cell, &block, l);
+                    let cf = law.contact(&kin, &history, dt);
+                    set_lane(&mut out, l, true, &kin, &cf);
+                }
+            }
+        }
+        if any_bad && bad.is_none() {
+            bad = (0..valid)
+                .find(|&l| out.touching[l] && overlap_bad(out.delta[l], out.r_star[l], limit))
+                .map(|l| (first + start + l, out.delta[l] / out.r_star[l]));
+        }
+        // write back; a pair apart gets the empty history and output (which it
+        // already has unless it has just opened)
+        for l in 0..valid {
+            let (h, o) = (&mut hs[start + l], &mut os[start + l]);
+            o.force = lane3(&out.force, l);
+            h.delta = out.delta[l];
+            if L::FRICTIONAL {
+                h.tangential = lane3(&out.tangential, l);
+                o.lever = lane3(&out.lever, l);
+            } else if !out.touching[l] {
+                // the frictionless law leaves both alone while touching
+                h.tangential = Vector3::zeros();
+                o.lever = Vector3::zeros();
+            }
+        }
+    }
+    bad
+}
+
+/// An overlap beyond `limit` R*, or NaN geometry (reported as non-finite).
+#[inline(always)]
+fn overlap_bad(delta: f64, r_star: f64, limit: f64) -> bool {
+    delta > limit * r_star || delta.is_nan()
+}
+
+/// Geometry and kinematics of lane `l`: whether it touches (NaN counts as
+/// touching, so that it is reported), and the law's inputs.
+#[inline(always)]
+fn lane_kinematics(cell: &Cell, b: &Block, l: usize) -> (bool, PairKinematics, ContactHistory) {
+    let lv = cell.branch(&lane3(&b.si, l), &lane3(&b.sj, l));
+    let (ri, rj) = (b.ri[l], b.rj[l]);
+    let rsum = ri + rj;
+    let d2 = lv.norm_squared();
+    let touching = !(d2 >= rsum * rsum);
+    let d = d2.sqrt();
+    let delta = rsum - d;
+    let kin = PairKinematics {
+        normal: lv / d,
+        delta,
+        r_star: effective_radius(ri, rj),
+        inv_m_star: b.inv_m[l],
+        arm_i: ri - 0.5 * delta,
+        arm_j: rj - 0.5 * delta,
+        dv: lane3(&b.dv, l),
+        wi: lane3(&b.wi, l),
+        wj: lane3(&b.wj, l),
+    };
+    let history = ContactHistory {
+        tangential: lane3(&b.ft, l),
+        delta: b.delta_old[l],
+    };
+    (touching, kin, history)
+}
+
+/// Write the law's answer for lane `l`, or the empty contact if it does not touch.
+#[inline(always)]
+fn set_lane(out: &mut BlockOut, l: usize, touching: bool, kin: &PairKinematics, cf: &ContactForce) {
+    let n = kin.normal;
+    let zero = Vector3::zeros();
+    let keep = |v: Vector3<f64>| select3(touching, &v, &zero);
+    out.touching[l] = touching;
+    out.delta[l] = select(touching, kin.delta, 0.0);
+    out.r_star[l] = kin.r_star;
+    set3(&mut out.force, l, &keep(cf.tangential - n * cf.normal));
+    set3(&mut out.tangential, l, &keep(cf.tangential));
+    set3(&mut out.lever, l, &keep(n.cross(&cf.tangential)));
+}
+
+/// The law's common case on every lane of a block: straight-line code per
+/// lane, so the loop vectorizes. Lanes the common case cannot answer are
+/// marked in `exact`. Returns whether any touching lane is inexact, and
+/// whether any is over the overlap limit.
+#[inline(always)]
+fn evaluate_block<L: ContactLaw>(
+    law: &L,
+    cell: &Cell,
+    b: &Block,
+    out: &mut BlockOut,
+    dt: f64,
+    limit: f64,
+) -> (bool, bool) {
+    let (mut any_inexact, mut any_bad) = (false, false);
+    for l in 0..LANES {
+        let (touching, kin, history) = lane_kinematics(cell, b, l);
+        let (cf, exact) = law.contact_common(&kin, &history, dt);
+        out.exact[l] = exact;
+        set_lane(out, l, touching, &kin, &cf);
+        any_inexact |= touching & !exact;
+        any_bad |= touching & overlap_bad(kin.delta, kin.r_star, limit);
+    }
+    (any_inexact, any_bad)
+}
+
+/// Particle data of a block's pairs by AVX-512 gathers, 8 lanes at a time.
+///
+/// # Safety
+/// The CPU has AVX-512F; every index is < the length of every particle array.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn gather_avx512(
+    p: &Particles,
+    index_i: &[i32; LANES],
+    index_j: &[i32; LANES],
+    b: &mut Block,
+    frictional: bool,
+) {
+    use std::arch::x86_64::*;
+    let pos = p.position.as_ptr() as *const f64;
+    let vel = p.velocity.as_ptr() as *const f64;
+    let spin = p.spin.as_ptr() as *const f64;
+    for l in (0..LANES).step_by(8) {
+        unsafe {
+            let ii = _mm256_loadu_si256(index_i.as_ptr().add(l) as *const __m256i);
+            let jj = _mm256_loadu_si256(index_j.as_ptr().add(l) as *const __m256i);
+            let i3 = _mm256_add_epi32(_mm256_add_epi32(ii, ii), ii);
+            let j3 = _mm256_add_epi32(_mm256_add_epi32(jj, jj), jj);
+            for c in 0..3 {
+                let ic = _mm256_add_epi32(i3, _mm256_set1_epi32(c as i32));
+                let jc = _mm256_add_epi32(j3, _mm256_set1_epi32(c as i32));
+                let si = _mm512_i32gather_pd::<8>(ic, pos);
+                let sj = _mm512_i32gather_pd::<8>(jc, pos);
+                _mm512_storeu_pd(b.si[c].as_mut_ptr().add(l), si);
+                _mm512_storeu_pd(b.sj[c].as_mut_ptr().add(l), sj);
+                let vi = _mm512_i32gather_pd::<8>(ic, vel);
+                let vj = _mm512_i32gather_pd::<8>(jc, vel);
+                _mm512_storeu_pd(b.dv[c].as_mut_ptr().add(l), _mm512_sub_pd(vj, vi));
+                if frictional {
+                    let wi = _mm512_i32gather_pd::<8>(ic, spin);
+                    let wj = _mm512_i32gather_pd::<8>(jc, spin);
+                    _mm512_storeu_pd(b.wi[c].as_mut_ptr().add(l), wi);
+                    _mm512_storeu_pd(b.wj[c].as_mut_ptr().add(l), wj);
+                }
+            }
+            let ri = _mm512_i32gather_pd::<8>(ii, p.radius.as_ptr());
+            let rj = _mm512_i32gather_pd::<8>(jj, p.radius.as_ptr());
+            _mm512_storeu_pd(b.ri.as_mut_ptr().add(l), ri);
+            _mm512_storeu_pd(b.rj.as_mut_ptr().add(l), rj);
+            let mi = _mm512_i32gather_pd::<8>(ii, p.inv_mass.as_ptr());
+            let mj = _mm512_i32gather_pd::<8>(jj, p.inv_mass.as_ptr());
+            _mm512_storeu_pd(b.inv_m.as_mut_ptr().add(l), _mm512_add_pd(mi, mj));
+        }
+    }
+}
