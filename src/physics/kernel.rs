@@ -196,6 +196,8 @@ fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool>(
                 .all(|&m| m == n),
         "particle arrays and neighbour list disagree"
     );
+    // an undamped law never reads masses: do not load them (they stay 0)
+    let mass = law.uses_mass();
     let mut block = Block::default();
     let mut out = BlockOut::default();
     let mut index_i = [0i32; LANES];
@@ -203,17 +205,29 @@ fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool>(
     let mut bad = None;
     for start in (0..hs.len()).step_by(LANES) {
         let valid = LANES.min(hs.len() - start);
-        // a short last block repeats its last pair
-        for l in 0..LANES {
-            let pair = first + start + l.min(valid - 1);
-            index_i[l] = nl.pair_i[pair] as i32;
-            index_j[l] = nl.pair_j[pair] as i32;
+        let pairs = first + start..first + start + valid;
+        if valid == LANES {
+            let (bi, bj): (&[u32; LANES], &[u32; LANES]) = (
+                nl.pair_i[pairs.clone()].try_into().unwrap(),
+                nl.pair_j[pairs].try_into().unwrap(),
+            );
+            for l in 0..LANES {
+                index_i[l] = bi[l] as i32;
+                index_j[l] = bj[l] as i32;
+            }
+        } else {
+            // a short last block repeats its last pair
+            for l in 0..LANES {
+                let pair = first + start + l.min(valid - 1);
+                index_i[l] = nl.pair_i[pair] as i32;
+                index_j[l] = nl.pair_j[pair] as i32;
+            }
         }
         if WIDE_GATHER {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: only chunk_avx512 sets WIDE_GATHER; indices as below
             unsafe {
-                gather_avx512(p, &index_i, &index_j, &mut block, L::FRICTIONAL)
+                gather_avx512(p, &index_i, &index_j, &mut block, L::FRICTIONAL, mass)
             };
         } else {
             for l in 0..LANES {
@@ -232,14 +246,24 @@ fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool>(
                     }
                     block.ri[l] = *p.radius.get_unchecked(i);
                     block.rj[l] = *p.radius.get_unchecked(j);
-                    block.inv_m[l] = p.inv_mass.get_unchecked(i) + p.inv_mass.get_unchecked(j);
+                    if mass {
+                        block.inv_m[l] = p.inv_mass.get_unchecked(i) + p.inv_mass.get_unchecked(j);
+                    }
                 }
             }
         }
-        for l in 0..LANES {
-            let h = &hs[start + l.min(valid - 1)];
-            set3(&mut block.ft, l, &h.tangential);
-            block.delta_old[l] = h.delta;
+        if valid == LANES {
+            let hb: &[ContactHistory; LANES] = hs[start..start + LANES].try_into().unwrap();
+            for l in 0..LANES {
+                set3(&mut block.ft, l, &hb[l].tangential);
+                block.delta_old[l] = hb[l].delta;
+            }
+        } else {
+            for l in 0..LANES {
+                let h = &hs[start + l.min(valid - 1)];
+                set3(&mut block.ft, l, &h.tangential);
+                block.delta_old[l] = h.delta;
+            }
         }
         let (any_inexact, any_bad) = evaluate_block(law, cell, &block, &mut out, dt, limit);
         if any_inexact {
@@ -363,6 +387,7 @@ unsafe fn gather_avx512(
     index_j: &[i32; LANES],
     b: &mut Block,
     frictional: bool,
+    mass: bool,
 ) {
     use std::arch::x86_64::*;
     let pos = p.position.as_ptr() as *const f64;
@@ -395,9 +420,11 @@ unsafe fn gather_avx512(
             let rj = _mm512_i32gather_pd::<8>(jj, p.radius.as_ptr());
             _mm512_storeu_pd(b.ri.as_mut_ptr().add(l), ri);
             _mm512_storeu_pd(b.rj.as_mut_ptr().add(l), rj);
-            let mi = _mm512_i32gather_pd::<8>(ii, p.inv_mass.as_ptr());
-            let mj = _mm512_i32gather_pd::<8>(jj, p.inv_mass.as_ptr());
-            _mm512_storeu_pd(b.inv_m.as_mut_ptr().add(l), _mm512_add_pd(mi, mj));
+            if mass {
+                let mi = _mm512_i32gather_pd::<8>(ii, p.inv_mass.as_ptr());
+                let mj = _mm512_i32gather_pd::<8>(jj, p.inv_mass.as_ptr());
+                _mm512_storeu_pd(b.inv_m.as_mut_ptr().add(l), _mm512_add_pd(mi, mj));
+            }
         }
     }
 }

@@ -73,6 +73,9 @@ pub trait ContactLaw: Sync + Send {
     ) -> (ContactForce, bool) {
         (self.contact(k, history, dt), true)
     }
+    /// Whether the law reads the pair's mass (`PairKinematics::inv_m_star`):
+    /// only a dashpot does, so an undamped law's kernel does not load masses.
+    fn uses_mass(&self) -> bool;
     /// Tangential stiffness at overlap `delta` for an imposed affine slip (N/m).
     fn tangential_stiffness(&self, r_star: f64, delta: f64) -> f64;
 }
@@ -103,6 +106,10 @@ impl ContactLaw for Frictionless {
                 delta: k.delta,
             },
         }
+    }
+
+    fn uses_mass(&self) -> bool {
+        self.damping.is_some()
     }
 
     fn tangential_stiffness(&self, _r_star: f64, _delta: f64) -> f64 {
@@ -185,6 +192,10 @@ impl ContactLaw for HertzMindlin {
         dt: f64,
     ) -> (ContactForce, bool) {
         self.contact_with::<false>(k, h, dt)
+    }
+
+    fn uses_mass(&self) -> bool {
+        self.damping.is_some()
     }
 
     fn tangential_stiffness(&self, r_star: f64, delta: f64) -> f64 {
