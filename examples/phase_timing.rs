@@ -2,7 +2,7 @@
 //! `cargo run --release --example phase_timing -- 8000 [CACHE_FILE]`.
 //! With a cache file the packing is built once and read back on later runs
 //! (a quick loop for work on the kernel); it also prints a checksum of the
-//! state after the timed steps, so a kernel change that alters a single bit
+//! particles and contacts after the timed steps, so a kernel change that alters a single bit
 //! of the trajectory shows.
 use shearband::physics::System;
 use shearband::store::codec;
@@ -41,7 +41,12 @@ fn main() {
         pool.install(|| s.run(3000).unwrap());
         let p = s.timings();
         let f = 1e6 / (n as f64 * 3000.0);
-        let digest = blake3::hash(&codec::encode(&s).unwrap());
+        // the physical state: particles and contact histories
+        let contacts: Vec<_> = s.contacts().collect();
+        let mut hasher = blake3::Hasher::new();
+        hasher.update(&codec::encode(&s.particles).unwrap());
+        hasher.update(&codec::encode(&contacts).unwrap());
+        let digest = hasher.finalize();
         println!(
             "threads {threads}: kick_drift {:.4} neighbours {:.4} pairs {:.4} gather {:.4} us/particle-step; state {}",
             p.kick_drift * f,

@@ -249,6 +249,63 @@ fn trajectories_are_bit_identical_on_one_and_two_threads() {
     assert_eq!(bits(&a), bits(&b));
 }
 
+/// The pair kernel's copies for each instruction set this CPU has give the
+/// same trajectory, bit for bit, through neighbour rebuilds and affine
+/// strains, with sliding contacts.
+#[test]
+fn trajectories_are_bit_identical_on_every_instruction_set() {
+    use shearband::physics::simd::{Isa, detected, set_isa_limit};
+    // a thin skin, so that the list is rebuilt often
+    let params = EngineParams {
+        skin: 0.005,
+        ..EngineParams::default()
+    };
+    let mut sys = glass_packing(300, 2e5, params, 19);
+    sys.set_friction(0.3).unwrap();
+    stir(&mut sys, 0.2, 5);
+    let run = |isa| {
+        set_isa_limit(isa);
+        let mut s = sys.clone();
+        for _ in 0..10 {
+            s.run(100).unwrap();
+            s.apply_affine_strain(
+                &(Matrix3::new(-2e-5, 1e-5, 0.0, 1e-5, 1e-5, 0.0, 0.0, 0.0, 1e-5)),
+            )
+            .unwrap();
+        }
+        set_isa_limit(Isa::Avx512);
+        s
+    };
+    let reference = run(Isa::Baseline);
+    assert!(reference.neighbor_builds() > sys.neighbor_builds());
+    assert!(reference.sliding_count() > 0, "no sliding contact");
+    println!("widest instruction set here: {}", detected().name());
+    for isa in Isa::ALL
+        .into_iter()
+        .filter(|&i| i > Isa::Baseline && i <= detected())
+    {
+        assert_eq!(
+            state_bits(&run(isa)),
+            state_bits(&reference),
+            "{}",
+            isa.name()
+        );
+    }
+}
+
+fn state_bits(s: &System) -> Vec<u64> {
+    let p = &s.particles;
+    let mut v: Vec<u64> = Vec::new();
+    for arr in [&p.position, &p.velocity, &p.spin, &p.force, &p.torque] {
+        v.extend(arr.iter().flat_map(|x| x.iter().map(|c| c.to_bits())));
+    }
+    for (_, _, h) in s.contacts() {
+        v.extend(h.tangential.iter().map(|c| c.to_bits()));
+        v.push(h.delta.to_bits());
+    }
+    v
+}
+
 /// The frictionless kernel does no rotational work.
 #[test]
 fn frictionless_kernel_leaves_spins_alone() {

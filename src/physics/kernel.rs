@@ -17,6 +17,7 @@ use super::contact::{ContactForce, ContactHistory, ContactLaw, PairKinematics};
 use super::material::effective_radius;
 use super::neighbor::NeighborList;
 use super::particles::Particles;
+use super::simd::{self, Isa};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -125,18 +126,15 @@ pub fn evaluate_chunk<L: ContactLaw>(
     dt: f64,
     limit: f64,
 ) -> Option<BadPair> {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has the features the copy was built for.
-            return unsafe { chunk_avx512(law, cell, p, nl, first, hs, os, dt, limit) };
-        }
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: as above.
-            return unsafe { chunk_avx2(law, cell, p, nl, first, hs, os, dt, limit) };
-        }
+    match simd::active() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU has the features the copy was built for.
+        Isa::Avx512 => unsafe { chunk_avx512(law, cell, p, nl, first, hs, os, dt, limit) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        Isa::Avx2 => unsafe { chunk_avx2(law, cell, p, nl, first, hs, os, dt, limit) },
+        _ => chunk_body::<L, false>(law, cell, p, nl, first, hs, os, dt, limit),
     }
-    chunk_body::<L, false>(law, cell, p, nl, first, hs, os, dt, limit)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -191,9 +189,14 @@ fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool>(
     // the arrays must still hold n entries for the unchecked loads below
     assert!(
         nl.first.len() == n + 1
-            && [p.velocity.len(), p.spin.len(), p.radius.len(), p.inv_mass.len()]
-                .iter()
-                .all(|&m| m == n),
+            && [
+                p.velocity.len(),
+                p.spin.len(),
+                p.radius.len(),
+                p.inv_mass.len()
+            ]
+            .iter()
+            .all(|&m| m == n),
         "particle arrays and neighbour list disagree"
     );
     // an undamped law never reads masses: do not load them (they stay 0)
@@ -254,9 +257,9 @@ fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool>(
         }
         if valid == LANES {
             let hb: &[ContactHistory; LANES] = hs[start..start + LANES].try_into().unwrap();
-            for l in 0..LANES {
-                set3(&mut block.ft, l, &hb[l].tangential);
-                block.delta_old[l] = hb[l].delta;
+            for (l, h) in hb.iter().enumerate() {
+                set3(&mut block.ft, l, &h.tangential);
+                block.delta_old[l] = h.delta;
             }
         } else {
             for l in 0..LANES {
@@ -314,7 +317,8 @@ fn lane_kinematics(cell: &Cell, b: &Block, l: usize) -> (bool, PairKinematics, C
     let (ri, rj) = (b.ri[l], b.rj[l]);
     let rsum = ri + rj;
     let d2 = lv.norm_squared();
-    let touching = !(d2 >= rsum * rsum);
+    let r2 = rsum * rsum;
+    let touching = d2 < r2 || d2.is_nan() || r2.is_nan();
     let d = d2.sqrt();
     let delta = rsum - d;
     let kin = PairKinematics {
@@ -426,5 +430,260 @@ unsafe fn gather_avx512(
                 _mm512_storeu_pd(b.inv_m.as_mut_ptr().add(l), _mm512_add_pd(mi, mj));
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The kernel against the law called pair by pair, the way the engine
+    //! evaluated pairs before the kernel existed, on every instruction set
+    //! this CPU has.
+    use super::*;
+    use crate::physics::contact::{Frictionless, HertzMindlin, NormalDamping, TangentialVariant};
+    use crate::physics::material::{Material, effective_shear, effective_young};
+    use crate::physics::rng::SplitMix64;
+    use crate::physics::simd::{Isa, detected, set_isa_limit};
+    use nalgebra::Matrix3;
+
+    /// A dense random scene: polydisperse spheres at random places in a
+    /// sheared cell (so overlaps reach far beyond any physical packing),
+    /// random motion and spins fast enough that some contact frames turn by
+    /// more than the series' range in one step, and stored tangential forces
+    /// from zero (new contacts) to beyond the Coulomb limit (sliding).
+    fn scene(seed: u64) -> (Cell, Particles, NeighborList, Vec<ContactHistory>) {
+        let mut rng = SplitMix64::new(seed);
+        let r0 = 1e-4;
+        let n = 600;
+        let mut h = Matrix3::identity() * (14.0 * r0);
+        h[(0, 1)] = 3.0 * r0;
+        h[(2, 0)] = -2.0 * r0;
+        let cell = Cell::new(h).unwrap();
+        let position = (0..n)
+            .map(|_| Vector3::new(rng.uniform(), rng.uniform(), rng.uniform()))
+            .collect();
+        let radius = (0..n).map(|_| r0 * (0.8 + 0.4 * rng.uniform())).collect();
+        let mut p = Particles::new(position, radius, &Material::GLASS).unwrap();
+        for i in 0..n {
+            let mut v = || {
+                Vector3::new(rng.uniform(), rng.uniform(), rng.uniform()) * 2.0
+                    - Vector3::repeat(1.0)
+            };
+            p.velocity[i] = v();
+            p.spin[i] = v() * if i % 3 == 0 { 2e5 } else { 1e3 };
+        }
+        let nl = NeighborList::build(&cell, &p.position, &p.radius, 0.1 * r0).unwrap();
+        let history = (0..nl.len())
+            .map(|q| {
+                let mut t = Vector3::new(rng.uniform(), rng.uniform(), rng.uniform())
+                    - Vector3::repeat(0.5);
+                t *= [0.0, 1e-4, 1e-2, 1.0][q % 4];
+                let delta = [0.0, 1e-7, 1e-6, 1e-5][(q / 4) % 4] * rng.uniform();
+                // as in the engine: a pair apart has no stored force
+                if delta == 0.0 {
+                    t = Vector3::zeros();
+                }
+                ContactHistory {
+                    tangential: t,
+                    delta,
+                }
+            })
+            .collect();
+        (cell, p, nl, history)
+    }
+
+    /// The pair loop of the engine before the kernel: one pair at a time,
+    /// with branches.
+    fn reference<L: ContactLaw>(
+        law: &L,
+        cell: &Cell,
+        p: &Particles,
+        nl: &NeighborList,
+        hs: &mut [ContactHistory],
+        os: &mut [PairOutput],
+        dt: f64,
+    ) {
+        for q in 0..nl.len() {
+            let (i, j) = (nl.pair_i[q] as usize, nl.pair_j[q] as usize);
+            let l = cell.branch(&p.position[i], &p.position[j]);
+            let (ri, rj) = (p.radius[i], p.radius[j]);
+            let rsum = ri + rj;
+            let d2 = l.norm_squared();
+            if d2 >= rsum * rsum {
+                if hs[q].delta != 0.0 {
+                    hs[q] = ContactHistory::default();
+                    os[q] = PairOutput::default();
+                }
+                continue;
+            }
+            let d = d2.sqrt();
+            let n = l / d;
+            let delta = rsum - d;
+            let kin = PairKinematics {
+                normal: n,
+                delta,
+                r_star: effective_radius(ri, rj),
+                inv_m_star: p.inv_mass[i] + p.inv_mass[j],
+                arm_i: ri - 0.5 * delta,
+                arm_j: rj - 0.5 * delta,
+                dv: p.velocity[j] - p.velocity[i],
+                wi: if L::FRICTIONAL {
+                    p.spin[i]
+                } else {
+                    Vector3::zeros()
+                },
+                wj: if L::FRICTIONAL {
+                    p.spin[j]
+                } else {
+                    Vector3::zeros()
+                },
+            };
+            let cf = law.contact(&kin, &hs[q], dt);
+            os[q].force = cf.tangential - n * cf.normal;
+            if L::FRICTIONAL {
+                hs[q] = cf.history;
+                os[q].lever = n.cross(&cf.tangential);
+            } else {
+                hs[q].delta = cf.history.delta;
+            }
+        }
+    }
+
+    fn bits(hs: &[ContactHistory], os: &[PairOutput]) -> Vec<u64> {
+        let mut v = Vec::new();
+        for (h, o) in hs.iter().zip(os) {
+            v.extend(
+                h.tangential
+                    .iter()
+                    .chain(&o.force)
+                    .chain(&o.lever)
+                    .map(|x| x.to_bits()),
+            );
+            v.push(h.delta.to_bits());
+        }
+        v
+    }
+
+    fn check_law<L: ContactLaw>(law: &L, what: &str) {
+        let dt = 2e-8;
+        for seed in 1..4 {
+            let (cell, p, nl, history) = scene(seed);
+            let mut ref_h = history.clone();
+            let mut ref_o = vec![PairOutput::default(); nl.len()];
+            reference(law, &cell, &p, &nl, &mut ref_h, &mut ref_o, dt);
+            let touching = ref_h.iter().filter(|h| h.delta > 0.0).count();
+            assert!(
+                touching > nl.len() / 4 && touching < nl.len(),
+                "{what}: scene"
+            );
+            for isa in Isa::ALL.into_iter().filter(|&i| i <= detected()) {
+                set_isa_limit(isa);
+                let mut hs = history.clone();
+                let mut os = vec![PairOutput::default(); nl.len()];
+                // uneven chunks, as the engine's last chunk is
+                let mut first = 0;
+                for len in [200, 1, 64, 65].into_iter().cycle() {
+                    let end = (first + len).min(nl.len());
+                    evaluate_chunk(
+                        law,
+                        &cell,
+                        &p,
+                        &nl,
+                        first,
+                        &mut hs[first..end],
+                        &mut os[first..end],
+                        dt,
+                        10.0,
+                    );
+                    first = end;
+                    if first == nl.len() {
+                        break;
+                    }
+                }
+                set_isa_limit(Isa::Avx512);
+                assert!(
+                    bits(&hs, &os) == bits(&ref_h, &ref_o),
+                    "{what}, seed {seed}: the {} kernel differs from the per-pair law",
+                    isa.name()
+                );
+            }
+        }
+    }
+
+    fn hertz_mindlin(damping: Option<NormalDamping>, variant: TangentialVariant) -> HertzMindlin {
+        let m = Material::GLASS;
+        HertzMindlin {
+            e_star: effective_young(&m, &m),
+            g_star: effective_shear(&m, &m),
+            friction: 0.5,
+            damping,
+            variant,
+        }
+    }
+
+    #[test]
+    fn kernel_equals_the_per_pair_law_bit_for_bit() {
+        let damped = Some(NormalDamping::from_restitution(0.5).unwrap());
+        check_law(
+            &hertz_mindlin(None, TangentialVariant::Rescale),
+            "Hertz-Mindlin",
+        );
+        check_law(
+            &hertz_mindlin(damped, TangentialVariant::Rescale),
+            "damped Hertz-Mindlin",
+        );
+        check_law(
+            &hertz_mindlin(None, TangentialVariant::Plain),
+            "plain Mindlin",
+        );
+        let m = Material::GLASS;
+        let e_star = effective_young(&m, &m);
+        check_law(
+            &Frictionless {
+                e_star,
+                damping: None,
+            },
+            "frictionless",
+        );
+        check_law(
+            &Frictionless {
+                e_star,
+                damping: damped,
+            },
+            "damped frictionless",
+        );
+    }
+
+    #[test]
+    fn the_scene_has_every_case() {
+        // sliding contacts, turns beyond the series, unloading: the rare
+        // lanes of the kernel must occur, or the test above proves little
+        let (cell, p, nl, history) = scene(1);
+        let law = hertz_mindlin(None, TangentialVariant::Rescale);
+        let (mut sliding, mut inexact, mut touching) = (0, 0, 0);
+        for (q, h) in history.iter().enumerate() {
+            let (i, j) = (nl.pair_i[q] as usize, nl.pair_j[q] as usize);
+            let mut b = Block::default();
+            set3(&mut b.si, 0, &p.position[i]);
+            set3(&mut b.sj, 0, &p.position[j]);
+            set3(&mut b.dv, 0, &(p.velocity[j] - p.velocity[i]));
+            set3(&mut b.wi, 0, &p.spin[i]);
+            set3(&mut b.wj, 0, &p.spin[j]);
+            (b.ri[0], b.rj[0]) = (p.radius[i], p.radius[j]);
+            set3(&mut b.ft, 0, &h.tangential);
+            b.delta_old[0] = h.delta;
+            let (t, kin, hist) = lane_kinematics(&cell, &b, 0);
+            if t {
+                touching += 1;
+                let (cf, exact) = law.contact_common(&kin, &hist, 2e-8);
+                sliding += cf.sliding as usize;
+                inexact += !exact as usize;
+            }
+        }
+        assert!(touching > 100, "{touching} contacts");
+        assert!(sliding > 10 && sliding < touching / 2, "{sliding} sliding");
+        assert!(
+            inexact > sliding,
+            "{inexact} inexact lanes, {sliding} sliding"
+        );
     }
 }

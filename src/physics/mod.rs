@@ -12,6 +12,7 @@ pub mod par;
 pub mod particles;
 pub mod relax;
 pub mod rng;
+pub mod simd;
 pub mod stability;
 pub mod stress;
 pub mod system;

@@ -9,8 +9,8 @@
 
 use super::cell::{Cell, wrap};
 use super::contact::{
-    ContactHistory, ContactLaw, Frictionless, HertzMindlin, NormalDamping,
-    TangentialVariant, normal::hertz_energy,
+    ContactHistory, ContactLaw, Frictionless, HertzMindlin, NormalDamping, TangentialVariant,
+    normal::hertz_energy,
 };
 use super::error::{PhysicsError, check};
 use super::kernel::{self, PairOutput};

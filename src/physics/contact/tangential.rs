@@ -62,7 +62,11 @@ pub fn rotate_into_plane(f: &Vector3<f64>, n: &Vector3<f64>, twist: f64) -> Vect
 /// [`rotate_into_plane`]; with `EXACT = false` the magnitude is restored by
 /// the series alone and the flag says whether that was exact.
 #[inline(always)]
-fn rotate<const EXACT: bool>(f: &Vector3<f64>, n: &Vector3<f64>, twist: f64) -> (Vector3<f64>, bool) {
+fn rotate<const EXACT: bool>(
+    f: &Vector3<f64>,
+    n: &Vector3<f64>,
+    twist: f64,
+) -> (Vector3<f64>, bool) {
     let mag2 = f.norm_squared();
     let mut p = f - n * n.dot(f);
     p += n.cross(&p) * twist;
@@ -115,7 +119,10 @@ fn step<const EXACT: bool>(s: &TangentialStep) -> (TangentialForce, bool) {
     } else {
         f
     };
-    (TangentialForce { force, sliding }, rotation_exact && !sliding)
+    (
+        TangentialForce { force, sliding },
+        rotation_exact && !sliding,
+    )
 }
 
 /// `if c { a } else { b }` on values both already computed (a select, not a jump).
@@ -126,7 +133,11 @@ pub(crate) fn select(c: bool, a: f64, b: f64) -> f64 {
 
 #[inline(always)]
 pub(crate) fn select3(c: bool, a: &Vector3<f64>, b: &Vector3<f64>) -> Vector3<f64> {
-    Vector3::new(select(c, a.x, b.x), select(c, a.y, b.y), select(c, a.z, b.z))
+    Vector3::new(
+        select(c, a.x, b.x),
+        select(c, a.y, b.y),
+        select(c, a.z, b.z),
+    )
 }
 
 #[cfg(test)]
@@ -193,5 +204,95 @@ mod tests {
             ..base
         };
         assert_eq!(mindlin_step(&loading).force.x, 1.0);
+    }
+
+    /// The step as first written, with branches: the branch-free form must
+    /// give the same bits in every case.
+    fn branching_step(s: &TangentialStep) -> TangentialForce {
+        let mag2 = s.force_old.norm_squared();
+        let mut f = if mag2 == 0.0 {
+            s.force_old
+        } else {
+            let n = &s.normal;
+            let mut p = s.force_old - n * n.dot(&s.force_old);
+            p += n.cross(&p) * s.twist;
+            let p2 = p.norm_squared();
+            if p2 <= 0.0 {
+                p
+            } else {
+                let x = mag2 / p2 - 1.0;
+                let scale = if x.abs() < 1e-6 {
+                    1.0 + 0.5 * x - 0.125 * x * x
+                } else {
+                    (1.0 + x).sqrt()
+                };
+                p * scale
+            }
+        };
+        if s.variant == TangentialVariant::Rescale && s.delta < s.delta_old {
+            f *= (s.delta / s.delta_old).sqrt();
+        }
+        f += s.slip * s.stiffness;
+        let mag2 = f.norm_squared();
+        if mag2 > s.limit * s.limit {
+            let mag = mag2.sqrt();
+            TangentialForce {
+                force: if mag > 0.0 { f * (s.limit / mag) } else { f },
+                sliding: true,
+            }
+        } else {
+            TangentialForce {
+                force: f,
+                sliding: false,
+            }
+        }
+    }
+
+    #[test]
+    fn branch_free_step_equals_the_branching_one() {
+        let mut rng = crate::physics::rng::SplitMix64::new(7);
+        let mut u = move || rng.uniform() - 0.5;
+        let mut cases = [0usize; 4];
+        for k in 0..20_000 {
+            let n = Vector3::new(u(), u(), u()).normalize();
+            let scale = [0.0, 1e-3, 1.0][k % 3];
+            let mut force_old = Vector3::new(u(), u(), u()) * scale;
+            if k % 7 == 0 {
+                force_old = n * 0.3; // along n: projects to zero
+            }
+            let s = TangentialStep {
+                force_old,
+                delta_old: [0.0, 1e-7, 2e-7][k % 5 % 3],
+                delta: 1e-7 * (1.0 + u()),
+                normal: n,
+                twist: u() * [1e-8, 1e-2][k % 2],
+                slip: Vector3::new(u(), u(), u()) * 1e-9,
+                stiffness: 1e6,
+                limit: [0.0, 1e-4, 0.2][k % 11 % 3],
+                variant: if k % 13 == 0 {
+                    TangentialVariant::Plain
+                } else {
+                    TangentialVariant::Rescale
+                },
+            };
+            let (a, b) = (mindlin_step(&s), branching_step(&s));
+            let bits = |f: &Vector3<f64>| f.map(|x| x.to_bits());
+            assert_eq!(
+                (bits(&a.force), a.sliding),
+                (bits(&b.force), b.sliding),
+                "case {k}"
+            );
+            let (c, exact) = mindlin_step_common(&s);
+            if exact {
+                assert_eq!(bits(&c.force), bits(&a.force), "common case {k}");
+            }
+            cases[a.sliding as usize + 2 * exact as usize] += 1;
+        }
+        // turned beyond the series, sliding, the common case (a sliding
+        // step is never exact)
+        assert!(
+            cases[..3].iter().all(|&c| c > 100) && cases[3] == 0,
+            "cases {cases:?}"
+        );
     }
 }
