@@ -25,6 +25,10 @@ use serde::{Deserialize, Serialize};
 /// narrower paths split a block into 2 or 4 vectors.
 pub const LANES: usize = 64;
 
+/// Pairs per parallel task: whole blocks, and few enough tasks that their
+/// start-up costs little. (The split does not change any result.)
+pub const TASK: usize = 16 * LANES;
+
 /// Latest evaluation of one pair of the neighbour list: what the particles
 /// gather. Kept small (the force loop streams it every step); the normal force
 /// magnitude is -force . n and the torques are lever arms times `lever`.
@@ -34,6 +38,74 @@ pub struct PairOutput {
     pub force: Vector3<f64>,
     /// n x F_t (N): the torque on i is (R_i - delta/2) times it, on j (R_j - delta/2) times it.
     pub lever: Vector3<f64>,
+}
+
+/// The contact histories of the pairs of the neighbour list, as two arrays
+/// (the kernel loads overlaps eight at a time, and the gather reads only
+/// them). Checkpoints store them as one list of [`ContactHistory`].
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(from = "Vec<ContactHistory>", into = "Vec<ContactHistory>")]
+pub struct Histories {
+    /// Tangential force on i from j (N), per pair.
+    pub tangential: Vec<Vector3<f64>>,
+    /// Overlap at the last evaluation (m), per pair; 0 for a pair apart
+    /// (whose tangential force is then 0 too).
+    pub delta: Vec<f64>,
+}
+
+impl Histories {
+    /// `len` pairs apart.
+    pub fn apart(len: usize) -> Self {
+        Self {
+            tangential: vec![Vector3::zeros(); len],
+            delta: vec![0.0; len],
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.delta.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.delta.is_empty()
+    }
+
+    pub fn get(&self, p: usize) -> ContactHistory {
+        ContactHistory {
+            tangential: self.tangential[p],
+            delta: self.delta[p],
+        }
+    }
+
+    pub fn set(&mut self, p: usize, h: ContactHistory) {
+        self.tangential[p] = h.tangential;
+        self.delta[p] = h.delta;
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = ContactHistory> + '_ {
+        (0..self.len()).map(|p| self.get(p))
+    }
+
+    /// Heap bytes held.
+    pub fn bytes(&self) -> usize {
+        self.tangential.capacity() * std::mem::size_of::<Vector3<f64>>()
+            + self.delta.capacity() * 8
+    }
+}
+
+impl From<Vec<ContactHistory>> for Histories {
+    fn from(v: Vec<ContactHistory>) -> Self {
+        Self {
+            tangential: v.iter().map(|h| h.tangential).collect(),
+            delta: v.iter().map(|h| h.delta).collect(),
+        }
+    }
+}
+
+impl From<Histories> for Vec<ContactHistory> {
+    fn from(h: Histories) -> Self {
+        h.iter().collect()
+    }
 }
 
 /// A pair whose overlap exceeds the limit (or whose geometry is NaN): its
@@ -111,7 +183,7 @@ fn set3(a: &mut [[f64; LANES]; 3], l: usize, v: &Vector3<f64>) {
     a[2][l] = v.z;
 }
 
-/// Evaluate pairs `first..first + hs.len()` of the list (one parallel chunk)
+/// Evaluate pairs `first..first + ds.len()` of the list (one parallel chunk)
 /// into their histories and outputs. Returns the first pair over the overlap
 /// limit, if any.
 #[allow(clippy::too_many_arguments)]
@@ -121,7 +193,8 @@ pub fn evaluate_chunk<L: ContactLaw>(
     p: &Particles,
     nl: &NeighborList,
     first: usize,
-    hs: &mut [ContactHistory],
+    ts: &mut [Vector3<f64>],
+    ds: &mut [f64],
     os: &mut [PairOutput],
     dt: f64,
     limit: f64,
@@ -129,11 +202,11 @@ pub fn evaluate_chunk<L: ContactLaw>(
     match simd::active() {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the CPU has the features the copy was built for.
-        Isa::Avx512 => unsafe { chunk_avx512(law, cell, p, nl, first, hs, os, dt, limit) },
+        Isa::Avx512 => unsafe { chunk_avx512(law, cell, p, nl, first, ts, ds, os, dt, limit) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
-        Isa::Avx2 => unsafe { chunk_avx2(law, cell, p, nl, first, hs, os, dt, limit) },
-        _ => chunk_body::<L, false>(law, cell, p, nl, first, hs, os, dt, limit),
+        Isa::Avx2 => unsafe { chunk_avx2(law, cell, p, nl, first, ts, ds, os, dt, limit) },
+        _ => chunk_body::<L, false>(law, cell, p, nl, first, ts, ds, os, dt, limit),
     }
 }
 
@@ -146,12 +219,13 @@ unsafe fn chunk_avx512<L: ContactLaw>(
     p: &Particles,
     nl: &NeighborList,
     first: usize,
-    hs: &mut [ContactHistory],
+    ts: &mut [Vector3<f64>],
+    ds: &mut [f64],
     os: &mut [PairOutput],
     dt: f64,
     limit: f64,
 ) -> Option<BadPair> {
-    chunk_body::<L, true>(law, cell, p, nl, first, hs, os, dt, limit)
+    chunk_body::<L, true>(law, cell, p, nl, first, ts, ds, os, dt, limit)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -163,12 +237,13 @@ unsafe fn chunk_avx2<L: ContactLaw>(
     p: &Particles,
     nl: &NeighborList,
     first: usize,
-    hs: &mut [ContactHistory],
+    ts: &mut [Vector3<f64>],
+    ds: &mut [f64],
     os: &mut [PairOutput],
     dt: f64,
     limit: f64,
 ) -> Option<BadPair> {
-    chunk_body::<L, false>(law, cell, p, nl, first, hs, os, dt, limit)
+    chunk_body::<L, false>(law, cell, p, nl, first, ts, ds, os, dt, limit)
 }
 
 #[inline(always)]
@@ -179,7 +254,8 @@ fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool>(
     p: &Particles,
     nl: &NeighborList,
     first: usize,
-    hs: &mut [ContactHistory],
+    ts: &mut [Vector3<f64>],
+    ds: &mut [f64],
     os: &mut [PairOutput],
     dt: f64,
     limit: f64,
@@ -206,8 +282,8 @@ fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool>(
     let mut index_i = [0i32; LANES];
     let mut index_j = [0i32; LANES];
     let mut bad = None;
-    for start in (0..hs.len()).step_by(LANES) {
-        let valid = LANES.min(hs.len() - start);
+    for start in (0..ds.len()).step_by(LANES) {
+        let valid = LANES.min(ds.len() - start);
         let pairs = first + start..first + start + valid;
         if valid == LANES {
             let (bi, bj): (&[u32; LANES], &[u32; LANES]) = (
@@ -256,16 +332,16 @@ fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool>(
             }
         }
         if valid == LANES {
-            let hb: &[ContactHistory; LANES] = hs[start..start + LANES].try_into().unwrap();
-            for (l, h) in hb.iter().enumerate() {
-                set3(&mut block.ft, l, &h.tangential);
-                block.delta_old[l] = h.delta;
+            let tb: &[Vector3<f64>; LANES] = ts[start..start + LANES].try_into().unwrap();
+            for (l, t) in tb.iter().enumerate() {
+                set3(&mut block.ft, l, t);
             }
+            block.delta_old = ds[start..start + LANES].try_into().unwrap();
         } else {
             for l in 0..LANES {
-                let h = &hs[start + l.min(valid - 1)];
-                set3(&mut block.ft, l, &h.tangential);
-                block.delta_old[l] = h.delta;
+                let k = start + l.min(valid - 1);
+                set3(&mut block.ft, l, &ts[k]);
+                block.delta_old[l] = ds[k];
             }
         }
         let (any_inexact, any_bad) = evaluate_block(law, cell, &block, &mut out, dt, limit);
@@ -286,16 +362,16 @@ fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool>(
         }
         // write back; a pair apart gets the empty history and output (which it
         // already has unless it has just opened)
+        ds[start..start + valid].copy_from_slice(&out.delta[..valid]);
         for l in 0..valid {
-            let (h, o) = (&mut hs[start + l], &mut os[start + l]);
+            let (t, o) = (&mut ts[start + l], &mut os[start + l]);
             o.force = lane3(&out.force, l);
-            h.delta = out.delta[l];
             if L::FRICTIONAL {
-                h.tangential = lane3(&out.tangential, l);
+                *t = lane3(&out.tangential, l);
                 o.lever = lane3(&out.lever, l);
             } else if !out.touching[l] {
                 // the frictionless law leaves both alone while touching
-                h.tangential = Vector3::zeros();
+                *t = Vector3::zeros();
                 o.lever = Vector3::zeros();
             }
         }
@@ -577,7 +653,7 @@ mod tests {
             );
             for isa in Isa::ALL.into_iter().filter(|&i| i <= detected()) {
                 set_isa_limit(isa);
-                let mut hs = history.clone();
+                let mut hs = Histories::from(history.clone());
                 let mut os = vec![PairOutput::default(); nl.len()];
                 // uneven chunks, as the engine's last chunk is
                 let mut first = 0;
@@ -589,7 +665,8 @@ mod tests {
                         &p,
                         &nl,
                         first,
-                        &mut hs[first..end],
+                        &mut hs.tangential[first..end],
+                        &mut hs.delta[first..end],
                         &mut os[first..end],
                         dt,
                         10.0,
@@ -601,7 +678,7 @@ mod tests {
                 }
                 set_isa_limit(Isa::Avx512);
                 assert!(
-                    bits(&hs, &os) == bits(&ref_h, &ref_o),
+                    bits(&Vec::from(hs), &os) == bits(&ref_h, &ref_o),
                     "{what}, seed {seed}: the {} kernel differs from the per-pair law",
                     isa.name()
                 );

@@ -13,7 +13,7 @@ use super::contact::{
     normal::hertz_energy,
 };
 use super::error::{PhysicsError, check};
-use super::kernel::{self, PairOutput};
+use super::kernel::{self, Histories, PairOutput};
 use super::material::{Material, effective_radius, effective_shear, effective_young};
 use super::neighbor::NeighborList;
 use super::par::{CHUNK, chunked_sum};
@@ -99,7 +99,7 @@ pub struct System {
     dt: f64,
     step: u64,
     neighbors: NeighborList,
-    history: Vec<ContactHistory>,
+    history: Histories,
     output: Vec<PairOutput>,
     #[serde(skip)]
     timings: PhaseTimes,
@@ -188,7 +188,7 @@ impl System {
             params,
             step: 0,
             neighbors: NeighborList::default(),
-            history: Vec::new(),
+            history: Histories::default(),
             output: Vec::new(),
             timings: PhaseTimes::default(),
             stability: StabilityCheck::default(),
@@ -245,9 +245,7 @@ impl System {
         self.stability.omega2 = None;
         self.stability.due = true;
         if friction == 0.0 {
-            for h in &mut self.history {
-                h.tangential = Vector3::zeros();
-            }
+            self.history.tangential.fill(Vector3::zeros());
             for v in [&mut self.particles.spin, &mut self.particles.torque] {
                 v.iter_mut().for_each(|w| *w = Vector3::zeros());
             }
@@ -456,18 +454,19 @@ impl System {
                     &position[nl.pair_j[p] as usize],
                 )
             };
-            self.history
+            let h = &mut self.history;
+            h.tangential
                 .par_iter_mut()
-                .zip(self.output.par_iter())
+                .zip(h.delta.par_iter())
                 .enumerate()
-                .for_each(|(p, (h, _))| {
-                    if h.delta > 0.0 {
+                .for_each(|(p, (t, &delta))| {
+                    if delta > 0.0 {
                         let l = branch(p);
                         let n = l / l.norm();
                         let du = deps * l;
                         let slip = du - n * n.dot(&du);
                         let r_star = pair_r_star(nl, radius, p);
-                        h.tangential += slip * law.tangential_stiffness(r_star, h.delta);
+                        *t += slip * law.tangential_stiffness(r_star, delta);
                     }
                 });
         }
@@ -485,7 +484,7 @@ impl System {
         let v = self.cell.volume();
         let frictional = self.frictional();
         let sums = chunked_sum(self.output.len(), StressSums::default(), |p| {
-            if self.history[p].delta <= 0.0 {
+            if self.history.delta[p] <= 0.0 {
                 return StressSums::default();
             }
             let o = &self.output[p];
@@ -524,7 +523,7 @@ impl System {
         let frictional = self.frictional();
         let law = self.frictional_law();
         chunked_sum(self.history.len(), 0.0, |p| {
-            let h = &self.history[p];
+            let h = self.history.get(p);
             if h.delta <= 0.0 {
                 return 0.0;
             }
@@ -545,7 +544,7 @@ impl System {
     pub fn affine_normal_stiffness(&self) -> Matrix3<f64> {
         let (nl, radius) = (&self.neighbors, &self.particles.radius);
         let sum = chunked_sum(self.history.len(), Matrix3::zeros(), |p| {
-            let h = &self.history[p];
+            let h = self.history.get(p);
             if h.delta <= 0.0 {
                 return Matrix3::zeros();
             }
@@ -578,7 +577,7 @@ impl System {
             + nl.second_pairs.capacity())
             * 4
             + nl.reference.capacity() * v3;
-        let contacts = self.history.capacity() * size_of::<ContactHistory>()
+        let contacts = self.history.bytes()
             + self.output.capacity() * size_of::<PairOutput>();
         particles + list + contacts
     }
@@ -591,7 +590,7 @@ impl System {
     /// Whether pair `p` touches and its tangential force is at the Coulomb
     /// limit mu F_n (never for a frictionless system).
     fn pair_sliding(&self, p: usize) -> bool {
-        let h = &self.history[p];
+        let h = self.history.get(p);
         if !self.frictional() || h.delta <= 0.0 {
             return false;
         }
@@ -613,7 +612,7 @@ impl System {
     /// started or stopped sliding.
     pub fn contact_states(&self) -> Vec<(u32, u32, bool)> {
         (0..self.history.len())
-            .filter(|&p| self.history[p].delta > 0.0)
+            .filter(|&p| self.history.delta[p] > 0.0)
             .map(|p| {
                 (
                     self.neighbors.pair_i[p],
@@ -662,7 +661,7 @@ impl System {
         let p = &self.particles;
         let net = chunked_sum(p.len(), 0.0, |i| p.force[i].norm());
         let (contact, n) = chunked_sum(self.output.len(), Count(0.0, 0), |k| {
-            if self.history[k].delta > 0.0 {
+            if self.history.delta[k] > 0.0 {
                 Count(self.output[k].force.norm(), 1)
             } else {
                 Count(0.0, 0)
@@ -683,7 +682,7 @@ impl System {
             .iter()
             .enumerate()
             .filter(|(_, h)| h.delta > 0.0)
-            .map(|(p, h)| (self.neighbors.pair_i[p], self.neighbors.pair_j[p], *h))
+            .map(|(p, h)| (self.neighbors.pair_i[p], self.neighbors.pair_j[p], h))
     }
 
     /// Force on i from j for every touching pair (i < j), with the branch vector.
@@ -693,7 +692,7 @@ impl System {
         self.output
             .iter()
             .enumerate()
-            .filter(|(p, _)| self.history[*p].delta > 0.0)
+            .filter(|(p, _)| self.history.delta[*p] > 0.0)
             .map(|(p, o)| {
                 (
                     self.neighbors.pair_i[p],
@@ -756,13 +755,15 @@ impl System {
         let p = &self.particles;
         let nl = &self.neighbors;
         let limit = self.params.max_overlap;
-        let worst = self
-            .history
-            .par_chunks_mut(CHUNK)
-            .zip(self.output.par_chunks_mut(CHUNK))
+        let h = &mut self.history;
+        let worst = h
+            .tangential
+            .par_chunks_mut(kernel::TASK)
+            .zip(h.delta.par_chunks_mut(kernel::TASK))
+            .zip(self.output.par_chunks_mut(kernel::TASK))
             .enumerate()
-            .filter_map(|(c, (hs, os))| {
-                kernel::evaluate_chunk(law, cell, p, nl, c * CHUNK, hs, os, dt, limit)
+            .filter_map(|(c, ((ts, ds), os))| {
+                kernel::evaluate_chunk(law, cell, p, nl, c * kernel::TASK, ts, ds, os, dt, limit)
             })
             .min_by_key(|(pair, _)| *pair);
         if let Some((pair, ratio)) = worst {
@@ -789,7 +790,7 @@ impl System {
         &mut self,
         kick_dt: f64,
     ) -> Result<(), PhysicsError> {
-        let (out, history) = (&self.output, &self.history);
+        let (out, delta) = (&self.output, &self.history.delta);
         let nl = &self.neighbors;
         let half = 0.5 * kick_dt;
         let p = &mut self.particles;
@@ -812,14 +813,14 @@ impl System {
                     for q in nl.first[i] as usize..nl.first[i + 1] as usize {
                         fi += out[q].force;
                         if FRICTIONAL {
-                            ti += out[q].lever * (r - 0.5 * history[q].delta);
+                            ti += out[q].lever * (r - 0.5 * delta[q]);
                         }
                     }
                     for &q in &nl.second_pairs[nl.second[i] as usize..nl.second[i + 1] as usize] {
                         let q = q as usize;
                         fi -= out[q].force;
                         if FRICTIONAL {
-                            ti += out[q].lever * (r - 0.5 * history[q].delta);
+                            ti += out[q].lever * (r - 0.5 * delta[q]);
                         }
                     }
                     f[k] = fi;
@@ -896,7 +897,7 @@ impl System {
         let mut fresh = NeighborList::build(&self.cell, &p.position, &p.radius, skin)?;
         fresh.builds = self.neighbors.builds + 1;
         let old = &self.neighbors;
-        let mut history = vec![ContactHistory::default(); fresh.len()];
+        let mut history = Histories::apart(fresh.len());
         if !old.is_empty() {
             for i in 0..p.len() {
                 let (a0, a1) = (old.first[i] as usize, old.first[i + 1] as usize);
@@ -907,7 +908,7 @@ impl System {
                         std::cmp::Ordering::Less => a += 1,
                         std::cmp::Ordering::Greater => b += 1,
                         std::cmp::Ordering::Equal => {
-                            history[b] = self.history[a];
+                            history.set(b, self.history.get(a));
                             a += 1;
                             b += 1;
                         }
