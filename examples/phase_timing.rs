@@ -31,6 +31,12 @@ fn main() {
             s
         }
     };
+    println!(
+        "N={n}: {} pairs in the list, {} touching, {} sliding",
+        sys.neighbor_pairs(),
+        sys.contact_count(),
+        sys.sliding_count()
+    );
     for threads in [1, 2, 1, 2] {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)

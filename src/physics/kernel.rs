@@ -88,8 +88,7 @@ impl Histories {
 
     /// Heap bytes held.
     pub fn bytes(&self) -> usize {
-        self.tangential.capacity() * std::mem::size_of::<Vector3<f64>>()
-            + self.delta.capacity() * 8
+        self.tangential.capacity() * std::mem::size_of::<Vector3<f64>>() + self.delta.capacity() * 8
     }
 }
 
@@ -111,6 +110,12 @@ impl From<Histories> for Vec<ContactHistory> {
 /// A pair whose overlap exceeds the limit (or whose geometry is NaN): its
 /// index and delta / R*.
 pub type BadPair = (usize, f64);
+
+/// What is the same for every pair of a monodisperse packing.
+struct Shape {
+    /// R* = R/2 (only read when all radii are equal).
+    r_star: f64,
+}
 
 /// Inputs of one block of pairs, one array entry per lane.
 struct Block {
@@ -183,83 +188,97 @@ fn set3(a: &mut [[f64; LANES]; 3], l: usize, v: &Vector3<f64>) {
     a[2][l] = v.z;
 }
 
-/// Evaluate pairs `first..first + ds.len()` of the list (one parallel chunk)
-/// into their histories and outputs. Returns the first pair over the overlap
-/// limit, if any.
-#[allow(clippy::too_many_arguments)]
-pub fn evaluate_chunk<L: ContactLaw>(
-    law: &L,
-    cell: &Cell,
-    p: &Particles,
-    nl: &NeighborList,
-    first: usize,
-    ts: &mut [Vector3<f64>],
-    ds: &mut [f64],
-    os: &mut [PairOutput],
-    dt: f64,
-    limit: f64,
-) -> Option<BadPair> {
-    match simd::active() {
+/// What every chunk of the kernel reads.
+pub struct Scene<'a, L> {
+    pub law: &'a L,
+    pub cell: &'a Cell,
+    pub particles: &'a Particles,
+    pub neighbors: &'a NeighborList,
+    /// Time over which the tangential springs are incremented (s).
+    pub dt: f64,
+    /// Overlap limit, as a fraction of R*.
+    pub max_overlap: f64,
+    /// The radius of every particle, when they all have the same one
+    /// ([`uniform_radius`]): the kernel then loads no radii and computes R*
+    /// once (the same number it would compute per pair).
+    pub uniform_radius: Option<f64>,
+}
+
+/// The common radius, if all particles have one.
+pub fn uniform_radius(radius: &[f64]) -> Option<f64> {
+    let r = *radius.first()?;
+    radius.iter().all(|&x| x == r).then_some(r)
+}
+
+/// The part of the pair arrays one parallel task owns: pairs
+/// `first..first + delta.len()`.
+pub struct PairsMut<'a> {
+    pub first: usize,
+    pub tangential: &'a mut [Vector3<f64>],
+    pub delta: &'a mut [f64],
+    pub output: &'a mut [PairOutput],
+}
+
+/// Evaluate one task's pairs into their histories and outputs. Returns the
+/// first pair over the overlap limit, if any.
+pub fn evaluate_chunk<L: ContactLaw>(scene: &Scene<L>, pairs: PairsMut) -> Option<BadPair> {
+    let uniform = scene.uniform_radius.is_some();
+    match (simd::active(), uniform) {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the CPU has the features the copy was built for.
-        Isa::Avx512 => unsafe { chunk_avx512(law, cell, p, nl, first, ts, ds, os, dt, limit) },
+        (Isa::Avx512, true) => unsafe { chunk_avx512::<L, true>(scene, pairs) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
-        Isa::Avx2 => unsafe { chunk_avx2(law, cell, p, nl, first, ts, ds, os, dt, limit) },
-        _ => chunk_body::<L, false>(law, cell, p, nl, first, ts, ds, os, dt, limit),
+        (Isa::Avx512, false) => unsafe { chunk_avx512::<L, false>(scene, pairs) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        (Isa::Avx2, true) => unsafe { chunk_avx2::<L, true>(scene, pairs) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        (Isa::Avx2, false) => unsafe { chunk_avx2::<L, false>(scene, pairs) },
+        (_, true) => chunk_body::<L, false, true>(scene, pairs),
+        (_, false) => chunk_body::<L, false, false>(scene, pairs),
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn chunk_avx512<L: ContactLaw>(
-    law: &L,
-    cell: &Cell,
-    p: &Particles,
-    nl: &NeighborList,
-    first: usize,
-    ts: &mut [Vector3<f64>],
-    ds: &mut [f64],
-    os: &mut [PairOutput],
-    dt: f64,
-    limit: f64,
+unsafe fn chunk_avx512<L: ContactLaw, const UNIFORM: bool>(
+    scene: &Scene<L>,
+    pairs: PairsMut,
 ) -> Option<BadPair> {
-    chunk_body::<L, true>(law, cell, p, nl, first, ts, ds, os, dt, limit)
+    chunk_body::<L, true, UNIFORM>(scene, pairs)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn chunk_avx2<L: ContactLaw>(
-    law: &L,
-    cell: &Cell,
-    p: &Particles,
-    nl: &NeighborList,
-    first: usize,
-    ts: &mut [Vector3<f64>],
-    ds: &mut [f64],
-    os: &mut [PairOutput],
-    dt: f64,
-    limit: f64,
+unsafe fn chunk_avx2<L: ContactLaw, const UNIFORM: bool>(
+    scene: &Scene<L>,
+    pairs: PairsMut,
 ) -> Option<BadPair> {
-    chunk_body::<L, false>(law, cell, p, nl, first, ts, ds, os, dt, limit)
+    chunk_body::<L, false, UNIFORM>(scene, pairs)
 }
 
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool>(
-    law: &L,
-    cell: &Cell,
-    p: &Particles,
-    nl: &NeighborList,
-    first: usize,
-    ts: &mut [Vector3<f64>],
-    ds: &mut [f64],
-    os: &mut [PairOutput],
-    dt: f64,
-    limit: f64,
+fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool, const UNIFORM: bool>(
+    scene: &Scene<L>,
+    pairs: PairsMut,
 ) -> Option<BadPair> {
+    let Scene {
+        law,
+        cell,
+        particles: p,
+        neighbors: nl,
+        dt,
+        max_overlap: limit,
+        uniform_radius,
+    } = *scene;
+    let PairsMut {
+        first,
+        tangential: ts,
+        delta: ds,
+        output: os,
+    } = pairs;
     let n = p.len();
     // every index of the list is < n (the list was built for these particles);
     // the arrays must still hold n entries for the unchecked loads below
@@ -278,6 +297,14 @@ fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool>(
     // an undamped law never reads masses: do not load them (they stay 0)
     let mass = law.uses_mass();
     let mut block = Block::default();
+    let radius = uniform_radius.unwrap_or(0.0);
+    let shape = Shape {
+        r_star: effective_radius(radius, radius),
+    };
+    if UNIFORM {
+        block.ri = [radius; LANES];
+        block.rj = [radius; LANES];
+    }
     let mut out = BlockOut::default();
     let mut index_i = [0i32; LANES];
     let mut index_j = [0i32; LANES];
@@ -306,7 +333,15 @@ fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool>(
             #[cfg(target_arch = "x86_64")]
             // SAFETY: only chunk_avx512 sets WIDE_GATHER; indices as below
             unsafe {
-                gather_avx512(p, &index_i, &index_j, &mut block, L::FRICTIONAL, mass)
+                gather_avx512(
+                    p,
+                    &index_i,
+                    &index_j,
+                    &mut block,
+                    L::FRICTIONAL,
+                    mass,
+                    !UNIFORM,
+                )
             };
         } else {
             for l in 0..LANES {
@@ -323,8 +358,10 @@ fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool>(
                         set3(&mut block.wi, l, p.spin.get_unchecked(i));
                         set3(&mut block.wj, l, p.spin.get_unchecked(j));
                     }
-                    block.ri[l] = *p.radius.get_unchecked(i);
-                    block.rj[l] = *p.radius.get_unchecked(j);
+                    if !UNIFORM {
+                        block.ri[l] = *p.radius.get_unchecked(i);
+                        block.rj[l] = *p.radius.get_unchecked(j);
+                    }
                     if mass {
                         block.inv_m[l] = p.inv_mass.get_unchecked(i) + p.inv_mass.get_unchecked(j);
                     }
@@ -344,12 +381,13 @@ fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool>(
                 block.delta_old[l] = ds[k];
             }
         }
-        let (any_inexact, any_bad) = evaluate_block(law, cell, &block, &mut out, dt, limit);
+        let (any_inexact, any_bad) =
+            evaluate_block::<L, UNIFORM>(law, cell, &block, &shape, &mut out, dt, limit);
         if any_inexact {
             // the rare lanes, through the full law one by one
             for l in 0..valid {
                 if out.touching[l] && !out.exact[l] {
-                    let (_, kin, history) = lane_kinematics(cell, &block, l);
+                    let (_, kin, history) = lane_kinematics::<UNIFORM>(cell, &block, &shape, l);
                     let cf = law.contact(&kin, &history, dt);
                     set_lane(&mut out, l, true, &kin, &cf);
                 }
@@ -388,7 +426,12 @@ fn overlap_bad(delta: f64, r_star: f64, limit: f64) -> bool {
 /// Geometry and kinematics of lane `l`: whether it touches (NaN counts as
 /// touching, so that it is reported), and the law's inputs.
 #[inline(always)]
-fn lane_kinematics(cell: &Cell, b: &Block, l: usize) -> (bool, PairKinematics, ContactHistory) {
+fn lane_kinematics<const UNIFORM: bool>(
+    cell: &Cell,
+    b: &Block,
+    shape: &Shape,
+    l: usize,
+) -> (bool, PairKinematics, ContactHistory) {
     let lv = cell.branch(&lane3(&b.si, l), &lane3(&b.sj, l));
     let (ri, rj) = (b.ri[l], b.rj[l]);
     let rsum = ri + rj;
@@ -400,7 +443,11 @@ fn lane_kinematics(cell: &Cell, b: &Block, l: usize) -> (bool, PairKinematics, C
     let kin = PairKinematics {
         normal: lv / d,
         delta,
-        r_star: effective_radius(ri, rj),
+        r_star: if UNIFORM {
+            shape.r_star
+        } else {
+            effective_radius(ri, rj)
+        },
         inv_m_star: b.inv_m[l],
         arm_i: ri - 0.5 * delta,
         arm_j: rj - 0.5 * delta,
@@ -434,17 +481,18 @@ fn set_lane(out: &mut BlockOut, l: usize, touching: bool, kin: &PairKinematics, 
 /// marked in `exact`. Returns whether any touching lane is inexact, and
 /// whether any is over the overlap limit.
 #[inline(always)]
-fn evaluate_block<L: ContactLaw>(
+fn evaluate_block<L: ContactLaw, const UNIFORM: bool>(
     law: &L,
     cell: &Cell,
     b: &Block,
+    shape: &Shape,
     out: &mut BlockOut,
     dt: f64,
     limit: f64,
 ) -> (bool, bool) {
     let (mut any_inexact, mut any_bad) = (false, false);
     for l in 0..LANES {
-        let (touching, kin, history) = lane_kinematics(cell, b, l);
+        let (touching, kin, history) = lane_kinematics::<UNIFORM>(cell, b, shape, l);
         let (cf, exact) = law.contact_common(&kin, &history, dt);
         out.exact[l] = exact;
         set_lane(out, l, touching, &kin, &cf);
@@ -468,6 +516,7 @@ unsafe fn gather_avx512(
     b: &mut Block,
     frictional: bool,
     mass: bool,
+    radii: bool,
 ) {
     use std::arch::x86_64::*;
     let pos = p.position.as_ptr() as *const f64;
@@ -496,10 +545,12 @@ unsafe fn gather_avx512(
                     _mm512_storeu_pd(b.wj[c].as_mut_ptr().add(l), wj);
                 }
             }
-            let ri = _mm512_i32gather_pd::<8>(ii, p.radius.as_ptr());
-            let rj = _mm512_i32gather_pd::<8>(jj, p.radius.as_ptr());
-            _mm512_storeu_pd(b.ri.as_mut_ptr().add(l), ri);
-            _mm512_storeu_pd(b.rj.as_mut_ptr().add(l), rj);
+            if radii {
+                let ri = _mm512_i32gather_pd::<8>(ii, p.radius.as_ptr());
+                let rj = _mm512_i32gather_pd::<8>(jj, p.radius.as_ptr());
+                _mm512_storeu_pd(b.ri.as_mut_ptr().add(l), ri);
+                _mm512_storeu_pd(b.rj.as_mut_ptr().add(l), rj);
+            }
             if mass {
                 let mi = _mm512_i32gather_pd::<8>(ii, p.inv_mass.as_ptr());
                 let mj = _mm512_i32gather_pd::<8>(jj, p.inv_mass.as_ptr());
@@ -537,7 +588,10 @@ mod tests {
         let position = (0..n)
             .map(|_| Vector3::new(rng.uniform(), rng.uniform(), rng.uniform()))
             .collect();
-        let radius = (0..n).map(|_| r0 * (0.8 + 0.4 * rng.uniform())).collect();
+        let spread = if seed % 2 == 1 { 0.4 } else { 0.0 };
+        let radius = (0..n)
+            .map(|_| r0 * (1.0 - spread / 2.0 + spread * rng.uniform()))
+            .collect();
         let mut p = Particles::new(position, radius, &Material::GLASS).unwrap();
         for i in 0..n {
             let mut v = || {
@@ -641,7 +695,8 @@ mod tests {
 
     fn check_law<L: ContactLaw>(law: &L, what: &str) {
         let dt = 2e-8;
-        for seed in 1..4 {
+        for seed in 1..5 {
+            // odd seeds: radii from 0.8 to 1.2 R; even: all R
             let (cell, p, nl, history) = scene(seed);
             let mut ref_h = history.clone();
             let mut ref_o = vec![PairOutput::default(); nl.len()];
@@ -659,18 +714,22 @@ mod tests {
                 let mut first = 0;
                 for len in [200, 1, 64, 65].into_iter().cycle() {
                     let end = (first + len).min(nl.len());
-                    evaluate_chunk(
+                    let scene = Scene {
                         law,
-                        &cell,
-                        &p,
-                        &nl,
-                        first,
-                        &mut hs.tangential[first..end],
-                        &mut hs.delta[first..end],
-                        &mut os[first..end],
+                        cell: &cell,
+                        particles: &p,
+                        neighbors: &nl,
                         dt,
-                        10.0,
-                    );
+                        max_overlap: 10.0,
+                        uniform_radius: uniform_radius(&p.radius),
+                    };
+                    let pairs = PairsMut {
+                        first,
+                        tangential: &mut hs.tangential[first..end],
+                        delta: &mut hs.delta[first..end],
+                        output: &mut os[first..end],
+                    };
+                    evaluate_chunk(&scene, pairs);
                     first = end;
                     if first == nl.len() {
                         break;
@@ -748,7 +807,8 @@ mod tests {
             (b.ri[0], b.rj[0]) = (p.radius[i], p.radius[j]);
             set3(&mut b.ft, 0, &h.tangential);
             b.delta_old[0] = h.delta;
-            let (t, kin, hist) = lane_kinematics(&cell, &b, 0);
+            let shape = Shape { r_star: 0.0 };
+            let (t, kin, hist) = lane_kinematics::<false>(&cell, &b, &shape, 0);
             if t {
                 touching += 1;
                 let (cf, exact) = law.contact_common(&kin, &hist, 2e-8);

@@ -13,7 +13,7 @@ use super::contact::{
     normal::hertz_energy,
 };
 use super::error::{PhysicsError, check};
-use super::kernel::{self, Histories, PairOutput};
+use super::kernel::{self, Histories, PairOutput, PairsMut, Scene};
 use super::material::{Material, effective_radius, effective_shear, effective_young};
 use super::neighbor::NeighborList;
 use super::par::{CHUNK, chunked_sum};
@@ -577,8 +577,7 @@ impl System {
             + nl.second_pairs.capacity())
             * 4
             + nl.reference.capacity() * v3;
-        let contacts = self.history.bytes()
-            + self.output.capacity() * size_of::<PairOutput>();
+        let contacts = self.history.bytes() + self.output.capacity() * size_of::<PairOutput>();
         particles + list + contacts
     }
 
@@ -755,6 +754,15 @@ impl System {
         let p = &self.particles;
         let nl = &self.neighbors;
         let limit = self.params.max_overlap;
+        let scene = Scene {
+            law,
+            cell,
+            particles: p,
+            neighbors: nl,
+            dt,
+            max_overlap: limit,
+            uniform_radius: kernel::uniform_radius(&p.radius),
+        };
         let h = &mut self.history;
         let worst = h
             .tangential
@@ -762,8 +770,14 @@ impl System {
             .zip(h.delta.par_chunks_mut(kernel::TASK))
             .zip(self.output.par_chunks_mut(kernel::TASK))
             .enumerate()
-            .filter_map(|(c, ((ts, ds), os))| {
-                kernel::evaluate_chunk(law, cell, p, nl, c * kernel::TASK, ts, ds, os, dt, limit)
+            .filter_map(|(c, ((tangential, delta), output))| {
+                let pairs = PairsMut {
+                    first: c * kernel::TASK,
+                    tangential,
+                    delta,
+                    output,
+                };
+                kernel::evaluate_chunk(&scene, pairs)
             })
             .min_by_key(|(pair, _)| *pair);
         if let Some((pair, ratio)) = worst {
@@ -872,7 +886,9 @@ impl System {
             .into_par_iter()
             .enumerate()
             .map(|(c, (s, v, w))| {
-                let mut max2 = 0.0f64;
+                // four running maxima, so that no chain of max waits on the
+                // last (a max is the same in any order)
+                let mut max2 = [0.0f64; 4];
                 for k in 0..s.len() {
                     let i = c * CHUNK + k;
                     v[k] += force[i] * (inv_mass[i] * half);
@@ -880,9 +896,10 @@ impl System {
                         w[k] += torque[i] * (inv_inertia[i] * half);
                     }
                     s[k] += h_inv * (v[k] * dt);
-                    max2 = max2.max((h * (s[k] - reference[i])).norm_squared());
+                    let d2 = (h * (s[k] - reference[i])).norm_squared();
+                    max2[k % 4] = max2[k % 4].max(d2);
                 }
-                max2
+                max2.into_iter().fold(0.0, f64::max)
             })
             .reduce(|| 0.0, f64::max);
         max2.sqrt()
