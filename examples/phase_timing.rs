@@ -44,7 +44,9 @@ fn main() {
             .unwrap();
         let mut s = sys.clone();
         s.reset_timings();
+        let t0 = std::time::Instant::now();
         pool.install(|| s.run(3000).unwrap());
+        let wall = t0.elapsed().as_secs_f64();
         let p = s.timings();
         let f = 1e6 / (n as f64 * 3000.0);
         // the physical state: particles and contact histories
@@ -54,7 +56,8 @@ fn main() {
         hasher.update(&codec::encode(&contacts).unwrap());
         let digest = hasher.finalize();
         println!(
-            "threads {threads}: kick_drift {:.4} neighbours {:.4} pairs {:.4} gather {:.4} us/particle-step; state {}",
+            "threads {threads}: wall {:.4} kick_drift {:.4} neighbours {:.4} pairs {:.4} gather {:.4} us/particle-step; state {}",
+            wall * f,
             p.kick_drift * f,
             p.neighbors * f,
             p.pairs * f,

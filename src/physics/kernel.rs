@@ -1,15 +1,19 @@
 //! The pair-force kernel: every pair of the neighbour list through a contact
-//! law, a few pairs at a time.
+//! law.
 //!
-//! Pairs are taken in blocks of [`LANES`]: their inputs are copied into
-//! structure-of-arrays form, the law runs once per lane in a loop with no
-//! branches (the laws are written branch-free), and the results are written
-//! back. The compiler turns that loop into SIMD instructions, one pair per
-//! vector lane; on CPUs with AVX2 or AVX-512 a copy of the kernel built for
-//! them is picked at run time. Every lane does exactly the IEEE operations of
-//! the scalar law (no fused multiply-add, no reordering), so the forces are
-//! bit-identical on every path, and to [`ContactLaw::contact`] called on one
-//! pair (`tests/kernel.rs` checks both).
+//! On CPUs with AVX-512 the pairs are taken in blocks of [`LANES`]: their
+//! particle data are gathered into structure-of-arrays form, the law's
+//! common case runs once per lane in a loop with no branches (see
+//! [`ContactLaw::contact_common`]), the rare lanes it cannot answer (a
+//! sliding contact, a contact frame turned by more than ~1e-3 rad in a step)
+//! go through the full law one by one, and the results are written back.
+//! The compiler turns the lane loop into AVX-512 instructions, one pair per
+//! vector lane. Elsewhere the pairs go through the law one at a time.
+//!
+//! Every lane does exactly the IEEE operations of the law called on its pair
+//! (no fused multiply-add, no reordering), so the two paths give the same
+//! bits; the tests below and `tests/engine.rs` check it.
+#![cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 
 use super::cell::Cell;
 use super::contact::tangential::{select, select3};
@@ -230,14 +234,7 @@ pub fn evaluate_chunk<L: ContactLaw>(scene: &Scene<L>, pairs: PairsMut) -> Optio
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
         (Isa::Avx512, false) => unsafe { chunk_avx512::<L, false>(scene, pairs) },
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: as above.
-        (Isa::Avx2, true) => unsafe { chunk_avx2::<L, true>(scene, pairs) },
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: as above.
-        (Isa::Avx2, false) => unsafe { chunk_avx2::<L, false>(scene, pairs) },
-        (_, true) => chunk_body::<L, false, true>(scene, pairs),
-        (_, false) => chunk_body::<L, false, false>(scene, pairs),
+        _ => scalar_chunk(scene, pairs),
     }
 }
 
@@ -247,20 +244,91 @@ unsafe fn chunk_avx512<L: ContactLaw, const UNIFORM: bool>(
     scene: &Scene<L>,
     pairs: PairsMut,
 ) -> Option<BadPair> {
-    chunk_body::<L, true, UNIFORM>(scene, pairs)
+    // SAFETY: we run with AVX-512F (the caller's promise)
+    unsafe { chunk_body::<L, UNIFORM>(scene, pairs) }
 }
 
+/// Without AVX-512: the pairs one at a time, with branches. (The blocked
+/// kernel pays for its branch-free lanes only with wide vectors and mask
+/// registers; built for AVX2, its lane loop does not vectorize.)
+fn scalar_chunk<L: ContactLaw>(scene: &Scene<L>, pairs: PairsMut) -> Option<BadPair> {
+    let Scene {
+        law,
+        cell,
+        particles: p,
+        neighbors: nl,
+        dt,
+        max_overlap: limit,
+        ..
+    } = *scene;
+    let mut bad = None;
+    for k in 0..pairs.delta.len() {
+        let q = pairs.first + k;
+        let (i, j) = (nl.pair_i[q] as usize, nl.pair_j[q] as usize);
+        let (t, delta, o) = (
+            &mut pairs.tangential[k],
+            &mut pairs.delta[k],
+            &mut pairs.output[k],
+        );
+        let l = cell.branch(&p.position[i], &p.position[j]);
+        let (ri, rj) = (p.radius[i], p.radius[j]);
+        let rsum = ri + rj;
+        let d2 = l.norm_squared();
+        if d2 >= rsum * rsum {
+            // apart: clear once, when the contact opens
+            if *delta != 0.0 {
+                (*t, *delta, *o) = (Vector3::zeros(), 0.0, PairOutput::default());
+            }
+            continue;
+        }
+        let d = d2.sqrt();
+        let n = l / d;
+        let overlap = rsum - d;
+        let kin = PairKinematics {
+            normal: n,
+            delta: overlap,
+            r_star: effective_radius(ri, rj),
+            inv_m_star: p.inv_mass[i] + p.inv_mass[j],
+            arm_i: ri - 0.5 * overlap,
+            arm_j: rj - 0.5 * overlap,
+            dv: p.velocity[j] - p.velocity[i],
+            // a frictionless law never reads spins: do not load them
+            wi: if L::FRICTIONAL {
+                p.spin[i]
+            } else {
+                Vector3::zeros()
+            },
+            wj: if L::FRICTIONAL {
+                p.spin[j]
+            } else {
+                Vector3::zeros()
+            },
+        };
+        if bad.is_none() && overlap_bad(kin.delta, kin.r_star, limit) {
+            bad = Some((q, kin.delta / kin.r_star));
+        }
+        let history = ContactHistory {
+            tangential: *t,
+            delta: *delta,
+        };
+        let cf = law.contact(&kin, &history, dt);
+        o.force = cf.tangential - n * cf.normal;
+        *delta = kin.delta;
+        if L::FRICTIONAL {
+            *t = cf.tangential;
+            o.lever = n.cross(&cf.tangential);
+        }
+    }
+    bad
+}
+
+/// The blocked kernel.
+///
+/// # Safety
+/// The CPU has AVX-512F.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn chunk_avx2<L: ContactLaw, const UNIFORM: bool>(
-    scene: &Scene<L>,
-    pairs: PairsMut,
-) -> Option<BadPair> {
-    chunk_body::<L, false, UNIFORM>(scene, pairs)
-}
-
 #[inline(always)]
-fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool, const UNIFORM: bool>(
+unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
     scene: &Scene<L>,
     pairs: PairsMut,
 ) -> Option<BadPair> {
@@ -329,45 +397,19 @@ fn chunk_body<L: ContactLaw, const WIDE_GATHER: bool, const UNIFORM: bool>(
                 index_j[l] = nl.pair_j[pair] as i32;
             }
         }
-        if WIDE_GATHER {
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: only chunk_avx512 sets WIDE_GATHER; indices as below
-            unsafe {
-                gather_avx512(
-                    p,
-                    &index_i,
-                    &index_j,
-                    &mut block,
-                    L::FRICTIONAL,
-                    mass,
-                    !UNIFORM,
-                )
-            };
-        } else {
-            for l in 0..LANES {
-                let (i, j) = (index_i[l] as usize, index_j[l] as usize);
-                // SAFETY: i, j < n = the length of every particle array (above).
-                unsafe {
-                    let (si, sj) = (p.position.get_unchecked(i), p.position.get_unchecked(j));
-                    set3(&mut block.si, l, si);
-                    set3(&mut block.sj, l, sj);
-                    let dv = p.velocity.get_unchecked(j) - p.velocity.get_unchecked(i);
-                    set3(&mut block.dv, l, &dv);
-                    if L::FRICTIONAL {
-                        // a frictionless law never reads spins: do not load them
-                        set3(&mut block.wi, l, p.spin.get_unchecked(i));
-                        set3(&mut block.wj, l, p.spin.get_unchecked(j));
-                    }
-                    if !UNIFORM {
-                        block.ri[l] = *p.radius.get_unchecked(i);
-                        block.rj[l] = *p.radius.get_unchecked(j);
-                    }
-                    if mass {
-                        block.inv_m[l] = p.inv_mass.get_unchecked(i) + p.inv_mass.get_unchecked(j);
-                    }
-                }
-            }
-        }
+        // SAFETY: AVX-512F (the caller's promise); the indices are < n, the
+        // length of every particle array (above)
+        unsafe {
+            gather_avx512(
+                p,
+                &index_i,
+                &index_j,
+                &mut block,
+                L::FRICTIONAL,
+                mass,
+                !UNIFORM,
+            )
+        };
         if valid == LANES {
             let tb: &[Vector3<f64>; LANES] = ts[start..start + LANES].try_into().unwrap();
             for (l, t) in tb.iter().enumerate() {

@@ -1,10 +1,12 @@
 //! Which vector instructions the hot loops use.
 //!
-//! The crate is built for baseline x86-64 (SSE2). The pair kernel is also
-//! compiled for AVX2 and for AVX-512, and the widest copy the CPU supports is
-//! chosen at run time. No copy fuses a multiply and an add or reorders a
-//! sum, so all give the same bits; [`set_isa_limit`] lets tests and
-//! benchmarks run the narrower ones to show it.
+//! The crate is built for baseline x86-64 (SSE2). The pair kernel has a
+//! blocked copy built for AVX-512, chosen at run time where the CPU has it;
+//! elsewhere the pairs are evaluated one at a time. Neither fuses a multiply
+//! and an add or reorders a sum, so both give the same bits;
+//! [`set_isa_limit`] (or the environment variable
+//! `SHEARBAND_ISA=baseline|avx512`) runs the baseline one on any CPU, for
+//! tests and benchmarks.
 
 use std::sync::atomic::{AtomicU8, Ordering};
 
@@ -13,17 +15,19 @@ use std::sync::atomic::{AtomicU8, Ordering};
 pub enum Isa {
     /// What every x86-64 (or other) CPU runs: SSE2 on x86-64.
     Baseline = 0,
-    Avx2 = 1,
-    Avx512 = 2,
+    Avx512 = 1,
 }
 
 impl Isa {
-    pub const ALL: [Isa; 3] = [Isa::Baseline, Isa::Avx2, Isa::Avx512];
+    pub const ALL: [Isa; 2] = [Isa::Baseline, Isa::Avx512];
+
+    pub fn parse(name: &str) -> Option<Isa> {
+        Isa::ALL.into_iter().find(|i| i.name() == name)
+    }
 
     pub fn name(self) -> &'static str {
         match self {
             Isa::Baseline => "baseline",
-            Isa::Avx2 => "avx2",
             Isa::Avx512 => "avx512",
         }
     }
@@ -36,26 +40,34 @@ pub fn detected() -> Isa {
         if std::is_x86_feature_detected!("avx512f") {
             return Isa::Avx512;
         }
-        if std::is_x86_feature_detected!("avx2") {
-            return Isa::Avx2;
-        }
     }
     Isa::Baseline
 }
 
-static LIMIT: AtomicU8 = AtomicU8::new(Isa::Avx512 as u8);
+/// The cap; `UNSET` until first read (then `SHEARBAND_ISA`, else none).
+static LIMIT: AtomicU8 = AtomicU8::new(UNSET);
+const UNSET: u8 = u8::MAX;
 
 /// Use no wider instructions than `limit` from now on (process-wide).
 pub fn set_isa_limit(limit: Isa) {
     LIMIT.store(limit as u8, Ordering::Relaxed);
 }
 
-/// What the kernel runs: the detected set, capped by [`set_isa_limit`].
+/// What the kernel runs: the detected set, capped by [`set_isa_limit`] or
+/// `SHEARBAND_ISA` (an unknown name is ignored).
 pub fn active() -> Isa {
-    let limit = match LIMIT.load(Ordering::Relaxed) {
-        0 => Isa::Baseline,
-        1 => Isa::Avx2,
-        _ => Isa::Avx512,
+    let mut limit = LIMIT.load(Ordering::Relaxed);
+    if limit == UNSET {
+        let from_env = std::env::var("SHEARBAND_ISA")
+            .ok()
+            .and_then(|v| Isa::parse(&v));
+        limit = from_env.unwrap_or(Isa::Avx512) as u8;
+        LIMIT.store(limit, Ordering::Relaxed);
+    }
+    let limit = if limit == 0 {
+        Isa::Baseline
+    } else {
+        Isa::Avx512
     };
     detected().min(limit)
 }

@@ -50,17 +50,16 @@ pub struct TangentialForce {
 
 /// Carry a stored tangential force into the tangent plane of `n`, keeping its
 /// magnitude, and turn it by `twist` about n (first order; the magnitude is restored).
-///
-/// Written without branches (each case is computed and the answer selected)
-/// so that the engine's pair kernel, which runs this over several pairs at
-/// once, vectorizes; the values are those of the plain branching form.
 #[inline(always)]
 pub fn rotate_into_plane(f: &Vector3<f64>, n: &Vector3<f64>, twist: f64) -> Vector3<f64> {
     rotate::<true>(f, n, twist).0
 }
 
-/// [`rotate_into_plane`]; with `EXACT = false` the magnitude is restored by
-/// the series alone and the flag says whether that was exact.
+/// [`rotate_into_plane`]. `EXACT = true`: every case, with branches (one
+/// pair at a time). `EXACT = false`: the common case without branches, for
+/// the vectorized kernel; the magnitude is restored by the series alone and
+/// the flag says whether that was exact. Both give the same bits where the
+/// flag is true.
 #[inline(always)]
 fn rotate<const EXACT: bool>(
     f: &Vector3<f64>,
@@ -68,36 +67,42 @@ fn rotate<const EXACT: bool>(
     twist: f64,
 ) -> (Vector3<f64>, bool) {
     let mag2 = f.norm_squared();
+    if EXACT && mag2 == 0.0 {
+        return (*f, true);
+    }
     let mut p = f - n * n.dot(f);
     p += n.cross(&p) * twist;
     let p2 = p.norm_squared();
+    if EXACT && p2 <= 0.0 {
+        return (p, true);
+    }
     // sqrt(mag2/p2); per step the ratio is 1 to a few 1e-12, where the
-    // series 1 + x/2 - x^2/8 is exact in double precision
+    // series 1 + x/2 - x^2/8 is exact in double precision and saves the sqrt
     let x = mag2 / p2 - 1.0;
     let in_series = x.abs() < 1e-6;
     let series = 1.0 + 0.5 * x - 0.125 * x * x;
-    let scale = if EXACT {
-        select(in_series, series, (1.0 + x).sqrt())
-    } else {
-        series
-    };
+    if EXACT {
+        let scale = if in_series { series } else { (1.0 + x).sqrt() };
+        return (p * scale, true);
+    }
     // no stored force: nothing to carry; a force along n: its projection is 0
     let degenerate = mag2 == 0.0 || p2 <= 0.0;
-    let rotated = select3(mag2 == 0.0, f, &select3(p2 <= 0.0, &p, &(p * scale)));
+    let rotated = select3(mag2 == 0.0, f, &select3(p2 <= 0.0, &p, &(p * series)));
     (rotated, in_series || degenerate)
 }
 
-/// One step of the tangential spring. Branch-free like [`rotate_into_plane`].
+/// One step of the tangential spring.
 #[inline(always)]
 pub fn mindlin_step(s: &TangentialStep) -> TangentialForce {
     step::<true>(s).0
 }
 
-/// The common case of [`mindlin_step`], without its two rare and costly
-/// branches: a stored force turned by more than ~1e-3 rad in one step (the
-/// magnitude then needs a square root) and the Coulomb truncation. The flag
-/// is true when the answer is that of [`mindlin_step`]; when it is false the
-/// caller must call [`mindlin_step`] (the pair kernel does, pair by pair).
+/// The common case of [`mindlin_step`], without branches (so that the pair
+/// kernel vectorizes it) and without its two rare and costly cases: a stored
+/// force turned by more than ~1e-3 rad in one step (the magnitude then needs
+/// a square root) and the Coulomb truncation. The flag is true when the
+/// answer is that of [`mindlin_step`], bit for bit; when it is false the
+/// caller must call [`mindlin_step`] (the kernel does, pair by pair).
 #[inline(always)]
 pub fn mindlin_step_common(s: &TangentialStep) -> (TangentialForce, bool) {
     step::<false>(s)
@@ -108,20 +113,24 @@ fn step<const EXACT: bool>(s: &TangentialStep) -> (TangentialForce, bool) {
     let (mut f, rotation_exact) = rotate::<EXACT>(&s.force_old, &s.normal, s.twist);
     // on unloading k_t ~ a ~ sqrt(delta) falls: scale F_t with it (x 1 is exact)
     let unloading = s.variant == TangentialVariant::Rescale && s.delta < s.delta_old;
-    f *= select(unloading, (s.delta / s.delta_old).sqrt(), 1.0);
+    if EXACT {
+        if unloading {
+            f *= (s.delta / s.delta_old).sqrt();
+        }
+    } else {
+        f *= select(unloading, (s.delta / s.delta_old).sqrt(), 1.0);
+    }
     f += s.slip * s.stiffness;
     let mag2 = f.norm_squared();
     let sliding = mag2 > s.limit * s.limit;
-    let force = if EXACT {
+    if EXACT && sliding {
         let mag = mag2.sqrt();
-        let truncated = select3(mag > 0.0, &(f * (s.limit / mag)), &f);
-        select3(sliding, &truncated, &f)
-    } else {
-        f
-    };
+        let force = if mag > 0.0 { f * (s.limit / mag) } else { f };
+        return (TangentialForce { force, sliding }, true);
+    }
     (
-        TangentialForce { force, sliding },
-        rotation_exact && !sliding,
+        TangentialForce { force: f, sliding },
+        EXACT || (rotation_exact && !sliding),
     )
 }
 
