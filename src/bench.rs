@@ -22,6 +22,8 @@ pub struct BenchResult {
     pub us_per_contact_step: f64,
     pub bytes_per_particle: f64,
     pub neighbor_builds: u64,
+    /// The pair kernel's instruction set ([`crate::physics::simd::active`]).
+    pub isa: &'static str,
     /// Peak resident set of the process so far (bytes; Linux only), packing
     /// construction included. See [`reset_peak_memory`].
     pub peak_rss_bytes: Option<u64>,
@@ -31,10 +33,11 @@ impl std::fmt::Display for BenchResult {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "bench N={} threads={} mu={} Z={:.2} p={:.3e} us_per_particle_step={:.4} us_per_contact_step={:.4} bytes_per_particle={:.0} rebuilds={} peak_rss_mb={}",
+            "bench N={} threads={} mu={} isa={} Z={:.2} p={:.3e} us_per_particle_step={:.4} us_per_contact_step={:.4} bytes_per_particle={:.0} rebuilds={} peak_rss_mb={}",
             self.n,
             self.threads,
             self.friction,
+            self.isa,
             self.z,
             self.pressure,
             self.us_per_particle_step,
@@ -169,6 +172,7 @@ pub fn time_steps(system: &System, threads: usize, steps: u64) -> anyhow::Result
         us_per_contact_step: elapsed * 1e6 / (contacts.max(1) as f64 * steps as f64),
         bytes_per_particle: sys.memory_bytes() as f64 / n as f64,
         neighbor_builds: builds,
+        isa: crate::physics::simd::active().name(),
         peak_rss_bytes: peak_memory(),
     })
 }

@@ -824,10 +824,11 @@ impl System {
                     let mut fi = Vector3::zeros();
                     let mut ti = Vector3::zeros();
                     let r = radius[i];
-                    for q in nl.first[i] as usize..nl.first[i + 1] as usize {
-                        fi += out[q].force;
+                    let firsts = nl.first[i] as usize..nl.first[i + 1] as usize;
+                    for (o, &d) in out[firsts.clone()].iter().zip(&delta[firsts]) {
+                        fi += o.force;
                         if FRICTIONAL {
-                            ti += out[q].lever * (r - 0.5 * delta[q]);
+                            ti += o.lever * (r - 0.5 * d);
                         }
                     }
                     for &q in &nl.second_pairs[nl.second[i] as usize..nl.second[i + 1] as usize] {
