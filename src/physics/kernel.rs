@@ -25,8 +25,10 @@ use super::simd::{self, Isa};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-/// Pairs evaluated together: 8 doubles fill an AVX-512 register, and the
-/// narrower paths split a block into 2 or 4 vectors.
+/// Pairs evaluated together in the blocked kernel: eight AVX-512 registers'
+/// worth (8 doubles each), enough that loads and the vector work overlap, few
+/// enough that a block's arrays stay in the L1 cache (64 measured fastest of
+/// 32, 64 and 128).
 pub const LANES: usize = 64;
 
 /// Pairs per parallel task: whole blocks, and few enough tasks that their
