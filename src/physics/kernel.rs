@@ -606,9 +606,9 @@ unsafe fn gather_avx512(
 
 #[cfg(test)]
 mod tests {
-    //! The kernel against the law called pair by pair, the way the engine
-    //! evaluated pairs before the kernel existed, on every instruction set
-    //! this CPU has.
+    //! The kernel against the law called pair by pair ([`scalar_chunk`], the
+    //! way the engine evaluated pairs before the blocked kernel), on every
+    //! instruction set this CPU has, in uneven tasks.
     use super::*;
     use crate::physics::contact::{Frictionless, HertzMindlin, NormalDamping, TangentialVariant};
     use crate::physics::material::{Material, effective_shear, effective_young};
@@ -665,63 +665,6 @@ mod tests {
         (cell, p, nl, history)
     }
 
-    /// The pair loop of the engine before the kernel: one pair at a time,
-    /// with branches.
-    fn reference<L: ContactLaw>(
-        law: &L,
-        cell: &Cell,
-        p: &Particles,
-        nl: &NeighborList,
-        hs: &mut [ContactHistory],
-        os: &mut [PairOutput],
-        dt: f64,
-    ) {
-        for q in 0..nl.len() {
-            let (i, j) = (nl.pair_i[q] as usize, nl.pair_j[q] as usize);
-            let l = cell.branch(&p.position[i], &p.position[j]);
-            let (ri, rj) = (p.radius[i], p.radius[j]);
-            let rsum = ri + rj;
-            let d2 = l.norm_squared();
-            if d2 >= rsum * rsum {
-                if hs[q].delta != 0.0 {
-                    hs[q] = ContactHistory::default();
-                    os[q] = PairOutput::default();
-                }
-                continue;
-            }
-            let d = d2.sqrt();
-            let n = l / d;
-            let delta = rsum - d;
-            let kin = PairKinematics {
-                normal: n,
-                delta,
-                r_star: effective_radius(ri, rj),
-                inv_m_star: p.inv_mass[i] + p.inv_mass[j],
-                arm_i: ri - 0.5 * delta,
-                arm_j: rj - 0.5 * delta,
-                dv: p.velocity[j] - p.velocity[i],
-                wi: if L::FRICTIONAL {
-                    p.spin[i]
-                } else {
-                    Vector3::zeros()
-                },
-                wj: if L::FRICTIONAL {
-                    p.spin[j]
-                } else {
-                    Vector3::zeros()
-                },
-            };
-            let cf = law.contact(&kin, &hs[q], dt);
-            os[q].force = cf.tangential - n * cf.normal;
-            if L::FRICTIONAL {
-                hs[q] = cf.history;
-                os[q].lever = n.cross(&cf.tangential);
-            } else {
-                hs[q].delta = cf.history.delta;
-            }
-        }
-    }
-
     fn bits(hs: &[ContactHistory], os: &[PairOutput]) -> Vec<u64> {
         let mut v = Vec::new();
         for (h, o) in hs.iter().zip(os) {
@@ -742,9 +685,29 @@ mod tests {
         for seed in 1..5 {
             // odd seeds: radii from 0.8 to 1.2 R; even: all R
             let (cell, p, nl, history) = scene(seed);
-            let mut ref_h = history.clone();
+            // the reference: the pairs one at a time (the engine's loop
+            // before the blocked kernel), the whole list in one task
+            let scene = Scene {
+                law,
+                cell: &cell,
+                particles: &p,
+                neighbors: &nl,
+                dt,
+                max_overlap: 10.0,
+                uniform_radius: uniform_radius(&p.radius),
+            };
+            let mut reference = Histories::from(history.clone());
             let mut ref_o = vec![PairOutput::default(); nl.len()];
-            reference(law, &cell, &p, &nl, &mut ref_h, &mut ref_o, dt);
+            scalar_chunk(
+                &scene,
+                PairsMut {
+                    first: 0,
+                    tangential: &mut reference.tangential,
+                    delta: &mut reference.delta,
+                    output: &mut ref_o,
+                },
+            );
+            let ref_h = Vec::from(reference);
             let touching = ref_h.iter().filter(|h| h.delta > 0.0).count();
             assert!(
                 touching > nl.len() / 4 && touching < nl.len(),
@@ -758,15 +721,6 @@ mod tests {
                 let mut first = 0;
                 for len in [200, 1, 64, 65].into_iter().cycle() {
                     let end = (first + len).min(nl.len());
-                    let scene = Scene {
-                        law,
-                        cell: &cell,
-                        particles: &p,
-                        neighbors: &nl,
-                        dt,
-                        max_overlap: 10.0,
-                        uniform_radius: uniform_radius(&p.radius),
-                    };
                     let pairs = PairsMut {
                         first,
                         tangential: &mut hs.tangential[first..end],

@@ -750,18 +750,15 @@ impl System {
     }
 
     fn evaluate_pairs<L: ContactLaw>(&mut self, law: &L, dt: f64) -> Result<(), PhysicsError> {
-        let cell = &self.cell;
-        let p = &self.particles;
         let nl = &self.neighbors;
-        let limit = self.params.max_overlap;
         let scene = Scene {
             law,
-            cell,
-            particles: p,
+            cell: &self.cell,
+            particles: &self.particles,
             neighbors: nl,
             dt,
-            max_overlap: limit,
-            uniform_radius: kernel::uniform_radius(&p.radius),
+            max_overlap: self.params.max_overlap,
+            uniform_radius: kernel::uniform_radius(&self.particles.radius),
         };
         let h = &mut self.history;
         let worst = h
@@ -794,7 +791,7 @@ impl System {
                 i: nl.pair_i[pair] as usize,
                 j: nl.pair_j[pair] as usize,
                 ratio,
-                limit,
+                limit: self.params.max_overlap,
             });
         }
         Ok(())
