@@ -8,6 +8,7 @@ pub mod kernel;
 pub mod material;
 pub mod neighbor;
 pub mod packing;
+pub mod pair_passes;
 pub mod par;
 pub mod particles;
 pub mod relax;

@@ -15,15 +15,25 @@ where
     T: Send + Sync + Copy + std::ops::Add<Output = T>,
     F: Fn(usize) -> T + Sync,
 {
+    sum_of_chunks(n, zero, |range| {
+        let mut acc = zero;
+        for k in range {
+            acc = acc + f(k);
+        }
+        acc
+    })
+}
+
+/// [`chunked_sum`] where `partial(range)` sums a chunk itself (from zero, in
+/// order, for the same bits).
+pub fn sum_of_chunks<T, F>(n: usize, zero: T, partial: F) -> T
+where
+    T: Send + Sync + Copy + std::ops::Add<Output = T>,
+    F: Fn(std::ops::Range<usize>) -> T + Sync,
+{
     let partials: Vec<T> = (0..n.div_ceil(CHUNK))
         .into_par_iter()
-        .map(|c| {
-            let mut acc = zero;
-            for k in c * CHUNK..((c + 1) * CHUNK).min(n) {
-                acc = acc + f(k);
-            }
-            acc
-        })
+        .map(|c| partial(c * CHUNK..((c + 1) * CHUNK).min(n)))
         .collect();
     partials.into_iter().fold(zero, |a, b| a + b)
 }

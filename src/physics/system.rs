@@ -16,7 +16,8 @@ use super::error::{PhysicsError, check};
 use super::kernel::{self, Histories, PairOutput, PairsMut, Scene};
 use super::material::{Material, effective_radius, effective_shear, effective_young};
 use super::neighbor::NeighborList;
-use super::par::{CHUNK, chunked_sum};
+use super::pair_passes::{self, PairView, StressSums};
+use super::par::{CHUNK, chunked_sum, sum_of_chunks};
 use super::particles::Particles;
 use super::stability::{ModeContact, max_omega2, omega2_upper_bound};
 use super::stress::Stress;
@@ -446,29 +447,18 @@ impl System {
         )?;
         if self.frictional() {
             let law = self.frictional_law();
-            let (nl, radius) = (&self.neighbors, &self.particles.radius);
-            let (cell, position) = (&self.cell, &self.particles.position);
-            let branch = |p: usize| {
-                cell.branch(
-                    &position[nl.pair_i[p] as usize],
-                    &position[nl.pair_j[p] as usize],
-                )
-            };
             let h = &mut self.history;
+            let view = PairView {
+                cell: &self.cell,
+                position: &self.particles.position,
+                radius: &self.particles.radius,
+                neighbors: &self.neighbors,
+                delta: &h.delta,
+            };
             h.tangential
-                .par_iter_mut()
-                .zip(h.delta.par_iter())
+                .par_chunks_mut(CHUNK)
                 .enumerate()
-                .for_each(|(p, (t, &delta))| {
-                    if delta > 0.0 {
-                        let l = branch(p);
-                        let n = l / l.norm();
-                        let du = deps * l;
-                        let slip = du - n * n.dot(&du);
-                        let r_star = pair_r_star(nl, radius, p);
-                        *t += slip * law.tangential_stiffness(r_star, delta);
-                    }
-                });
+                .for_each(|(c, t)| pair_passes::add_affine_slip(&view, &law, deps, c * CHUNK, t));
         }
         self.cell.apply_strain(deps)
     }
@@ -483,19 +473,9 @@ impl System {
     pub fn stress(&self) -> Stress {
         let v = self.cell.volume();
         let frictional = self.frictional();
-        let sums = chunked_sum(self.output.len(), StressSums::default(), |p| {
-            if self.history.delta[p] <= 0.0 {
-                return StressSums::default();
-            }
-            let o = &self.output[p];
-            let l = self.pair_branch(p);
-            if !frictional {
-                return StressSums(o.force * l.transpose(), Matrix3::zeros());
-            }
-            let n = l / l.norm();
-            let fnorm = n * n.dot(&o.force);
-            let ft = o.force - fnorm;
-            StressSums(fnorm * l.transpose(), ft * l.transpose())
+        let view = self.pair_view();
+        let sums = sum_of_chunks(self.output.len(), StressSums::default(), |range| {
+            pair_passes::stress_sums(&view, &self.output, range, frictional)
         });
         let p = &self.particles;
         let kinetic = chunked_sum(p.len(), Matrix3::zeros(), |i| {
@@ -700,6 +680,17 @@ impl System {
                     self.pair_branch(p),
                 )
             })
+    }
+
+    /// What the passes over the pairs read.
+    fn pair_view(&self) -> PairView<'_> {
+        PairView {
+            cell: &self.cell,
+            position: &self.particles.position,
+            radius: &self.particles.radius,
+            neighbors: &self.neighbors,
+            delta: &self.history.delta,
+        }
     }
 
     /// x_j - x_i of pair `p` (m), minimum image. Positions do not move between
@@ -973,16 +964,6 @@ fn check_friction(mu: f64) -> Result<(), PhysicsError> {
         mu >= 0.0,
         "must be >= 0 (0 selects the frictionless kernel)",
     )
-}
-
-#[derive(Debug, Clone, Copy, Default)]
-struct StressSums(Matrix3<f64>, Matrix3<f64>);
-
-impl std::ops::Add for StressSums {
-    type Output = Self;
-    fn add(self, o: Self) -> Self {
-        Self(self.0 + o.0, self.1 + o.1)
-    }
 }
 
 #[derive(Debug, Clone, Copy)]

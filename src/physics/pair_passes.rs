@@ -1,0 +1,429 @@
+//! The passes over the pair list besides the force kernel: the contact part
+//! of the stress, and the affine slip a strain increment gives each contact.
+//! A relaxation under a stress servo runs both every iteration, so they cost
+//! as much as the force evaluation when written pair by pair with branches.
+//!
+//! Here each pass takes its pairs in blocks of [`BLOCK`] with no branch per
+//! pair, so that the compiler vectorizes it (on CPUs with AVX-512, in a copy
+//! built for them). Every lane does the IEEE operations of the per-pair
+//! formula ([`pair_stress`], [`pair_slip`]) in the same order, and the stress
+//! sums add the pairs in list order, so the results have the bits of the
+//! formula summed pair by pair; the tests below check it on every
+//! instruction set.
+#![cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+
+use super::cell::Cell;
+use super::contact::ContactLaw;
+use super::contact::tangential::{select, select3};
+use super::kernel::PairOutput;
+use super::material::effective_radius;
+use super::neighbor::NeighborList;
+use super::simd::{self, Isa};
+use nalgebra::{Matrix3, Vector3};
+use std::ops::Range;
+
+/// Pairs per block: a block's per-pair terms (18 per pair) stay in the L1 cache.
+const BLOCK: usize = 64;
+
+/// What the passes read of the system.
+#[derive(Clone, Copy)]
+pub struct PairView<'a> {
+    pub cell: &'a Cell,
+    /// Scaled positions.
+    pub position: &'a [Vector3<f64>],
+    pub radius: &'a [f64],
+    pub neighbors: &'a NeighborList,
+    /// Overlap of each pair (m); 0 apart.
+    pub delta: &'a [f64],
+}
+
+impl PairView<'_> {
+    /// The neighbour list indexes these particles (checked once per pass, so
+    /// that the lane loops index without bounds checks).
+    fn check(&self) {
+        let n = self.position.len();
+        assert!(
+            self.neighbors.first.len() == n + 1
+                && self.radius.len() == n
+                && self.delta.len() == self.neighbors.pair_i.len()
+                && self.neighbors.pair_j.len() == self.neighbors.pair_i.len(),
+            "particle arrays and neighbour list disagree"
+        );
+    }
+
+    /// x_j - x_i of pair `p` (m), minimum image.
+    ///
+    /// # Safety
+    /// `p` < the number of pairs, and the list indexes these particles ([`Self::check`]).
+    #[inline(always)]
+    unsafe fn branch(&self, p: usize) -> Vector3<f64> {
+        unsafe {
+            let i = *self.neighbors.pair_i.get_unchecked(p) as usize;
+            let j = *self.neighbors.pair_j.get_unchecked(p) as usize;
+            self.cell.branch(
+                self.position.get_unchecked(i),
+                self.position.get_unchecked(j),
+            )
+        }
+    }
+
+    /// R* of pair `p`. # Safety: as [`Self::branch`].
+    #[inline(always)]
+    unsafe fn r_star(&self, p: usize) -> f64 {
+        unsafe {
+            let i = *self.neighbors.pair_i.get_unchecked(p) as usize;
+            let j = *self.neighbors.pair_j.get_unchecked(p) as usize;
+            effective_radius(*self.radius.get_unchecked(i), *self.radius.get_unchecked(j))
+        }
+    }
+}
+
+/// Sums of the contact stress over some pairs, before dividing by the
+/// volume (N m): F_n (x) l and F_t (x) l (the whole force in the first for a
+/// frictionless system).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StressSums(pub Matrix3<f64>, pub Matrix3<f64>);
+
+impl std::ops::Add for StressSums {
+    type Output = Self;
+    fn add(self, o: Self) -> Self {
+        Self(self.0 + o.0, self.1 + o.1)
+    }
+}
+
+/// The stress terms of one touching pair with branch vector `l` and force
+/// on i from j `force`: its normal and tangential parts, each times l.
+#[inline(always)]
+pub fn pair_stress(l: &Vector3<f64>, force: &Vector3<f64>, frictional: bool) -> StressSums {
+    if !frictional {
+        return StressSums(force * l.transpose(), Matrix3::zeros());
+    }
+    let n = l / l.norm();
+    let fnorm = n * n.dot(force);
+    let ft = force - fnorm;
+    StressSums(fnorm * l.transpose(), ft * l.transpose())
+}
+
+/// The stress sums of pairs `range`, added in list order from zero (a pair
+/// apart adds zeros).
+pub fn stress_sums(
+    view: &PairView,
+    output: &[PairOutput],
+    range: Range<usize>,
+    frictional: bool,
+) -> StressSums {
+    view.check();
+    assert!(output.len() == view.delta.len() && range.end <= output.len());
+    match (simd::active(), frictional) {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU has the features the copy was built for; checked above.
+        (Isa::Avx512, true) => unsafe { stress_avx512::<true>(view, output, range) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        (Isa::Avx512, false) => unsafe { stress_avx512::<false>(view, output, range) },
+        // SAFETY: checked above.
+        (_, true) => unsafe { stress_body::<true>(view, output, range) },
+        // SAFETY: as above.
+        (_, false) => unsafe { stress_body::<false>(view, output, range) },
+    }
+}
+
+/// # Safety
+/// The CPU has AVX-512F; the view is checked and the range within it.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn stress_avx512<const FRICTIONAL: bool>(
+    view: &PairView,
+    output: &[PairOutput],
+    range: Range<usize>,
+) -> StressSums {
+    // SAFETY: the caller's promise
+    unsafe { stress_body::<FRICTIONAL>(view, output, range) }
+}
+
+/// # Safety
+/// The view is checked and the range within it.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // lane loops index rows of lanes
+unsafe fn stress_body<const FRICTIONAL: bool>(
+    view: &PairView,
+    output: &[PairOutput],
+    range: Range<usize>,
+) -> StressSums {
+    // the terms of a block, one row of lanes per matrix entry
+    let mut terms = [[0.0f64; BLOCK]; 18];
+    let mut acc = [0.0f64; 18];
+    for start in range.clone().step_by(BLOCK) {
+        let count = BLOCK.min(range.end - start);
+        for l in 0..count {
+            let p = start + l;
+            // SAFETY: p is in the range (the caller's promise)
+            let (lv, force, delta) = unsafe {
+                (
+                    view.branch(p),
+                    output.get_unchecked(p).force,
+                    *view.delta.get_unchecked(p),
+                )
+            };
+            let s = pair_stress(&lv, &force, FRICTIONAL);
+            let zero = Matrix3::zeros();
+            let touching = delta > 0.0;
+            for e in 0..9 {
+                terms[e][l] = select(touching, s.0[e], zero[e]);
+                if FRICTIONAL {
+                    terms[9 + e][l] = select(touching, s.1[e], zero[e]);
+                }
+            }
+        }
+        let entries = if FRICTIONAL { 18 } else { 9 };
+        for l in 0..count {
+            for e in 0..entries {
+                acc[e] += terms[e][l];
+            }
+        }
+    }
+    StressSums(
+        Matrix3::from_column_slice(&acc[..9]),
+        Matrix3::from_column_slice(&acc[9..]),
+    )
+}
+
+/// The tangential force a touching pair gains from an affine strain
+/// increment `deps`: its relative displacement dEps l, projected on the
+/// tangent plane, times the tangential stiffness k_t.
+#[inline(always)]
+pub fn pair_slip(l: &Vector3<f64>, deps: &Matrix3<f64>, k_t: f64) -> Vector3<f64> {
+    let n = l / l.norm();
+    let du = deps * l;
+    let slip = du - n * n.dot(&du);
+    slip * k_t
+}
+
+/// Add the affine slip of `deps` to the tangential force of every touching
+/// pair of `first..first + tangential.len()`.
+pub fn add_affine_slip<L: ContactLaw>(
+    view: &PairView,
+    law: &L,
+    deps: &Matrix3<f64>,
+    first: usize,
+    tangential: &mut [Vector3<f64>],
+) {
+    view.check();
+    assert!(first + tangential.len() <= view.delta.len());
+    match simd::active() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU has the features the copy was built for; checked above.
+        Isa::Avx512 => unsafe { slip_avx512(view, law, deps, first, tangential) },
+        // SAFETY: checked above.
+        _ => unsafe { slip_body(view, law, deps, first, tangential) },
+    }
+}
+
+/// # Safety
+/// The CPU has AVX-512F; the view is checked and the pairs within it.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn slip_avx512<L: ContactLaw>(
+    view: &PairView,
+    law: &L,
+    deps: &Matrix3<f64>,
+    first: usize,
+    tangential: &mut [Vector3<f64>],
+) {
+    // SAFETY: the caller's promise
+    unsafe { slip_body(view, law, deps, first, tangential) }
+}
+
+/// # Safety
+/// The view is checked and the pairs within it.
+#[inline(always)]
+unsafe fn slip_body<L: ContactLaw>(
+    view: &PairView,
+    law: &L,
+    deps: &Matrix3<f64>,
+    first: usize,
+    tangential: &mut [Vector3<f64>],
+) {
+    // the new forces of a block, one row of lanes per component (the lane
+    // loop vectorizes when it writes these, not the forces in place)
+    let mut gained = [[0.0f64; BLOCK]; 3];
+    for start in (0..tangential.len()).step_by(BLOCK) {
+        let count = BLOCK.min(tangential.len() - start);
+        let block = &mut tangential[start..start + count];
+        for (l, t) in block.iter().enumerate() {
+            let p = first + start + l;
+            // SAFETY: p is within the list (the caller's promise)
+            let (lv, r_star, delta) =
+                unsafe { (view.branch(p), view.r_star(p), *view.delta.get_unchecked(p)) };
+            let g = *t + pair_slip(&lv, deps, law.tangential_stiffness(r_star, delta));
+            let g = select3(delta > 0.0, &g, t);
+            for c in 0..3 {
+                gained[c][l] = g[c];
+            }
+        }
+        for (l, t) in block.iter_mut().enumerate() {
+            *t = Vector3::new(gained[0][l], gained[1][l], gained[2][l]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! Each pass against its per-pair formula applied pair by pair with
+    //! branches (the way the engine did it before), bit for bit, on every
+    //! instruction set this CPU has, over uneven ranges.
+    use super::*;
+    use crate::physics::contact::{HertzMindlin, TangentialVariant};
+    use crate::physics::rng::SplitMix64;
+    use crate::physics::simd::{detected, set_isa_limit};
+
+    struct Scene {
+        cell: Cell,
+        position: Vec<Vector3<f64>>,
+        radius: Vec<f64>,
+        nl: NeighborList,
+        delta: Vec<f64>,
+        output: Vec<PairOutput>,
+        tangential: Vec<Vector3<f64>>,
+    }
+
+    /// Random spheres in a sheared cell, with random forces on the pairs and
+    /// a third of them apart.
+    fn scene(seed: u64) -> Scene {
+        let mut rng = SplitMix64::new(seed);
+        let r0 = 1e-4;
+        let n = 500;
+        let mut h = Matrix3::identity() * (13.0 * r0);
+        h[(0, 1)] = 2.5 * r0;
+        h[(1, 2)] = -1.5 * r0;
+        let cell = Cell::new(h).unwrap();
+        let position: Vec<_> = (0..n)
+            .map(|_| Vector3::new(rng.uniform(), rng.uniform(), rng.uniform()))
+            .collect();
+        let radius: Vec<f64> = (0..n).map(|_| r0 * (0.8 + 0.4 * rng.uniform())).collect();
+        let nl = NeighborList::build(&cell, &position, &radius, 0.2 * r0).unwrap();
+        let mut v =
+            || Vector3::new(rng.uniform(), rng.uniform(), rng.uniform()) - Vector3::repeat(0.5);
+        let mut delta = Vec::new();
+        let mut output = Vec::new();
+        let mut tangential = Vec::new();
+        for q in 0..nl.len() {
+            let (f, lever, t) = (v(), v(), v() * 1e-2);
+            let d = if q % 3 == 0 { 0.0 } else { 1e-7 * (1.0 + f.x) };
+            delta.push(d);
+            output.push(PairOutput { force: f, lever });
+            tangential.push(if d > 0.0 { t } else { Vector3::zeros() });
+        }
+        Scene {
+            cell,
+            position,
+            radius,
+            nl,
+            delta,
+            output,
+            tangential,
+        }
+    }
+
+    fn view(s: &Scene) -> PairView<'_> {
+        PairView {
+            cell: &s.cell,
+            position: &s.position,
+            radius: &s.radius,
+            neighbors: &s.nl,
+            delta: &s.delta,
+        }
+    }
+
+    fn branch(s: &Scene, p: usize) -> Vector3<f64> {
+        let (i, j) = (s.nl.pair_i[p] as usize, s.nl.pair_j[p] as usize);
+        s.cell.branch(&s.position[i], &s.position[j])
+    }
+
+    fn bits(m: &Matrix3<f64>) -> Vec<u64> {
+        m.iter().map(|x| x.to_bits()).collect()
+    }
+
+    fn isas() -> Vec<Isa> {
+        Isa::ALL.into_iter().filter(|&i| i <= detected()).collect()
+    }
+
+    #[test]
+    fn stress_sums_have_the_bits_of_the_pair_by_pair_sum() {
+        for seed in 1..4 {
+            let s = scene(seed);
+            assert!(s.nl.len() > 1000);
+            let ranges = [0..s.nl.len(), 0..1, 5..70, 64..128, 100..s.nl.len() - 3];
+            for frictional in [true, false] {
+                for range in ranges.clone() {
+                    let mut expected = StressSums::default();
+                    for p in range.clone() {
+                        if s.delta[p] > 0.0 {
+                            expected = expected
+                                + pair_stress(&branch(&s, p), &s.output[p].force, frictional);
+                        } else {
+                            expected = expected + StressSums::default();
+                        }
+                    }
+                    for isa in isas() {
+                        set_isa_limit(isa);
+                        let got = stress_sums(&view(&s), &s.output, range.clone(), frictional);
+                        set_isa_limit(Isa::Avx512);
+                        assert_eq!(bits(&got.0), bits(&expected.0), "{isa:?} {range:?}");
+                        assert_eq!(bits(&got.1), bits(&expected.1), "{isa:?} {range:?}");
+                    }
+                    if range.len() > 100 && frictional {
+                        assert!(expected.1.norm() > 0.0 && expected.0.norm() > 0.0);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn affine_slip_has_the_bits_of_the_pair_by_pair_update() {
+        let law = HertzMindlin {
+            e_star: 3.5e10,
+            g_star: 1.5e10,
+            friction: 0.5,
+            damping: None,
+            variant: TangentialVariant::Rescale,
+        };
+        let deps = Matrix3::new(1e-6, 2e-7, -3e-7, 0.0, -2e-6, 5e-7, 1e-7, 0.0, 4e-7);
+        for seed in 1..4 {
+            let s = scene(seed);
+            let mut expected = s.tangential.clone();
+            for (p, t) in expected.iter_mut().enumerate() {
+                if s.delta[p] > 0.0 {
+                    let (i, j) = (s.nl.pair_i[p] as usize, s.nl.pair_j[p] as usize);
+                    let r_star = effective_radius(s.radius[i], s.radius[j]);
+                    let k_t = law.tangential_stiffness(r_star, s.delta[p]);
+                    *t += pair_slip(&branch(&s, p), &deps, k_t);
+                }
+            }
+            for isa in isas() {
+                // in uneven pieces, as the engine's parallel tasks cut them
+                let mut got = s.tangential.clone();
+                set_isa_limit(isa);
+                let mut first = 0;
+                for piece in got.chunks_mut(97) {
+                    add_affine_slip(&view(&s), &law, &deps, first, piece);
+                    first += piece.len();
+                }
+                set_isa_limit(Isa::Avx512);
+                let changed = (0..got.len())
+                    .filter(|&p| got[p] != s.tangential[p])
+                    .count();
+                assert!(changed > s.nl.len() / 2, "{changed}");
+                for p in 0..got.len() {
+                    let (a, b) = (got[p], expected[p]);
+                    assert_eq!(
+                        [a.x.to_bits(), a.y.to_bits(), a.z.to_bits()],
+                        [b.x.to_bits(), b.y.to_bits(), b.z.to_bits()],
+                        "{isa:?} pair {p}"
+                    );
+                }
+            }
+        }
+    }
+}
