@@ -1,4 +1,7 @@
-//! Where a step's time goes, on 1 and 2 threads:
+//! Where a step's time goes, on 1 and 2 threads, and what the two other
+//! passes over the pairs that a relaxation under a servo runs every
+//! iteration cost beside a step (the stress, the affine slip of a strain
+//! increment):
 //! `cargo run --release --example phase_timing -- 8000 [CACHE_FILE]`.
 //! With a cache file the packing is built once and read back on later runs
 //! (a quick loop for work on the kernel); it also prints a checksum of the
@@ -65,4 +68,35 @@ fn main() {
             &digest.to_hex()[..16]
         );
     }
+    // a relaxation iteration's other passes, on 1 thread
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let mut s = sys.clone();
+        let calls = 300;
+        let per_call = |t: std::time::Instant| t.elapsed().as_secs_f64() * 1e6 / calls as f64;
+        let t = std::time::Instant::now();
+        for _ in 0..calls {
+            s.step().unwrap();
+        }
+        let step = per_call(t);
+        let t = std::time::Instant::now();
+        let mut pressure = 0.0;
+        for _ in 0..calls {
+            pressure += s.stress().pressure();
+        }
+        let stress = per_call(t);
+        let deps = nalgebra::Matrix3::identity() * 1e-9;
+        let t = std::time::Instant::now();
+        for _ in 0..calls {
+            s.deform(&deps).unwrap();
+        }
+        let deform = per_call(t);
+        println!(
+            "threads 1, one call: step {step:.0} us, stress {stress:.0} us, deform {deform:.0} us (mean pressure {:.6e} Pa)",
+            pressure / calls as f64
+        );
+    });
 }
