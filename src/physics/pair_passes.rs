@@ -167,7 +167,8 @@ unsafe fn stress_body<const FRICTIONAL: bool>(
             };
             let s = pair_stress(&lv, &force, FRICTIONAL);
             let zero = Matrix3::zeros();
-            let touching = delta > 0.0;
+            // a NaN overlap counts as touching, so that it shows in the stress
+            let touching = delta > 0.0 || delta.is_nan();
             for e in 0..9 {
                 terms[e][l] = select(touching, s.0[e], zero[e]);
                 if FRICTIONAL {
@@ -309,7 +310,11 @@ mod tests {
         let mut tangential = Vec::new();
         for q in 0..nl.len() {
             let (f, lever, t) = (v(), v(), v() * 1e-2);
-            let d = if q % 3 == 0 { 0.0 } else { 1e-7 * (1.0 + f.x) };
+            let d = match q % 3 {
+                _ if q == 77 => f64::NAN,
+                0 => 0.0,
+                _ => 1e-7 * (1.0 + f.x),
+            };
             delta.push(d);
             output.push(PairOutput { force: f, lever });
             tangential.push(if d > 0.0 { t } else { Vector3::zeros() });
@@ -358,7 +363,7 @@ mod tests {
                 for range in ranges.clone() {
                     let mut expected = StressSums::default();
                     for p in range.clone() {
-                        if s.delta[p] > 0.0 {
+                        if s.delta[p] > 0.0 || s.delta[p].is_nan() {
                             expected = expected
                                 + pair_stress(&branch(&s, p), &s.output[p].force, frictional);
                         } else {
