@@ -38,23 +38,32 @@ pub struct PairView<'a> {
 }
 
 impl PairView<'_> {
-    /// The neighbour list indexes these particles (checked once per pass, so
-    /// that the lane loops index without bounds checks).
-    fn check(&self) {
-        let n = self.position.len();
+    /// Pairs `range` exist and index these particles (checked once per
+    /// call, so that the lane loops index without bounds checks).
+    fn check(&self, range: &Range<usize>) {
+        let (n, nl) = (self.position.len(), self.neighbors);
+        let pairs = nl.pair_i.len();
         assert!(
-            self.neighbors.first.len() == n + 1
-                && self.radius.len() == n
-                && self.delta.len() == self.neighbors.pair_i.len()
-                && self.neighbors.pair_j.len() == self.neighbors.pair_i.len(),
+            self.radius.len() == n
+                && self.delta.len() == pairs
+                && nl.pair_j.len() == pairs
+                && range.end <= pairs,
             "particle arrays and neighbour list disagree"
+        );
+        let largest = nl.pair_i[range.clone()]
+            .iter()
+            .chain(&nl.pair_j[range.clone()])
+            .fold(0, |m, &k| m.max(k));
+        assert!(
+            range.is_empty() || (largest as usize) < n,
+            "a neighbour pair names particle {largest} of {n}"
         );
     }
 
     /// x_j - x_i of pair `p` (m), minimum image.
     ///
     /// # Safety
-    /// `p` < the number of pairs, and the list indexes these particles ([`Self::check`]).
+    /// Pair `p` passed [`Self::check`].
     #[inline(always)]
     unsafe fn branch(&self, p: usize) -> Vector3<f64> {
         unsafe {
@@ -112,8 +121,8 @@ pub fn stress_sums(
     range: Range<usize>,
     frictional: bool,
 ) -> StressSums {
-    view.check();
-    assert!(output.len() == view.delta.len() && range.end <= output.len());
+    view.check(&range);
+    assert_eq!(output.len(), view.delta.len());
     match (simd::active(), frictional) {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the CPU has the features the copy was built for; checked above.
@@ -209,8 +218,7 @@ pub fn add_affine_slip<L: ContactLaw>(
     first: usize,
     tangential: &mut [Vector3<f64>],
 ) {
-    view.check();
-    assert!(first + tangential.len() <= view.delta.len());
+    view.check(&(first..first + tangential.len()));
     match simd::active() {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the CPU has the features the copy was built for; checked above.
@@ -430,5 +438,13 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    #[should_panic(expected = "a neighbour pair names particle 500 of 500")]
+    fn a_pair_naming_a_missing_particle_is_refused_before_any_load() {
+        let mut s = scene(1);
+        s.nl.pair_j[3] = s.position.len() as u32;
+        stress_sums(&view(&s), &s.output, 0..10, true);
     }
 }

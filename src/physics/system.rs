@@ -448,6 +448,8 @@ impl System {
         if self.frictional() {
             let law = self.frictional_law();
             let h = &mut self.history;
+            // field by field, not `pair_view`: the tangential forces are
+            // borrowed mutably beside it
             let view = PairView {
                 cell: &self.cell,
                 position: &self.particles.position,
@@ -694,7 +696,8 @@ impl System {
     }
 
     /// x_j - x_i of pair `p` (m), minimum image. Positions do not move between
-    /// a force evaluation and the uses of this (stress, affine strain).
+    /// a force evaluation and the uses of this (contact forces, the affine
+    /// stiffness, the stability modes).
     #[inline]
     fn pair_branch(&self, p: usize) -> Vector3<f64> {
         let (i, j) = (
