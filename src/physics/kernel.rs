@@ -613,7 +613,7 @@ mod tests {
     use crate::physics::contact::{Frictionless, HertzMindlin, NormalDamping, TangentialVariant};
     use crate::physics::material::{Material, effective_shear, effective_young};
     use crate::physics::rng::SplitMix64;
-    use crate::physics::simd::{Isa, detected, set_isa_limit};
+    use crate::physics::simd::{Isa, LIMIT_TEST_LOCK, detected, set_isa_limit};
     use nalgebra::Matrix3;
 
     /// A dense random scene: polydisperse spheres at random places in a
@@ -713,6 +713,7 @@ mod tests {
                 touching > nl.len() / 4 && touching < nl.len(),
                 "{what}: scene"
             );
+            let _only_us = LIMIT_TEST_LOCK.lock().unwrap_or_else(|e| e.into_inner());
             for isa in Isa::ALL.into_iter().filter(|&i| i <= detected()) {
                 set_isa_limit(isa);
                 let mut hs = Histories::from(history.clone());

@@ -8,9 +8,10 @@
 //! built for them). Every lane does the IEEE operations of the per-pair
 //! formula ([`pair_stress`], [`pair_slip`]) in the same order, and the stress
 //! sums add the pairs in list order, so the results have the bits of the
-//! formula summed pair by pair; the tests below check it on every
-//! instruction set.
-#![cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+//! formula summed pair by pair (but for the sign and payload of a NaN, which
+//! Rust does not fix); the tests below check it on every instruction set
+//! this CPU has.
+#![cfg_attr(not(target_arch = "x86_64"), allow(dead_code, unused_imports))]
 
 use super::cell::Cell;
 use super::contact::ContactLaw;
@@ -76,7 +77,10 @@ impl PairView<'_> {
         }
     }
 
-    /// R* of pair `p`. # Safety: as [`Self::branch`].
+    /// R* of pair `p`.
+    ///
+    /// # Safety
+    /// As [`Self::branch`].
     #[inline(always)]
     unsafe fn r_star(&self, p: usize) -> f64 {
         unsafe {
@@ -138,7 +142,8 @@ pub fn stress_sums(
 }
 
 /// # Safety
-/// The CPU has AVX-512F; the view is checked and the range within it.
+/// The CPU has AVX-512F; the range passed the view's check, and `output`
+/// has an entry per pair.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn stress_avx512<const FRICTIONAL: bool>(
@@ -151,7 +156,7 @@ unsafe fn stress_avx512<const FRICTIONAL: bool>(
 }
 
 /// # Safety
-/// The view is checked and the range within it.
+/// The range passed the view's check, and `output` has an entry per pair.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // lane loops index rows of lanes
 unsafe fn stress_body<const FRICTIONAL: bool>(
@@ -164,31 +169,30 @@ unsafe fn stress_body<const FRICTIONAL: bool>(
     let mut acc = [0.0f64; 18];
     for start in range.clone().step_by(BLOCK) {
         let count = BLOCK.min(range.end - start);
-        for l in 0..count {
-            let p = start + l;
+        for lane in 0..count {
+            let p = start + lane;
             // SAFETY: p is in the range (the caller's promise)
-            let (lv, force, delta) = unsafe {
+            let (l, force, delta) = unsafe {
                 (
                     view.branch(p),
                     output.get_unchecked(p).force,
                     *view.delta.get_unchecked(p),
                 )
             };
-            let s = pair_stress(&lv, &force, FRICTIONAL);
-            let zero = Matrix3::zeros();
+            let s = pair_stress(&l, &force, FRICTIONAL);
             // a NaN overlap counts as touching, so that it shows in the stress
             let touching = delta > 0.0 || delta.is_nan();
             for e in 0..9 {
-                terms[e][l] = select(touching, s.0[e], zero[e]);
+                terms[e][lane] = select(touching, s.0[e], 0.0);
                 if FRICTIONAL {
-                    terms[9 + e][l] = select(touching, s.1[e], zero[e]);
+                    terms[9 + e][lane] = select(touching, s.1[e], 0.0);
                 }
             }
         }
         let entries = if FRICTIONAL { 18 } else { 9 };
-        for l in 0..count {
+        for lane in 0..count {
             for e in 0..entries {
-                acc[e] += terms[e][l];
+                acc[e] += terms[e][lane];
             }
         }
     }
@@ -218,7 +222,10 @@ pub fn add_affine_slip<L: ContactLaw>(
     first: usize,
     tangential: &mut [Vector3<f64>],
 ) {
-    view.check(&(first..first + tangential.len()));
+    let end = first
+        .checked_add(tangential.len())
+        .expect("pair range overflows");
+    view.check(&(first..end));
     match simd::active() {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the CPU has the features the copy was built for; checked above.
@@ -229,7 +236,7 @@ pub fn add_affine_slip<L: ContactLaw>(
 }
 
 /// # Safety
-/// The CPU has AVX-512F; the view is checked and the pairs within it.
+/// The CPU has AVX-512F; the pairs passed the view's check.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn slip_avx512<L: ContactLaw>(
@@ -244,7 +251,7 @@ unsafe fn slip_avx512<L: ContactLaw>(
 }
 
 /// # Safety
-/// The view is checked and the pairs within it.
+/// The pairs passed the view's check.
 #[inline(always)]
 unsafe fn slip_body<L: ContactLaw>(
     view: &PairView,
@@ -254,24 +261,25 @@ unsafe fn slip_body<L: ContactLaw>(
     tangential: &mut [Vector3<f64>],
 ) {
     // the new forces of a block, one row of lanes per component (the lane
-    // loop vectorizes when it writes these, not the forces in place)
-    let mut gained = [[0.0f64; BLOCK]; 3];
+    // loop vectorizes when it writes these, not the forces in place; a pair
+    // apart computes a stiffness too, and keeps its force)
+    let mut updated = [[0.0f64; BLOCK]; 3];
     for start in (0..tangential.len()).step_by(BLOCK) {
         let count = BLOCK.min(tangential.len() - start);
         let block = &mut tangential[start..start + count];
-        for (l, t) in block.iter().enumerate() {
-            let p = first + start + l;
-            // SAFETY: p is within the list (the caller's promise)
-            let (lv, r_star, delta) =
+        for (lane, t) in block.iter().enumerate() {
+            let p = first + start + lane;
+            // SAFETY: p is within the checked pairs (the caller's promise)
+            let (l, r_star, delta) =
                 unsafe { (view.branch(p), view.r_star(p), *view.delta.get_unchecked(p)) };
-            let g = *t + pair_slip(&lv, deps, law.tangential_stiffness(r_star, delta));
-            let g = select3(delta > 0.0, &g, t);
+            let gained = *t + pair_slip(&l, deps, law.tangential_stiffness(r_star, delta));
+            let new = select3(delta > 0.0, &gained, t);
             for c in 0..3 {
-                gained[c][l] = g[c];
+                updated[c][lane] = new[c];
             }
         }
-        for (l, t) in block.iter_mut().enumerate() {
-            *t = Vector3::new(gained[0][l], gained[1][l], gained[2][l]);
+        for (lane, t) in block.iter_mut().enumerate() {
+            *t = Vector3::new(updated[0][lane], updated[1][lane], updated[2][lane]);
         }
     }
 }
@@ -284,7 +292,7 @@ mod tests {
     use super::*;
     use crate::physics::contact::{HertzMindlin, TangentialVariant};
     use crate::physics::rng::SplitMix64;
-    use crate::physics::simd::{detected, set_isa_limit};
+    use crate::physics::simd::{LIMIT_TEST_LOCK, detected, set_isa_limit};
 
     struct Scene {
         cell: Cell,
@@ -378,6 +386,7 @@ mod tests {
                             expected = expected + StressSums::default();
                         }
                     }
+                    let _only_us = LIMIT_TEST_LOCK.lock().unwrap_or_else(|e| e.into_inner());
                     for isa in isas() {
                         set_isa_limit(isa);
                         let got = stress_sums(&view(&s), &s.output, range.clone(), frictional);
@@ -414,6 +423,7 @@ mod tests {
                     *t += pair_slip(&branch(&s, p), &deps, k_t);
                 }
             }
+            let _only_us = LIMIT_TEST_LOCK.lock().unwrap_or_else(|e| e.into_inner());
             for isa in isas() {
                 // in uneven pieces, as the engine's parallel tasks cut them
                 let mut got = s.tangential.clone();
@@ -446,5 +456,36 @@ mod tests {
         let mut s = scene(1);
         s.nl.pair_j[3] = s.position.len() as u32;
         stress_sums(&view(&s), &s.output, 0..10, true);
+    }
+
+    #[test]
+    fn the_per_pair_formulas_are_the_physics() {
+        // stress terms: normal plus tangential is F (x) l, the normal part is
+        // (F . n) n (x) l, the tangential part has no component along n
+        let mut rng = SplitMix64::new(9);
+        let mut v =
+            || Vector3::new(rng.uniform(), rng.uniform(), rng.uniform()) - Vector3::repeat(0.5);
+        for _ in 0..100 {
+            let (l, f) = (v() * 2e-4, v());
+            let n = l.normalize();
+            let s = pair_stress(&l, &f, true);
+            let whole = f * l.transpose();
+            assert!((s.0 + s.1 - whole).norm() <= 1e-14 * whole.norm());
+            let along_n = (n.transpose() * s.0).transpose();
+            assert!((along_n - l * f.dot(&n)).norm() <= 1e-14 * whole.norm());
+            assert!((n.transpose() * s.1).norm() <= 1e-14 * whole.norm());
+            assert_eq!(pair_stress(&l, &f, false).0, whole);
+        }
+        // affine slip: simple shear dEps_xy = g of a pair along y slides j
+        // along x by g L; one along x has no tangential part
+        let (g, len, k_t) = (1e-6, 2e-4, 3e5);
+        let mut deps = Matrix3::zeros();
+        deps[(0, 1)] = g;
+        let slip = pair_slip(&Vector3::new(0.0, len, 0.0), &deps, k_t);
+        assert!((slip - Vector3::new(k_t * g * len, 0.0, 0.0)).norm() <= 1e-12 * k_t * g * len);
+        assert_eq!(
+            pair_slip(&Vector3::new(len, 0.0, 0.0), &deps, k_t),
+            Vector3::zeros()
+        );
     }
 }

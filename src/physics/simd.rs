@@ -48,6 +48,10 @@ pub fn detected() -> Isa {
 static LIMIT: AtomicU8 = AtomicU8::new(UNSET);
 const UNSET: u8 = u8::MAX;
 
+/// Held by tests that change the limit, so that no test runs another's copy.
+#[cfg(test)]
+pub(crate) static LIMIT_TEST_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Use no wider instructions than `limit` from now on (process-wide).
 pub fn set_isa_limit(limit: Isa) {
     LIMIT.store(limit as u8, Ordering::Relaxed);

@@ -76,7 +76,10 @@ pub trait ContactLaw: Sync + Send {
     /// Whether the law reads the pair's mass (`PairKinematics::inv_m_star`):
     /// only a dashpot does, so an undamped law's kernel does not load masses.
     fn uses_mass(&self) -> bool;
-    /// Tangential stiffness at overlap `delta` for an imposed affine slip (N/m).
+    /// Tangential stiffness at overlap `delta` for an imposed affine slip
+    /// (N/m). Pure, and called for pairs apart too (delta <= 0 or NaN: the
+    /// affine-slip pass computes every lane and keeps only the touching ones),
+    /// so it must not panic there.
     fn tangential_stiffness(&self, r_star: f64, delta: f64) -> f64;
 }
 
