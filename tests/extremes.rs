@@ -586,3 +586,60 @@ fn frictionless_kernel_is_the_limit_of_vanishing_friction() {
         assert!(b.frictional() && !a.frictional());
     })
 }
+
+/// A relaxation at fixed cell skips the stress and the zero strain
+/// increment each iteration (`Servo::holds_cell`). The skip changes no bit:
+/// the same relaxation under a servo that strains by zero every iteration,
+/// through `deform`, ends in the same state, cell included.
+#[test]
+fn holding_the_cell_skips_the_zero_strain_and_changes_no_bit() {
+    use shearband::physics::Stress;
+    use shearband::physics::relax::Servo;
+    struct ZeroStrain;
+    impl Servo for ZeroStrain {
+        fn strain(&mut self, _: &System, _: &Stress) -> Matrix3<f64> {
+            Matrix3::zeros()
+        }
+        fn error(&self, _: &System, _: &Stress) -> f64 {
+            0.0
+        }
+    }
+    assert!(FixedCell.holds_cell() && !ZeroStrain.holds_cell());
+    let prepared = one_thread(|| {
+        let params = PrepareParams {
+            particles: 50,
+            seed: 3,
+            ..Default::default()
+        };
+        prepare(&params, &mut Silent).unwrap()
+    });
+    let mut start = prepared.state.system.clone();
+    let mut shear = Matrix3::zeros();
+    shear[(0, 1)] = 2e-5;
+    start.apply_affine_strain(&shear).unwrap();
+    let criteria = RelaxCriteria {
+        unbalanced: 1e-6,
+        kinetic: 1e-12,
+        stress: 1.0,
+        max_iterations: 20_000,
+    };
+    let relaxed = |servo: &mut (dyn Servo + Send)| {
+        let mut s = start.clone();
+        let r =
+            one_thread(|| fire(&mut s, &criteria, &FireParams::default(), Some(servo))).unwrap();
+        (s, r.iterations)
+    };
+    let (held, n_held) = relaxed(&mut FixedCell);
+    let (strained, n_strained) = relaxed(&mut ZeroStrain);
+    assert!(n_held > 100, "{n_held} iterations");
+    assert_eq!(n_held, n_strained);
+    assert_eq!(state_hash(&held, true), state_hash(&strained, true));
+    let bits = |s: &System| {
+        s.cell()
+            .matrix()
+            .iter()
+            .map(|x| x.to_bits())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(bits(&held), bits(&strained));
+}

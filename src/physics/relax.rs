@@ -104,6 +104,12 @@ pub trait Servo {
     fn strain(&mut self, system: &System, stress: &Stress) -> Matrix3<f64>;
     /// Relative error of the controlled quantity (0 on target).
     fn error(&self, system: &System, stress: &Stress) -> f64;
+    /// True for a servo that never strains the cell and reads no stress to
+    /// decide so: a relaxation then skips both the stress and the (zero)
+    /// strain increment each iteration.
+    fn holds_cell(&self) -> bool {
+        false
+    }
 }
 
 /// No servo: the cell stays as it is (probes hold every strain component;
@@ -117,6 +123,9 @@ impl Servo for FixedCell {
     }
     fn error(&self, _: &System, _: &Stress) -> f64 {
         0.0
+    }
+    fn holds_cell(&self) -> bool {
+        true
     }
 }
 
@@ -407,7 +416,7 @@ pub fn damped_dynamics(
         return Ok(report);
     }
     for it in 0..criteria.max_iterations {
-        if let Some(s) = servo.as_deref_mut() {
+        if let Some(s) = servo.as_deref_mut().filter(|s| !s.holds_cell()) {
             let stress = system.stress();
             let d = s.strain(system, &stress);
             system.deform(&d)?;
@@ -518,7 +527,7 @@ pub fn fire(
             // FIRE grows its step up to dt_max: that one must be stable
             system.check_time_step(dt_max, "largest FIRE")?;
         }
-        if let Some(s) = servo.as_deref_mut() {
+        if let Some(s) = servo.as_deref_mut().filter(|s| !s.holds_cell()) {
             let stress = system.stress();
             let d = s.strain(system, &stress);
             system.deform(&d)?;
