@@ -22,6 +22,7 @@ use super::material::effective_radius;
 use super::neighbor::NeighborList;
 use super::particles::Particles;
 use super::simd::{self, Isa};
+use super::soa::{Vec3s, Vec3sMut};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -46,14 +47,15 @@ pub struct PairOutput {
     pub lever: Vector3<f64>,
 }
 
-/// The contact histories of the pairs of the neighbour list, as two arrays
-/// (the kernel loads overlaps eight at a time, and the gather reads only
-/// them). Checkpoints store them as one list of [`ContactHistory`].
+/// The contact histories of the pairs of the neighbour list, as arrays of
+/// components (the kernel loads and stores them eight lanes at a time, and
+/// the gather reads only the overlaps). Checkpoints store them as one list of
+/// [`ContactHistory`].
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(from = "Vec<ContactHistory>", into = "Vec<ContactHistory>")]
 pub struct Histories {
     /// Tangential force on i from j (N), per pair.
-    pub tangential: Vec<Vector3<f64>>,
+    pub tangential: Vec3s,
     /// Overlap at the last evaluation (m), per pair; 0 for a pair apart
     /// (whose tangential force is then 0 too).
     pub delta: Vec<f64>,
@@ -63,7 +65,7 @@ impl Histories {
     /// `len` pairs apart.
     pub fn apart(len: usize) -> Self {
         Self {
-            tangential: vec![Vector3::zeros(); len],
+            tangential: Vec3s::zeros(len),
             delta: vec![0.0; len],
         }
     }
@@ -78,13 +80,13 @@ impl Histories {
 
     pub fn get(&self, p: usize) -> ContactHistory {
         ContactHistory {
-            tangential: self.tangential[p],
+            tangential: self.tangential.get(p),
             delta: self.delta[p],
         }
     }
 
     pub fn set(&mut self, p: usize, h: ContactHistory) {
-        self.tangential[p] = h.tangential;
+        self.tangential.set(p, &h.tangential);
         self.delta[p] = h.delta;
     }
 
@@ -94,7 +96,7 @@ impl Histories {
 
     /// Heap bytes held.
     pub fn bytes(&self) -> usize {
-        self.tangential.capacity() * std::mem::size_of::<Vector3<f64>>() + self.delta.capacity() * 8
+        self.tangential.bytes() + self.delta.capacity() * 8
     }
 }
 
@@ -220,7 +222,7 @@ pub fn uniform_radius(radius: &[f64]) -> Option<f64> {
 /// `first..first + delta.len()`.
 pub struct PairsMut<'a> {
     pub first: usize,
-    pub tangential: &'a mut [Vector3<f64>],
+    pub tangential: Vec3sMut<'a>,
     pub delta: &'a mut [f64],
     pub output: &'a mut [PairOutput],
 }
@@ -253,7 +255,7 @@ unsafe fn chunk_avx512<L: ContactLaw, const UNIFORM: bool>(
 /// Without AVX-512: the pairs one at a time, with branches. (The blocked
 /// kernel pays for its branch-free lanes only with wide vectors and mask
 /// registers; built for AVX2, its lane loop does not vectorize.)
-fn scalar_chunk<L: ContactLaw>(scene: &Scene<L>, pairs: PairsMut) -> Option<BadPair> {
+fn scalar_chunk<L: ContactLaw>(scene: &Scene<L>, mut pairs: PairsMut) -> Option<BadPair> {
     let Scene {
         law,
         cell,
@@ -268,7 +270,7 @@ fn scalar_chunk<L: ContactLaw>(scene: &Scene<L>, pairs: PairsMut) -> Option<BadP
         let q = pairs.first + k;
         let (i, j) = (nl.pair_i[q] as usize, nl.pair_j[q] as usize);
         let (t, delta, o) = (
-            &mut pairs.tangential[k],
+            &mut pairs.tangential,
             &mut pairs.delta[k],
             &mut pairs.output[k],
         );
@@ -279,7 +281,8 @@ fn scalar_chunk<L: ContactLaw>(scene: &Scene<L>, pairs: PairsMut) -> Option<BadP
         if d2 >= rsum * rsum {
             // apart: clear once, when the contact opens
             if *delta != 0.0 {
-                (*t, *delta, *o) = (Vector3::zeros(), 0.0, PairOutput::default());
+                t.set(k, &Vector3::zeros());
+                (*delta, *o) = (0.0, PairOutput::default());
             }
             continue;
         }
@@ -310,14 +313,14 @@ fn scalar_chunk<L: ContactLaw>(scene: &Scene<L>, pairs: PairsMut) -> Option<BadP
             bad = Some((q, kin.delta / kin.r_star));
         }
         let history = ContactHistory {
-            tangential: *t,
+            tangential: t.get(k),
             delta: *delta,
         };
         let cf = law.contact(&kin, &history, dt);
         o.force = cf.tangential - n * cf.normal;
         *delta = kin.delta;
         if L::FRICTIONAL {
-            *t = cf.tangential;
+            t.set(k, &cf.tangential);
             o.lever = n.cross(&cf.tangential);
         }
     }
@@ -345,7 +348,7 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
     } = *scene;
     let PairsMut {
         first,
-        tangential: ts,
+        tangential: mut ts,
         delta: ds,
         output: os,
     } = pairs;
@@ -413,15 +416,14 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
             )
         };
         if valid == LANES {
-            let tb: &[Vector3<f64>; LANES] = ts[start..start + LANES].try_into().unwrap();
-            for (l, t) in tb.iter().enumerate() {
-                set3(&mut block.ft, l, t);
+            for (ft, t) in block.ft.iter_mut().zip(&ts.0) {
+                *ft = t[start..start + LANES].try_into().unwrap();
             }
             block.delta_old = ds[start..start + LANES].try_into().unwrap();
         } else {
             for l in 0..LANES {
                 let k = start + l.min(valid - 1);
-                set3(&mut block.ft, l, &ts[k]);
+                set3(&mut block.ft, l, &ts.get(k));
                 block.delta_old[l] = ds[k];
             }
         }
@@ -445,15 +447,19 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
         // write back; a pair apart gets the empty history and output (which it
         // already has unless it has just opened)
         ds[start..start + valid].copy_from_slice(&out.delta[..valid]);
+        if L::FRICTIONAL {
+            for (t, ot) in ts.0.iter_mut().zip(&out.tangential) {
+                t[start..start + valid].copy_from_slice(&ot[..valid]);
+            }
+        }
         for l in 0..valid {
-            let (t, o) = (&mut ts[start + l], &mut os[start + l]);
+            let o = &mut os[start + l];
             o.force = lane3(&out.force, l);
             if L::FRICTIONAL {
-                *t = lane3(&out.tangential, l);
                 o.lever = lane3(&out.lever, l);
             } else if !out.touching[l] {
                 // the frictionless law leaves both alone while touching
-                *t = Vector3::zeros();
+                ts.set(start + l, &Vector3::zeros());
                 o.lever = Vector3::zeros();
             }
         }
@@ -702,7 +708,7 @@ mod tests {
                 &scene,
                 PairsMut {
                     first: 0,
-                    tangential: &mut reference.tangential,
+                    tangential: reference.tangential.slice_mut(0..nl.len()),
                     delta: &mut reference.delta,
                     output: &mut ref_o,
                 },
@@ -724,7 +730,7 @@ mod tests {
                     let end = (first + len).min(nl.len());
                     let pairs = PairsMut {
                         first,
-                        tangential: &mut hs.tangential[first..end],
+                        tangential: hs.tangential.slice_mut(first..end),
                         delta: &mut hs.delta[first..end],
                         output: &mut os[first..end],
                     };

@@ -14,6 +14,7 @@ pub mod particles;
 pub mod relax;
 pub mod rng;
 pub mod simd;
+pub mod soa;
 pub mod stability;
 pub mod stress;
 pub mod system;

@@ -20,6 +20,7 @@ use super::kernel::PairOutput;
 use super::material::effective_radius;
 use super::neighbor::NeighborList;
 use super::simd::{self, Isa};
+use super::soa::Vec3sMut;
 use nalgebra::{Matrix3, Vector3};
 use std::ops::Range;
 
@@ -220,7 +221,7 @@ pub fn add_affine_slip<L: ContactLaw>(
     law: &L,
     deps: &Matrix3<f64>,
     first: usize,
-    tangential: &mut [Vector3<f64>],
+    tangential: Vec3sMut,
 ) {
     let end = first
         .checked_add(tangential.len())
@@ -244,7 +245,7 @@ unsafe fn slip_avx512<L: ContactLaw>(
     law: &L,
     deps: &Matrix3<f64>,
     first: usize,
-    tangential: &mut [Vector3<f64>],
+    tangential: Vec3sMut,
 ) {
     // SAFETY: the caller's promise
     unsafe { slip_body(view, law, deps, first, tangential) }
@@ -258,28 +259,35 @@ unsafe fn slip_body<L: ContactLaw>(
     law: &L,
     deps: &Matrix3<f64>,
     first: usize,
-    tangential: &mut [Vector3<f64>],
+    tangential: Vec3sMut,
 ) {
     // the new forces of a block, one row of lanes per component (the lane
     // loop vectorizes when it writes these, not the forces in place; a pair
     // apart computes a stiffness too, and keeps its force)
+    let [x, y, z] = tangential.0;
+    let (y, z) = (&mut y[..x.len()], &mut z[..x.len()]);
     let mut updated = [[0.0f64; BLOCK]; 3];
-    for start in (0..tangential.len()).step_by(BLOCK) {
-        let count = BLOCK.min(tangential.len() - start);
-        let block = &mut tangential[start..start + count];
-        for (lane, t) in block.iter().enumerate() {
+    for start in (0..x.len()).step_by(BLOCK) {
+        let count = BLOCK.min(x.len() - start);
+        let block = [
+            &mut x[start..start + count],
+            &mut y[start..start + count],
+            &mut z[start..start + count],
+        ];
+        for lane in 0..count {
             let p = first + start + lane;
+            let t = Vector3::new(block[0][lane], block[1][lane], block[2][lane]);
             // SAFETY: p is within the checked pairs (the caller's promise)
             let (l, r_star, delta) =
                 unsafe { (view.branch(p), view.r_star(p), *view.delta.get_unchecked(p)) };
-            let gained = *t + pair_slip(&l, deps, law.tangential_stiffness(r_star, delta));
-            let new = select3(delta > 0.0, &gained, t);
+            let gained = t + pair_slip(&l, deps, law.tangential_stiffness(r_star, delta));
+            let new = select3(delta > 0.0, &gained, &t);
             for c in 0..3 {
                 updated[c][lane] = new[c];
             }
         }
-        for (lane, t) in block.iter_mut().enumerate() {
-            *t = Vector3::new(updated[0][lane], updated[1][lane], updated[2][lane]);
+        for (t, u) in block.into_iter().zip(&updated) {
+            t.copy_from_slice(&u[..count]);
         }
     }
 }
@@ -293,6 +301,7 @@ mod tests {
     use crate::physics::contact::{HertzMindlin, TangentialVariant};
     use crate::physics::rng::SplitMix64;
     use crate::physics::simd::{LIMIT_TEST_LOCK, detected, set_isa_limit};
+    use crate::physics::soa::Vec3s;
 
     struct Scene {
         cell: Cell,
@@ -426,14 +435,22 @@ mod tests {
             let _only_us = LIMIT_TEST_LOCK.lock().unwrap_or_else(|e| e.into_inner());
             for isa in isas() {
                 // in uneven pieces, as the engine's parallel tasks cut them
-                let mut got = s.tangential.clone();
+                let mut components: Vec3s = s.tangential.iter().copied().collect();
                 set_isa_limit(isa);
                 let mut first = 0;
-                for piece in got.chunks_mut(97) {
-                    add_affine_slip(&view(&s), &law, &deps, first, piece);
-                    first += piece.len();
+                while first < components.len() {
+                    let end = (first + 97).min(components.len());
+                    add_affine_slip(
+                        &view(&s),
+                        &law,
+                        &deps,
+                        first,
+                        components.slice_mut(first..end),
+                    );
+                    first = end;
                 }
                 set_isa_limit(Isa::Avx512);
+                let got: Vec<_> = (0..components.len()).map(|p| components.get(p)).collect();
                 let changed = (0..got.len())
                     .filter(|&p| got[p] != s.tangential[p])
                     .count();

@@ -246,7 +246,7 @@ impl System {
         self.stability.omega2 = None;
         self.stability.due = true;
         if friction == 0.0 {
-            self.history.tangential.fill(Vector3::zeros());
+            self.history.tangential.fill_zero();
             for v in [&mut self.particles.spin, &mut self.particles.torque] {
                 v.iter_mut().for_each(|w| *w = Vector3::zeros());
             }

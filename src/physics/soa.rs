@@ -1,0 +1,129 @@
+//! Per-pair 3-vectors stored one component per array, so that the pair
+//! kernel and the passes over the pairs move eight lanes of a component
+//! with one vector load or store instead of gathering them from 24-byte
+//! records.
+
+use nalgebra::Vector3;
+use rayon::prelude::*;
+
+/// `len` vectors as three arrays of components.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Vec3s([Vec<f64>; 3]);
+
+impl Vec3s {
+    pub fn zeros(len: usize) -> Self {
+        Self(std::array::from_fn(|_| vec![0.0; len]))
+    }
+
+    pub fn len(&self) -> usize {
+        self.0[0].len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn get(&self, p: usize) -> Vector3<f64> {
+        Vector3::new(self.0[0][p], self.0[1][p], self.0[2][p])
+    }
+
+    pub fn set(&mut self, p: usize, v: &Vector3<f64>) {
+        for (c, a) in self.0.iter_mut().enumerate() {
+            a[p] = v[c];
+        }
+    }
+
+    pub fn fill_zero(&mut self) {
+        for a in &mut self.0 {
+            a.fill(0.0);
+        }
+    }
+
+    /// Heap bytes held.
+    pub fn bytes(&self) -> usize {
+        self.0.iter().map(|a| a.capacity() * 8).sum()
+    }
+
+    /// Entries `range`, mutably.
+    pub fn slice_mut(&mut self, range: std::ops::Range<usize>) -> Vec3sMut<'_> {
+        let [x, y, z] = &mut self.0;
+        Vec3sMut([&mut x[range.clone()], &mut y[range.clone()], &mut z[range]])
+    }
+
+    /// Consecutive pieces of `size` entries (the last one shorter), for
+    /// parallel tasks.
+    pub fn par_chunks_mut(
+        &mut self,
+        size: usize,
+    ) -> impl IndexedParallelIterator<Item = Vec3sMut<'_>> {
+        let [x, y, z] = &mut self.0;
+        (
+            x.par_chunks_mut(size),
+            y.par_chunks_mut(size),
+            z.par_chunks_mut(size),
+        )
+            .into_par_iter()
+            .map(|(x, y, z)| Vec3sMut([x, y, z]))
+    }
+}
+
+impl FromIterator<Vector3<f64>> for Vec3s {
+    fn from_iter<I: IntoIterator<Item = Vector3<f64>>>(iter: I) -> Self {
+        let mut out = Self::default();
+        for v in iter {
+            for (c, a) in out.0.iter_mut().enumerate() {
+                a.push(v[c]);
+            }
+        }
+        out
+    }
+}
+
+/// A mutable run of a [`Vec3s`]: component `c` of entry `k` is `self.0[c][k]`.
+pub struct Vec3sMut<'a>(pub [&'a mut [f64]; 3]);
+
+impl Vec3sMut<'_> {
+    pub fn len(&self) -> usize {
+        self.0[0].len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    #[inline(always)]
+    pub fn get(&self, k: usize) -> Vector3<f64> {
+        Vector3::new(self.0[0][k], self.0[1][k], self.0[2][k])
+    }
+
+    #[inline(always)]
+    pub fn set(&mut self, k: usize, v: &Vector3<f64>) {
+        self.0[0][k] = v.x;
+        self.0[1][k] = v.y;
+        self.0[2][k] = v.z;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn components_round_trip_through_pieces() {
+        let v: Vec<Vector3<f64>> = (0..10)
+            .map(|k| Vector3::new(k as f64, -(k as f64), 0.5 * k as f64))
+            .collect();
+        let mut s: Vec3s = v.iter().copied().collect();
+        assert_eq!(s.len(), 10);
+        assert!((0..10).all(|p| s.get(p) == v[p]));
+        let pieces: Vec<usize> = s.par_chunks_mut(4).map(|c| c.len()).collect();
+        assert_eq!(pieces, [4, 4, 2]);
+        let mut piece = s.slice_mut(3..5);
+        piece.set(1, &Vector3::new(7.0, 8.0, 9.0));
+        assert_eq!(piece.get(0), v[3]);
+        assert_eq!(s.get(4), Vector3::new(7.0, 8.0, 9.0));
+        s.fill_zero();
+        assert_eq!(s, Vec3s::zeros(10));
+        assert_eq!(s.bytes(), 3 * 8 * s.0[0].capacity());
+    }
+}
