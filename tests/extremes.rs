@@ -643,3 +643,59 @@ fn holding_the_cell_skips_the_zero_strain_and_changes_no_bit() {
     };
     assert_eq!(bits(&held), bits(&strained));
 }
+
+/// The stress the pair kernel sums as it goes (`System::track_stress`, on
+/// in a relaxation whose servo strains the cell) has the bits of the stress
+/// pass, step after step of a servo-like loop, frictional and frictionless;
+/// and a strain increment or a step drops the sums, so that a stress asked
+/// for after one is the pass's again.
+#[test]
+fn the_stress_summed_by_the_kernel_is_the_stress_pass_bit_for_bit() {
+    let prepared = one_thread(|| {
+        let params = PrepareParams {
+            particles: 50,
+            seed: 3,
+            ..Default::default()
+        };
+        prepare(&params, &mut Silent).unwrap()
+    });
+    let frictional = prepared.state.system.clone();
+    let mut frictionless = frictional.clone();
+    frictionless.set_friction(0.0).unwrap();
+    let bits = |s: &shearband::physics::Stress| {
+        [s.normal, s.tangential, s.kinetic]
+            .iter()
+            .flat_map(|m| m.iter().map(|x| x.to_bits()).collect::<Vec<_>>())
+            .collect::<Vec<_>>()
+    };
+    for start in [frictional, frictionless] {
+        let mut tracked = start.clone();
+        tracked.track_stress(true);
+        let mut plain = start;
+        let mut rng = SplitMix64::new(5);
+        one_thread(|| {
+            for k in 0..300 {
+                let (a, b) = (tracked.stress(), plain.stress());
+                assert_eq!(bits(&a), bits(&b), "step {k}");
+                // a servo's answer to the stress, and a shear
+                let mut d = Matrix3::identity() * (1e-7 * (a.pressure() / 2e5 - 1.0));
+                d[(0, 1)] = 1e-6 * (rng.uniform() - 0.5);
+                tracked.deform(&d).unwrap();
+                plain.deform(&d).unwrap();
+                assert_eq!(
+                    bits(&tracked.stress()),
+                    bits(&plain.stress()),
+                    "strained {k}"
+                );
+                // as FIRE mixes them: velocities change, positions do not
+                for s in [&mut tracked, &mut plain] {
+                    s.particles.velocity.iter_mut().for_each(|v| *v *= 0.9);
+                }
+                tracked.step().unwrap();
+                plain.step().unwrap();
+            }
+        });
+        assert_eq!(state_hash(&tracked, true), state_hash(&plain, true));
+        assert!(tracked.stress().pressure() > 0.0);
+    }
+}

@@ -20,6 +20,7 @@ use super::contact::tangential::{select, select3};
 use super::contact::{ContactForce, ContactHistory, ContactLaw, PairKinematics};
 use super::material::effective_radius;
 use super::neighbor::NeighborList;
+use super::pair_passes::{STRESS_CHUNK, StressSums, touching_stress};
 use super::particles::Particles;
 use super::simd::{self, Isa};
 use super::soa::{Vec3s, Vec3sMut};
@@ -35,6 +36,9 @@ pub const LANES: usize = 64;
 /// Pairs per parallel task: whole blocks, and few enough tasks that their
 /// start-up costs little. (The split does not change any result.)
 pub const TASK: usize = 16 * LANES;
+
+// a task's pairs are whole stress chunks, and a block lies in one
+const _: () = assert!(TASK.is_multiple_of(STRESS_CHUNK) && STRESS_CHUNK.is_multiple_of(LANES));
 
 /// Latest evaluation of one pair of the neighbour list: what the particles
 /// gather. Kept small (the force loop streams it every step); the normal force
@@ -225,6 +229,11 @@ pub struct PairsMut<'a> {
     pub tangential: Vec3sMut<'a>,
     pub delta: &'a mut [f64],
     pub output: &'a mut [PairOutput],
+    /// When asked for: the stress partial sums of the stress chunks these
+    /// pairs make up (`first` and the end at chunk boundaries, or the end of
+    /// the list), zero on entry; the kernel adds each pair's terms in list
+    /// order, as `pair_passes::stress_sums` would.
+    pub stress: Option<&'a mut [StressSums]>,
 }
 
 /// Evaluate one task's pairs into their histories and outputs. Returns the
@@ -266,6 +275,7 @@ fn scalar_chunk<L: ContactLaw>(scene: &Scene<L>, mut pairs: PairsMut) -> Option<
         ..
     } = *scene;
     let mut bad = None;
+    let chunk0 = pairs.first / STRESS_CHUNK;
     for k in 0..pairs.delta.len() {
         let q = pairs.first + k;
         let (i, j) = (nl.pair_i[q] as usize, nl.pair_j[q] as usize);
@@ -275,6 +285,12 @@ fn scalar_chunk<L: ContactLaw>(scene: &Scene<L>, mut pairs: PairsMut) -> Option<
             &mut pairs.output[k],
         );
         let l = cell.branch(&p.position[i], &p.position[j]);
+        let mut add_stress = |force: &Vector3<f64>, delta: f64| {
+            if let Some(sums) = pairs.stress.as_deref_mut() {
+                let acc = &mut sums[q / STRESS_CHUNK - chunk0];
+                *acc = *acc + touching_stress(&l, force, delta, L::FRICTIONAL);
+            }
+        };
         let (ri, rj) = (p.radius[i], p.radius[j]);
         let rsum = ri + rj;
         let d2 = l.norm_squared();
@@ -284,6 +300,7 @@ fn scalar_chunk<L: ContactLaw>(scene: &Scene<L>, mut pairs: PairsMut) -> Option<
                 t.set(k, &Vector3::zeros());
                 (*delta, *o) = (0.0, PairOutput::default());
             }
+            add_stress(&o.force, *delta);
             continue;
         }
         let d = d2.sqrt();
@@ -323,6 +340,7 @@ fn scalar_chunk<L: ContactLaw>(scene: &Scene<L>, mut pairs: PairsMut) -> Option<
             t.set(k, &cf.tangential);
             o.lever = n.cross(&cf.tangential);
         }
+        add_stress(&o.force, *delta);
     }
     bad
 }
@@ -351,6 +369,7 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
         tangential: mut ts,
         delta: ds,
         output: os,
+        mut stress,
     } = pairs;
     let n = p.len();
     // every index of the list is < n (the list was built for these particles);
@@ -379,6 +398,8 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
         block.rj = [radius; LANES];
     }
     let mut out = BlockOut::default();
+    // the stress terms of a block (written in full before each read)
+    let mut terms = [[0.0f64; LANES]; 18];
     let mut index_i = [0i32; LANES];
     let mut index_j = [0i32; LANES];
     let mut bad = None;
@@ -463,8 +484,44 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
                 o.lever = Vector3::zeros();
             }
         }
+        if let Some(sums) = stress.as_deref_mut() {
+            let acc = &mut sums[(first + start) / STRESS_CHUNK - first / STRESS_CHUNK];
+            add_block_stress::<L>(cell, &block, &out, valid, &mut terms, acc);
+        }
     }
     bad
+}
+
+/// Add the stress terms of a block's first `valid` lanes to `acc`, lane by
+/// lane: the terms in a loop that vectorizes, then the sums in order.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // lane loops index rows of lanes
+fn add_block_stress<L: ContactLaw>(
+    cell: &Cell,
+    block: &Block,
+    out: &BlockOut,
+    valid: usize,
+    terms: &mut [[f64; LANES]; 18],
+    acc: &mut StressSums,
+) {
+    for l in 0..LANES {
+        let branch = cell.branch(&lane3(&block.si, l), &lane3(&block.sj, l));
+        let s = touching_stress(&branch, &lane3(&out.force, l), out.delta[l], L::FRICTIONAL);
+        for e in 0..9 {
+            terms[e][l] = s.0[e];
+            if L::FRICTIONAL {
+                terms[9 + e][l] = s.1[e];
+            }
+        }
+    }
+    for l in 0..valid {
+        for e in 0..9 {
+            acc.0[e] += terms[e][l];
+            if L::FRICTIONAL {
+                acc.1[e] += terms[9 + e][l];
+            }
+        }
+    }
 }
 
 /// An overlap beyond `limit` R*, or NaN geometry (reported as non-finite).
@@ -711,6 +768,7 @@ mod tests {
                     tangential: reference.tangential.slice_mut(0..nl.len()),
                     delta: &mut reference.delta,
                     output: &mut ref_o,
+                    stress: None,
                 },
             );
             let ref_h = Vec::from(reference);
@@ -733,6 +791,7 @@ mod tests {
                         tangential: hs.tangential.slice_mut(first..end),
                         delta: &mut hs.delta[first..end],
                         output: &mut os[first..end],
+                        stress: None,
                     };
                     evaluate_chunk(&scene, pairs);
                     first = end;
@@ -759,6 +818,93 @@ mod tests {
             damping,
             variant,
         }
+    }
+
+    /// The stress the kernel sums as it goes against the stress pass over
+    /// the outputs it wrote, bit for bit, on every instruction set, in tasks
+    /// of whole stress chunks.
+    fn check_stress<L: ContactLaw>(law: &L, what: &str) {
+        use crate::physics::pair_passes::{PairView, stress_sums};
+        for seed in 1..5 {
+            let (cell, p, nl, history) = scene(seed);
+            let scene = Scene {
+                law,
+                cell: &cell,
+                particles: &p,
+                neighbors: &nl,
+                dt: 2e-8,
+                max_overlap: 10.0,
+                uniform_radius: uniform_radius(&p.radius),
+            };
+            let m = nl.len();
+            let _only_us = LIMIT_TEST_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+            for isa in Isa::ALL.into_iter().filter(|&i| i <= detected()) {
+                set_isa_limit(isa);
+                let mut hs = Histories::from(history.clone());
+                let mut os = vec![PairOutput::default(); m];
+                let mut partials = vec![StressSums::default(); m.div_ceil(STRESS_CHUNK)];
+                let mut first = 0;
+                for chunks in [4, 1, 2].into_iter().cycle() {
+                    let end = (first + chunks * STRESS_CHUNK).min(m);
+                    let pairs = PairsMut {
+                        first,
+                        tangential: hs.tangential.slice_mut(first..end),
+                        delta: &mut hs.delta[first..end],
+                        output: &mut os[first..end],
+                        stress: Some(
+                            &mut partials[first / STRESS_CHUNK..end.div_ceil(STRESS_CHUNK)],
+                        ),
+                    };
+                    evaluate_chunk(&scene, pairs);
+                    first = end;
+                    if first == m {
+                        break;
+                    }
+                }
+                set_isa_limit(Isa::Avx512);
+                let got = partials.iter().fold(StressSums::default(), |a, b| a + *b);
+                let view = PairView {
+                    cell: &cell,
+                    position: &p.position,
+                    radius: &p.radius,
+                    neighbors: &nl,
+                    delta: &hs.delta,
+                };
+                let expected = (0..m.div_ceil(STRESS_CHUNK))
+                    .map(|c| {
+                        let range = c * STRESS_CHUNK..((c + 1) * STRESS_CHUNK).min(m);
+                        stress_sums(&view, &os, range, L::FRICTIONAL)
+                    })
+                    .fold(StressSums::default(), |a, b| a + b);
+                let bits = |s: &StressSums| -> Vec<u64> {
+                    s.0.iter().chain(s.1.iter()).map(|x| x.to_bits()).collect()
+                };
+                assert!(m > 3 * STRESS_CHUNK, "{what}: scene");
+                assert!(got.0.norm() > 0.0, "{what}: no stress");
+                assert_eq!(
+                    bits(&got),
+                    bits(&expected),
+                    "{what}, seed {seed}: the {} kernel's stress",
+                    isa.name()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn kernel_sums_the_stress_of_the_stress_pass_bit_for_bit() {
+        check_stress(
+            &hertz_mindlin(None, TangentialVariant::Rescale),
+            "Hertz-Mindlin",
+        );
+        let m = Material::GLASS;
+        check_stress(
+            &Frictionless {
+                e_star: effective_young(&m, &m),
+                damping: None,
+            },
+            "frictionless",
+        );
     }
 
     #[test]

@@ -27,6 +27,10 @@ use std::ops::Range;
 /// Pairs per block: a block's per-pair terms (18 per pair) stay in the L1 cache.
 const BLOCK: usize = 64;
 
+/// Pairs per stress partial sum (each summed in list order from zero; the
+/// partials then added in order, see [`stress_sums`]).
+pub const STRESS_CHUNK: usize = super::par::CHUNK;
+
 /// What the passes read of the system.
 #[derive(Clone, Copy)]
 pub struct PairView<'a> {
@@ -118,8 +122,28 @@ pub fn pair_stress(l: &Vector3<f64>, force: &Vector3<f64>, frictional: bool) -> 
     StressSums(fnorm * l.transpose(), ft * l.transpose())
 }
 
+/// What pair `p` with overlap `delta` adds to the stress sums: its
+/// [`pair_stress`] if it touches (a NaN overlap counts as touching, so that
+/// it shows in the stress), zeros if not.
+#[inline(always)]
+pub fn touching_stress(
+    l: &Vector3<f64>,
+    force: &Vector3<f64>,
+    delta: f64,
+    frictional: bool,
+) -> StressSums {
+    let s = pair_stress(l, force, frictional);
+    let touching = delta > 0.0 || delta.is_nan();
+    let keep = |m: &Matrix3<f64>| m.map(|x| select(touching, x, 0.0));
+    StressSums(keep(&s.0), keep(&s.1))
+}
+
 /// The stress sums of pairs `range`, added in list order from zero (a pair
-/// apart adds zeros).
+/// apart adds zeros). Chunks of [`STRESS_CHUNK`] pairs, each summed from
+/// zero, then the chunks in order, is how [`System::stress`] adds them (the
+/// pair kernel can sum them the same way as it goes).
+///
+/// [`System::stress`]: super::System::stress
 pub fn stress_sums(
     view: &PairView,
     output: &[PairOutput],
@@ -180,13 +204,11 @@ unsafe fn stress_body<const FRICTIONAL: bool>(
                     *view.delta.get_unchecked(p),
                 )
             };
-            let s = pair_stress(&l, &force, FRICTIONAL);
-            // a NaN overlap counts as touching, so that it shows in the stress
-            let touching = delta > 0.0 || delta.is_nan();
+            let s = touching_stress(&l, &force, delta, FRICTIONAL);
             for e in 0..9 {
-                terms[e][lane] = select(touching, s.0[e], 0.0);
+                terms[e][lane] = s.0[e];
                 if FRICTIONAL {
-                    terms[9 + e][lane] = select(touching, s.1[e], 0.0);
+                    terms[9 + e][lane] = s.1[e];
                 }
             }
         }

@@ -406,6 +406,27 @@ pub fn damped_dynamics(
     system: &mut System,
     criteria: &RelaxCriteria,
     params: &FireParams,
+    servo: Option<&mut dyn Servo>,
+) -> Result<RelaxReport, PhysicsError> {
+    let tracking = track_stress_for(system, servo.as_deref());
+    let result = damped_iterations(system, criteria, params, servo);
+    system.track_stress(tracking);
+    result
+}
+
+/// A servo that strains the cell reads the stress every iteration: have the
+/// kernel sum it as it goes ([`System::track_stress`]). Returns the setting
+/// to restore.
+fn track_stress_for(system: &mut System, servo: Option<&dyn Servo>) -> bool {
+    let tracking = system.tracking_stress();
+    system.track_stress(tracking || servo.is_some_and(|s| !s.holds_cell()));
+    tracking
+}
+
+fn damped_iterations(
+    system: &mut System,
+    criteria: &RelaxCriteria,
+    params: &FireParams,
     mut servo: Option<&mut dyn Servo>,
 ) -> Result<RelaxReport, PhysicsError> {
     let c = params.local_damping;
@@ -460,6 +481,18 @@ pub fn damped_dynamics(
 /// Relax `system` with FIRE until `criteria` hold (or the cap is hit: then
 /// `converged` is false, and the caller decides whether that is an error).
 pub fn fire(
+    system: &mut System,
+    criteria: &RelaxCriteria,
+    fire: &FireParams,
+    servo: Option<&mut dyn Servo>,
+) -> Result<RelaxReport, PhysicsError> {
+    let tracking = track_stress_for(system, servo.as_deref());
+    let result = fire_iterations(system, criteria, fire, servo);
+    system.track_stress(tracking);
+    result
+}
+
+fn fire_iterations(
     system: &mut System,
     criteria: &RelaxCriteria,
     fire: &FireParams,

@@ -16,7 +16,7 @@ use super::error::{PhysicsError, check};
 use super::kernel::{self, Histories, PairOutput, PairsMut, Scene};
 use super::material::{Material, effective_radius, effective_shear, effective_young};
 use super::neighbor::NeighborList;
-use super::pair_passes::{self, PairView, StressSums};
+use super::pair_passes::{self, PairView, STRESS_CHUNK, StressSums};
 use super::par::{CHUNK, chunked_sum, sum_of_chunks};
 use super::particles::Particles;
 use super::stability::{ModeContact, max_omega2, omega2_upper_bound};
@@ -102,6 +102,13 @@ pub struct System {
     neighbors: NeighborList,
     history: Histories,
     output: Vec<PairOutput>,
+    /// Whether each force evaluation also sums the contact stress (see
+    /// [`Self::track_stress`]), and those sums while they hold: from an
+    /// evaluation until anything moves the particles or the cell.
+    #[serde(skip)]
+    tracking_stress: bool,
+    #[serde(skip)]
+    contact_stress: Option<StressSums>,
     #[serde(skip)]
     timings: PhaseTimes,
     #[serde(skip)]
@@ -191,6 +198,8 @@ impl System {
             neighbors: NeighborList::default(),
             history: Histories::default(),
             output: Vec::new(),
+            tracking_stress: false,
+            contact_stress: None,
             timings: PhaseTimes::default(),
             stability: StabilityCheck::default(),
             particles,
@@ -413,6 +422,21 @@ impl System {
         self.timings = PhaseTimes::default();
     }
 
+    /// While `on`, each force evaluation also sums the contact stress as the
+    /// pair kernel goes, so that [`Self::stress`] before anything moves the
+    /// particles or the cell needs no pass over the pairs of its own (a
+    /// relaxation under a stress servo asks for the stress every
+    /// iteration). The sums are added in the order `stress` adds them, so
+    /// the bits are the same either way; off, an evaluation does none of
+    /// that work.
+    pub fn track_stress(&mut self, on: bool) {
+        self.tracking_stress = on;
+    }
+
+    pub fn tracking_stress(&self) -> bool {
+        self.tracking_stress
+    }
+
     /// `n` steps.
     pub fn run(&mut self, n: u64) -> Result<(), PhysicsError> {
         for _ in 0..n {
@@ -438,6 +462,7 @@ impl System {
     /// plane: an incremental spring never sees it through the velocities, and
     /// without it the shear stiffness comes out far too low.
     pub fn deform(&mut self, deps: &Matrix3<f64>) -> Result<(), PhysicsError> {
+        self.contact_stress = None;
         let size = deps.norm();
         check(
             "strain increment norm",
@@ -476,8 +501,10 @@ impl System {
         let v = self.cell.volume();
         let frictional = self.frictional();
         let view = self.pair_view();
-        let sums = sum_of_chunks(self.output.len(), StressSums::default(), |range| {
-            pair_passes::stress_sums(&view, &self.output, range, frictional)
+        let sums = self.contact_stress.unwrap_or_else(|| {
+            sum_of_chunks(self.output.len(), StressSums::default(), |range| {
+                pair_passes::stress_sums(&view, &self.output, range, frictional)
+            })
         });
         let p = &self.particles;
         let kinetic = chunked_sum(p.len(), Matrix3::zeros(), |i| {
@@ -721,6 +748,7 @@ impl System {
     /// Contact forces (tangential increment over `slip_dt`), then gather them
     /// onto the particles and kick velocities by `kick_dt / 2`.
     fn evaluate(&mut self, slip_dt: f64, kick_dt: f64) -> Result<(), PhysicsError> {
+        self.contact_stress = None;
         let t0 = Instant::now();
         if self.frictional() {
             let law = self.frictional_law();
@@ -755,22 +783,47 @@ impl System {
             uniform_radius: kernel::uniform_radius(&self.particles.radius),
         };
         let h = &mut self.history;
+        // the stress partials, one per stress chunk, a task's chunks together
+        let mut partials = if self.tracking_stress {
+            vec![StressSums::default(); nl.len().div_ceil(STRESS_CHUNK)]
+        } else {
+            Vec::new()
+        };
+        let mut slots: Vec<Option<&mut [StressSums]>> = if self.tracking_stress {
+            partials
+                .chunks_mut(kernel::TASK / STRESS_CHUNK)
+                .map(Some)
+                .collect()
+        } else {
+            (0..nl.len().div_ceil(kernel::TASK)).map(|_| None).collect()
+        };
         let worst = h
             .tangential
             .par_chunks_mut(kernel::TASK)
             .zip(h.delta.par_chunks_mut(kernel::TASK))
             .zip(self.output.par_chunks_mut(kernel::TASK))
+            .zip(slots.par_iter_mut())
             .enumerate()
-            .filter_map(|(c, ((tangential, delta), output))| {
+            .filter_map(|(c, (((tangential, delta), output), stress))| {
                 let pairs = PairsMut {
                     first: c * kernel::TASK,
                     tangential,
                     delta,
                     output,
+                    stress: stress.take(),
                 };
                 kernel::evaluate_chunk(&scene, pairs)
             })
             .min_by_key(|(pair, _)| *pair);
+        drop(slots);
+        if worst.is_none() && self.tracking_stress {
+            // added in chunk order, as `stress` adds them
+            self.contact_stress = Some(
+                partials
+                    .into_iter()
+                    .fold(StressSums::default(), |a, b| a + b),
+            );
+        }
         if let Some((pair, ratio)) = worst {
             if ratio.is_nan() {
                 // a NaN position or velocity reached the contact geometry
@@ -866,6 +919,7 @@ impl System {
         let h_inv = *self.cell.inverse();
         let half = 0.5 * dt;
         let frictional = self.frictional();
+        self.contact_stress = None;
         let reference = &self.neighbors.reference;
         let p = &mut self.particles;
         let (force, torque) = (&p.force, &p.torque);
@@ -900,6 +954,7 @@ impl System {
     /// Wrap positions, rebuild the neighbour list and carry each surviving
     /// pair's history over (both lists are sorted by (i, j)).
     fn rebuild_neighbors(&mut self) -> Result<(), PhysicsError> {
+        self.contact_stress = None;
         let p = &mut self.particles;
         p.position.par_iter_mut().for_each(|s| *s = wrap(*s));
         let skin = self.params.skin * p.radius.iter().cloned().fold(f64::INFINITY, f64::min);
