@@ -239,6 +239,16 @@ pub struct PairsMut<'a> {
 /// Evaluate one task's pairs into their histories and outputs. Returns the
 /// first pair over the overlap limit, if any.
 pub fn evaluate_chunk<L: ContactLaw>(scene: &Scene<L>, pairs: PairsMut) -> Option<BadPair> {
+    if let Some(sums) = &pairs.stress {
+        // a partial sum is one chunk's, summed by one task
+        let end = pairs.first + pairs.delta.len();
+        assert!(
+            pairs.first.is_multiple_of(STRESS_CHUNK)
+                && (end.is_multiple_of(STRESS_CHUNK) || end == scene.neighbors.len())
+                && sums.len() == end.div_ceil(STRESS_CHUNK) - pairs.first / STRESS_CHUNK,
+            "stress partials must cover whole stress chunks"
+        );
+    }
     let uniform = scene.uniform_radius.is_some();
     match (simd::active(), uniform) {
         #[cfg(target_arch = "x86_64")]

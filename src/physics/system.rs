@@ -428,7 +428,10 @@ impl System {
     /// relaxation under a stress servo asks for the stress every
     /// iteration). The sums are added in the order `stress` adds them, so
     /// the bits are the same either way; off, an evaluation does none of
-    /// that work.
+    /// that work. Every method that moves the particles or the cell drops
+    /// the sums; code that writes `particles.position` itself must call
+    /// [`Self::refresh`] before asking for the stress (as it must anyway,
+    /// for the forces).
     pub fn track_stress(&mut self, on: bool) {
         self.tracking_stress = on;
     }
