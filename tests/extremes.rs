@@ -27,6 +27,19 @@ fn one_thread<T: Send>(f: impl FnOnce() -> T + Send) -> T {
         .install(f)
 }
 
+/// A packing of 50 spheres prepared with the preparation's defaults, on one
+/// thread.
+fn prepared_50(seed: u64) -> Prepared {
+    one_thread(|| {
+        let params = PrepareParams {
+            particles: 50,
+            seed,
+            ..Default::default()
+        };
+        prepare(&params, &mut Silent).unwrap()
+    })
+}
+
 /// Least-squares slope of ln y against ln x.
 fn log_slope(x: &[f64], y: &[f64]) -> f64 {
     let lx: Vec<f64> = x.iter().map(|v| v.ln()).collect();
@@ -225,14 +238,7 @@ fn fifty_spheres_prepare_to_a_sane_state() {
 /// in 1e5 iterations), so 1e-10 is a deep target down to a few kPa.
 #[test]
 fn fire_reaches_an_unbalanced_force_ratio_of_1e_10() {
-    let prepared = one_thread(|| {
-        let params = PrepareParams {
-            particles: 50,
-            seed: 2,
-            ..Default::default()
-        };
-        prepare(&params, &mut Silent).unwrap()
-    });
+    let prepared = prepared_50(2);
     let low = &pressure_series()[1];
     for (name, state) in [("200 kPa", &prepared.state), ("30 kPa", &low.state)] {
         let mut system = state.system.clone();
@@ -605,14 +611,7 @@ fn holding_the_cell_skips_the_zero_strain_and_changes_no_bit() {
         }
     }
     assert!(FixedCell.holds_cell() && !ZeroStrain.holds_cell());
-    let prepared = one_thread(|| {
-        let params = PrepareParams {
-            particles: 50,
-            seed: 3,
-            ..Default::default()
-        };
-        prepare(&params, &mut Silent).unwrap()
-    });
+    let prepared = prepared_50(3);
     let mut start = prepared.state.system.clone();
     let mut shear = Matrix3::zeros();
     shear[(0, 1)] = 2e-5;
@@ -651,14 +650,7 @@ fn holding_the_cell_skips_the_zero_strain_and_changes_no_bit() {
 /// for after one is the pass's again.
 #[test]
 fn the_stress_summed_by_the_kernel_is_the_stress_pass_bit_for_bit() {
-    let prepared = one_thread(|| {
-        let params = PrepareParams {
-            particles: 50,
-            seed: 3,
-            ..Default::default()
-        };
-        prepare(&params, &mut Silent).unwrap()
-    });
+    let prepared = prepared_50(3);
     let frictional = prepared.state.system.clone();
     let mut frictionless = frictional.clone();
     frictionless.set_friction(0.0).unwrap();

@@ -738,6 +738,26 @@ mod tests {
         (cell, p, nl, history)
     }
 
+    /// What the kernel reads for `law` on a test scene (no overlap limit
+    /// that its overlaps could reach).
+    fn kernel_scene<'a, L>(
+        law: &'a L,
+        cell: &'a Cell,
+        p: &'a Particles,
+        nl: &'a NeighborList,
+        dt: f64,
+    ) -> Scene<'a, L> {
+        Scene {
+            law,
+            cell,
+            particles: p,
+            neighbors: nl,
+            dt,
+            max_overlap: 10.0,
+            uniform_radius: uniform_radius(&p.radius),
+        }
+    }
+
     fn bits(hs: &[ContactHistory], os: &[PairOutput]) -> Vec<u64> {
         let mut v = Vec::new();
         for (h, o) in hs.iter().zip(os) {
@@ -760,15 +780,7 @@ mod tests {
             let (cell, p, nl, history) = scene(seed);
             // the reference: the pairs one at a time (the engine's loop
             // before the blocked kernel), the whole list in one task
-            let scene = Scene {
-                law,
-                cell: &cell,
-                particles: &p,
-                neighbors: &nl,
-                dt,
-                max_overlap: 10.0,
-                uniform_radius: uniform_radius(&p.radius),
-            };
+            let scene = kernel_scene(law, &cell, &p, &nl, dt);
             let mut reference = Histories::from(history.clone());
             let mut ref_o = vec![PairOutput::default(); nl.len()];
             scalar_chunk(
@@ -837,15 +849,7 @@ mod tests {
         use crate::physics::pair_passes::{PairView, stress_sums};
         for seed in 1..5 {
             let (cell, p, nl, history) = scene(seed);
-            let scene = Scene {
-                law,
-                cell: &cell,
-                particles: &p,
-                neighbors: &nl,
-                dt: 2e-8,
-                max_overlap: 10.0,
-                uniform_radius: uniform_radius(&p.radius),
-            };
+            let scene = kernel_scene(law, &cell, &p, &nl, 2e-8);
             let m = nl.len();
             let _only_us = LIMIT_TEST_LOCK.lock().unwrap_or_else(|e| e.into_inner());
             for isa in Isa::ALL.into_iter().filter(|&i| i <= detected()) {

@@ -408,19 +408,24 @@ pub fn damped_dynamics(
     params: &FireParams,
     servo: Option<&mut dyn Servo>,
 ) -> Result<RelaxReport, PhysicsError> {
-    let tracking = track_stress_for(system, servo.as_deref());
-    let result = damped_iterations(system, criteria, params, servo);
-    system.track_stress(tracking);
-    result
+    with_stress_tracked(system, servo, |system, servo| {
+        damped_iterations(system, criteria, params, servo)
+    })
 }
 
-/// A servo that strains the cell reads the stress every iteration: have the
-/// kernel sum it as it goes ([`System::track_stress`]). Returns the setting
-/// to restore.
-fn track_stress_for(system: &mut System, servo: Option<&dyn Servo>) -> bool {
+/// Run a relaxation; if its servo strains the cell (and so reads the stress
+/// every iteration), with the kernel summing the stress as it goes
+/// ([`System::track_stress`]), then the old setting back.
+fn with_stress_tracked<R>(
+    system: &mut System,
+    servo: Option<&mut dyn Servo>,
+    relaxation: impl FnOnce(&mut System, Option<&mut dyn Servo>) -> R,
+) -> R {
     let tracking = system.tracking_stress();
-    system.track_stress(tracking || servo.is_some_and(|s| !s.holds_cell()));
-    tracking
+    system.track_stress(tracking || servo.as_deref().is_some_and(|s| !s.holds_cell()));
+    let result = relaxation(system, servo);
+    system.track_stress(tracking);
+    result
 }
 
 fn damped_iterations(
@@ -486,10 +491,9 @@ pub fn fire(
     fire: &FireParams,
     servo: Option<&mut dyn Servo>,
 ) -> Result<RelaxReport, PhysicsError> {
-    let tracking = track_stress_for(system, servo.as_deref());
-    let result = fire_iterations(system, criteria, fire, servo);
-    system.track_stress(tracking);
-    result
+    with_stress_tracked(system, servo, |system, servo| {
+        fire_iterations(system, criteria, fire, servo)
+    })
 }
 
 fn fire_iterations(
