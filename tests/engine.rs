@@ -413,3 +413,77 @@ fn a_violent_collision_stops_with_a_located_error() {
         "{err}"
     );
 }
+
+/// The stress the pair kernel sums as it goes (`System::track_stress`, on
+/// in a relaxation whose servo strains the cell) has the bits of the stress
+/// pass: 400 spheres (more pairs than one kernel task, a short last block),
+/// 2 threads, a shear that rebuilds the neighbour list, velocities changed
+/// between steps as FIRE changes them, frictional and frictionless. A
+/// strain increment drops the sums, and a relaxation leaves none behind.
+#[test]
+fn the_stress_summed_by_the_kernel_is_the_stress_pass_bit_for_bit() {
+    use shearband::physics::relax::{FireParams, PressureServo, RelaxCriteria, fire};
+    let start = pool(2).install(|| glass_packing(400, 2e5, EngineParams::default(), 4));
+    assert!(
+        start.neighbor_pairs() > 1024,
+        "{} pairs",
+        start.neighbor_pairs()
+    );
+    let bits = |s: &shearband::physics::Stress| {
+        [s.normal, s.tangential, s.kinetic]
+            .iter()
+            .flat_map(|m| m.iter().map(|x| x.to_bits()).collect::<Vec<_>>())
+            .collect::<Vec<_>>()
+    };
+    for friction in [0.5, 0.0] {
+        let mut plain = start.clone();
+        plain.set_friction(friction).unwrap();
+        let mut tracked = plain.clone();
+        tracked.track_stress(true);
+        let builds = tracked.neighbor_builds();
+        pool(2).install(|| {
+            for k in 0..300 {
+                tracked.step().unwrap();
+                plain.step().unwrap();
+                assert!(tracked.has_tracked_stress() && !plain.has_tracked_stress());
+                // as FIRE mixes them: velocities change, positions do not
+                for s in [&mut tracked, &mut plain] {
+                    s.particles.velocity.iter_mut().for_each(|v| *v *= 0.9);
+                }
+                let (a, b) = (tracked.stress(), plain.stress());
+                assert_eq!(bits(&a), bits(&b), "mu {friction}, step {k}");
+                let mut d = Matrix3::identity() * (1e-7 * (a.pressure() / 2e5 - 1.0));
+                d[(0, 1)] = 2e-4;
+                tracked.deform(&d).unwrap();
+                plain.deform(&d).unwrap();
+                assert!(!tracked.has_tracked_stress());
+                assert_eq!(
+                    bits(&tracked.stress()),
+                    bits(&plain.stress()),
+                    "strained {k}"
+                );
+            }
+        });
+        let rebuilds = tracked.neighbor_builds() - builds;
+        println!("mu {friction}: {rebuilds} rebuilds");
+        assert!(rebuilds >= 2, "{rebuilds} rebuilds");
+        assert_eq!(tracked.particles.position, plain.particles.position);
+        // a relaxation under a straining servo tracks for itself only
+        let mut relaxed = plain.clone();
+        let mut servo = PressureServo::new(2e5, 0.5, 2e-4).unwrap();
+        let criteria = RelaxCriteria {
+            unbalanced: 0.0,
+            kinetic: 0.0,
+            stress: 0.0,
+            max_iterations: 30,
+        };
+        fire(
+            &mut relaxed,
+            &criteria,
+            &FireParams::default(),
+            Some(&mut servo),
+        )
+        .unwrap();
+        assert!(!relaxed.tracking_stress() && !relaxed.has_tracked_stress());
+    }
+}

@@ -238,7 +238,17 @@ pub struct PairsMut<'a> {
 
 /// Evaluate one task's pairs into their histories and outputs. Returns the
 /// first pair over the overlap limit, if any.
-pub fn evaluate_chunk<L: ContactLaw>(scene: &Scene<L>, pairs: PairsMut) -> Option<BadPair> {
+///
+/// Contract: the neighbour list was built (`NeighborList::build`) for these
+/// particles, so its indices are below their count. The blocked kernel
+/// loads particles without bounds checks, trusting it; a check per block
+/// cost 3-5% of the kernel. So this is for the engine only (`System` holds
+/// its list privately), not part of the crate's interface.
+pub(crate) fn evaluate_chunk<L: ContactLaw>(scene: &Scene<L>, pairs: PairsMut) -> Option<BadPair> {
+    assert!(
+        pairs.output.len() == pairs.delta.len() && pairs.tangential.len() == pairs.delta.len(),
+        "pair arrays of different lengths"
+    );
     if let Some(sums) = &pairs.stress {
         // a partial sum is one chunk's, summed by one task
         let end = pairs.first + pairs.delta.len();
@@ -247,6 +257,10 @@ pub fn evaluate_chunk<L: ContactLaw>(scene: &Scene<L>, pairs: PairsMut) -> Optio
                 && (end.is_multiple_of(STRESS_CHUNK) || end == scene.neighbors.len())
                 && sums.len() == end.div_ceil(STRESS_CHUNK) - pairs.first / STRESS_CHUNK,
             "stress partials must cover whole stress chunks"
+        );
+        debug_assert!(
+            sums.iter().all(|s| *s == StressSums::default()),
+            "stress partials start from zero"
         );
     }
     let uniform = scene.uniform_radius.is_some();
@@ -382,8 +396,9 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
         mut stress,
     } = pairs;
     let n = p.len();
-    // every index of the list is < n (the list was built for these particles);
-    // the arrays must still hold n entries for the unchecked loads below
+    // every index of the list is < n: the list was built for these particles
+    // (`evaluate_chunk`'s contract), and n + 1 offsets say so; the arrays
+    // must still hold n entries for the unchecked loads below
     assert!(
         nl.first.len() == n + 1
             && [
@@ -433,6 +448,7 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
                 index_j[l] = nl.pair_j[pair] as i32;
             }
         }
+
         // SAFETY: AVX-512F (the caller's promise); the indices are < n, the
         // length of every particle array (above)
         unsafe {
@@ -447,7 +463,7 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
             )
         };
         if valid == LANES {
-            for (ft, t) in block.ft.iter_mut().zip(&ts.0) {
+            for (ft, t) in block.ft.iter_mut().zip(ts.components().iter()) {
                 *ft = t[start..start + LANES].try_into().unwrap();
             }
             block.delta_old = ds[start..start + LANES].try_into().unwrap();
@@ -479,7 +495,7 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
         // already has unless it has just opened)
         ds[start..start + valid].copy_from_slice(&out.delta[..valid]);
         if L::FRICTIONAL {
-            for (t, ot) in ts.0.iter_mut().zip(&out.tangential) {
+            for (t, ot) in ts.components().iter_mut().zip(&out.tangential) {
                 t[start..start + valid].copy_from_slice(&ot[..valid]);
             }
         }
@@ -876,7 +892,6 @@ mod tests {
                     }
                 }
                 set_isa_limit(Isa::Avx512);
-                let got = partials.iter().fold(StressSums::default(), |a, b| a + *b);
                 let view = PairView {
                     cell: &cell,
                     position: &p.position,
@@ -884,23 +899,22 @@ mod tests {
                     neighbors: &nl,
                     delta: &hs.delta,
                 };
-                let expected = (0..m.div_ceil(STRESS_CHUNK))
-                    .map(|c| {
-                        let range = c * STRESS_CHUNK..((c + 1) * STRESS_CHUNK).min(m);
-                        stress_sums(&view, &os, range, L::FRICTIONAL)
-                    })
-                    .fold(StressSums::default(), |a, b| a + b);
                 let bits = |s: &StressSums| -> Vec<u64> {
                     s.0.iter().chain(s.1.iter()).map(|x| x.to_bits()).collect()
                 };
                 assert!(m > 3 * STRESS_CHUNK, "{what}: scene");
-                assert!(got.0.norm() > 0.0, "{what}: no stress");
-                assert_eq!(
-                    bits(&got),
-                    bits(&expected),
-                    "{what}, seed {seed}: the {} kernel's stress",
-                    isa.name()
-                );
+                // chunk by chunk, as the stress pass sums them
+                for (c, got) in partials.iter().enumerate() {
+                    let range = c * STRESS_CHUNK..((c + 1) * STRESS_CHUNK).min(m);
+                    let expected = stress_sums(&view, &os, range, L::FRICTIONAL);
+                    assert!(got.0.norm() > 0.0, "{what}: no stress in chunk {c}");
+                    assert_eq!(
+                        bits(got),
+                        bits(&expected),
+                        "{what}, seed {seed}, chunk {c}: the {} kernel's stress",
+                        isa.name()
+                    );
+                }
             }
         }
     }

@@ -27,8 +27,9 @@ use std::ops::Range;
 /// Pairs per block: a block's per-pair terms (18 per pair) stay in the L1 cache.
 const BLOCK: usize = 64;
 
-/// Pairs per stress partial sum (each summed in list order from zero; the
-/// partials then added in order, see [`stress_sums`]).
+/// Pairs per stress partial sum: the chunk of [`super::par::sum_of_chunks`],
+/// through which `System::stress` adds the pairs (each chunk summed in list
+/// order from zero, the partials then in order).
 pub const STRESS_CHUNK: usize = super::par::CHUNK;
 
 /// What the passes read of the system.
@@ -122,7 +123,8 @@ pub fn pair_stress(l: &Vector3<f64>, force: &Vector3<f64>, frictional: bool) -> 
     StressSums(fnorm * l.transpose(), ft * l.transpose())
 }
 
-/// What pair `p` with overlap `delta` adds to the stress sums: its
+/// What a pair with branch `l`, force `force` and overlap `delta` adds to
+/// the stress sums: its
 /// [`pair_stress`] if it touches (a NaN overlap counts as touching, so that
 /// it shows in the stress), zeros if not.
 #[inline(always)]
@@ -286,7 +288,9 @@ unsafe fn slip_body<L: ContactLaw>(
     // the new forces of a block, one row of lanes per component (the lane
     // loop vectorizes when it writes these, not the forces in place; a pair
     // apart computes a stiffness too, and keeps its force)
-    let [x, y, z] = tangential.0;
+    let [x, y, z] = tangential.into_components();
+    // one length (Vec3sMut's promise); said again so that the lane loop
+    // indexes y and z without bounds checks
     let (y, z) = (&mut y[..x.len()], &mut z[..x.len()]);
     let mut updated = [[0.0f64; BLOCK]; 3];
     for start in (0..x.len()).step_by(BLOCK) {

@@ -35,6 +35,16 @@ where
         .into_par_iter()
         .map(|c| partial(c * CHUNK..((c + 1) * CHUNK).min(n)))
         .collect();
+    sum_of_partials(partials, zero)
+}
+
+/// The chunks' partial sums added in chunk order, from `zero`: how
+/// [`sum_of_chunks`] ends (and the pair kernel's stress sums, which it makes
+/// chunk by chunk as it goes).
+pub fn sum_of_partials<T>(partials: impl IntoIterator<Item = T>, zero: T) -> T
+where
+    T: std::ops::Add<Output = T>,
+{
     partials.into_iter().fold(zero, |a, b| a + b)
 }
 

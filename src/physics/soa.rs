@@ -47,7 +47,7 @@ impl Vec3s {
     /// Entries `range`, mutably.
     pub fn slice_mut(&mut self, range: std::ops::Range<usize>) -> Vec3sMut<'_> {
         let [x, y, z] = &mut self.0;
-        Vec3sMut([&mut x[range.clone()], &mut y[range.clone()], &mut z[range]])
+        Vec3sMut::new(&mut x[range.clone()], &mut y[range.clone()], &mut z[range])
     }
 
     /// Consecutive pieces of `size` entries (the last one shorter), for
@@ -63,7 +63,7 @@ impl Vec3s {
             z.par_chunks_mut(size),
         )
             .into_par_iter()
-            .map(|(x, y, z)| Vec3sMut([x, y, z]))
+            .map(|(x, y, z)| Vec3sMut::new(x, y, z))
     }
 }
 
@@ -79,10 +79,28 @@ impl FromIterator<Vector3<f64>> for Vec3s {
     }
 }
 
-/// A mutable run of a [`Vec3s`]: component `c` of entry `k` is `self.0[c][k]`.
-pub struct Vec3sMut<'a>(pub [&'a mut [f64]; 3]);
+/// A mutable run of a [`Vec3s`]: three component slices of one length.
+pub struct Vec3sMut<'a>([&'a mut [f64]; 3]);
 
-impl Vec3sMut<'_> {
+impl<'a> Vec3sMut<'a> {
+    /// The run made of three component slices, which must have one length.
+    pub fn new(x: &'a mut [f64], y: &'a mut [f64], z: &'a mut [f64]) -> Self {
+        assert!(
+            x.len() == y.len() && y.len() == z.len(),
+            "components of different lengths"
+        );
+        Self([x, y, z])
+    }
+
+    /// The component slices (x, y, z), of one length.
+    pub fn components(&mut self) -> &mut [&'a mut [f64]; 3] {
+        &mut self.0
+    }
+
+    pub fn into_components(self) -> [&'a mut [f64]; 3] {
+        self.0
+    }
+
     pub fn len(&self) -> usize {
         self.0[0].len()
     }
@@ -116,8 +134,15 @@ mod tests {
         let mut s: Vec3s = v.iter().copied().collect();
         assert_eq!(s.len(), 10);
         assert!((0..10).all(|p| s.get(p) == v[p]));
-        let pieces: Vec<usize> = s.par_chunks_mut(4).map(|c| c.len()).collect();
-        assert_eq!(pieces, [4, 4, 2]);
+        let pieces: Vec<Vec<Vector3<f64>>> = s
+            .par_chunks_mut(4)
+            .map(|c| (0..c.len()).map(|k| c.get(k)).collect())
+            .collect();
+        assert_eq!(
+            pieces.iter().map(|p| p.len()).collect::<Vec<_>>(),
+            [4, 4, 2]
+        );
+        assert_eq!(pieces.concat(), v);
         let mut piece = s.slice_mut(3..5);
         piece.set(1, &Vector3::new(7.0, 8.0, 9.0));
         assert_eq!(piece.get(0), v[3]);

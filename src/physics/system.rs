@@ -17,7 +17,7 @@ use super::kernel::{self, Histories, PairOutput, PairsMut, Scene};
 use super::material::{Material, effective_radius, effective_shear, effective_young};
 use super::neighbor::NeighborList;
 use super::pair_passes::{self, PairView, STRESS_CHUNK, StressSums};
-use super::par::{CHUNK, chunked_sum, sum_of_chunks};
+use super::par::{CHUNK, chunked_sum, sum_of_chunks, sum_of_partials};
 use super::particles::Particles;
 use super::stability::{ModeContact, max_omega2, omega2_upper_bound};
 use super::stress::Stress;
@@ -103,10 +103,11 @@ pub struct System {
     history: Histories,
     output: Vec<PairOutput>,
     /// Whether each force evaluation also sums the contact stress (see
-    /// [`Self::track_stress`]), and those sums while they hold: from an
-    /// evaluation until anything moves the particles or the cell.
+    /// [`Self::track_stress`]); a setting of the run, not saved.
     #[serde(skip)]
     tracking_stress: bool,
+    /// Those sums, while they hold: from a tracked evaluation until anything
+    /// moves the particles or the cell, or tracking is switched off.
     #[serde(skip)]
     contact_stress: Option<StressSums>,
     #[serde(skip)]
@@ -429,15 +430,26 @@ impl System {
     /// iteration). The sums are added in the order `stress` adds them, so
     /// the bits are the same either way; off, an evaluation does none of
     /// that work. Every method that moves the particles or the cell drops
-    /// the sums; code that writes `particles.position` itself must call
+    /// the sums, and so does switching tracking off (a relaxation switches
+    /// it on for itself and off when it returns, so no sums outlive it);
+    /// code that tracks and writes `particles.position` itself must call
     /// [`Self::refresh`] before asking for the stress (as it must anyway,
     /// for the forces).
     pub fn track_stress(&mut self, on: bool) {
         self.tracking_stress = on;
+        if !on {
+            self.contact_stress = None;
+        }
     }
 
     pub fn tracking_stress(&self) -> bool {
         self.tracking_stress
+    }
+
+    /// Whether [`Self::stress`] would now use sums the kernel made, rather
+    /// than a pass of its own (for tests).
+    pub fn has_tracked_stress(&self) -> bool {
+        self.contact_stress.is_some()
     }
 
     /// `n` steps.
@@ -821,11 +833,7 @@ impl System {
         drop(slots);
         if worst.is_none() && self.tracking_stress {
             // added in chunk order, as `stress` adds them
-            self.contact_stress = Some(
-                partials
-                    .into_iter()
-                    .fold(StressSums::default(), |a, b| a + b),
-            );
+            self.contact_stress = Some(sum_of_partials(partials, StressSums::default()));
         }
         if let Some((pair, ratio)) = worst {
             if ratio.is_nan() {
