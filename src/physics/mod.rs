@@ -4,6 +4,7 @@
 pub mod cell;
 pub mod contact;
 pub mod error;
+pub mod gather;
 pub mod kernel;
 pub mod material;
 pub mod neighbor;

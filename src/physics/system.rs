@@ -13,6 +13,7 @@ use super::contact::{
     normal::hertz_energy,
 };
 use super::error::{PhysicsError, check};
+use super::gather::{self, GatherPlan};
 use super::kernel::{self, Histories, PairOutput, PairsMut, Scene};
 use super::material::{Material, effective_radius, effective_shear, effective_young};
 use super::neighbor::NeighborList;
@@ -110,6 +111,10 @@ pub struct System {
     /// moves the particles or the cell, or tracking is switched off.
     #[serde(skip)]
     contact_stress: Option<StressSums>,
+    /// How the AVX-512 gather walks the neighbour list (rebuilt with it,
+    /// and after a restart).
+    #[serde(skip)]
+    gather_plan: GatherPlan,
     #[serde(skip)]
     timings: PhaseTimes,
     #[serde(skip)]
@@ -201,6 +206,7 @@ impl System {
             output: Vec::new(),
             tracking_stress: false,
             contact_stress: None,
+            gather_plan: GatherPlan::default(),
             timings: PhaseTimes::default(),
             stability: StabilityCheck::default(),
             particles,
@@ -600,7 +606,8 @@ impl System {
             + nl.second.capacity()
             + nl.second_pairs.capacity())
             * 4
-            + nl.reference.capacity() * v3;
+            + nl.reference.capacity() * v3
+            + self.gather_plan.bytes();
         let contacts = self.history.bytes() + self.output.capacity() * size_of::<PairOutput>();
         particles + list + contacts
     }
@@ -859,11 +866,19 @@ impl System {
         &mut self,
         kick_dt: f64,
     ) -> Result<(), PhysicsError> {
-        let (out, delta) = (&self.output, &self.history.delta);
-        let nl = &self.neighbors;
+        if !self.gather_plan.is_for(&self.neighbors) {
+            self.gather_plan = GatherPlan::build(&self.neighbors);
+        }
         let half = 0.5 * kick_dt;
         let p = &mut self.particles;
-        let (inv_mass, inv_inertia, radius) = (&p.inv_mass, &p.inv_inertia, &p.radius);
+        let pairs = gather::Pairs {
+            neighbors: &self.neighbors,
+            plan: &self.gather_plan,
+            output: &self.output,
+            delta: &self.history.delta,
+            radius: &p.radius,
+        };
+        let (inv_mass, inv_inertia) = (&p.inv_mass, &p.inv_inertia);
         let bad = (
             p.force.par_chunks_mut(CHUNK),
             p.torque.par_chunks_mut(CHUNK),
@@ -873,38 +888,20 @@ impl System {
             .into_par_iter()
             .enumerate()
             .filter_map(|(c, (f, t, v, w))| {
+                gather::gather_sums::<FRICTIONAL>(&pairs, c * CHUNK, f, t);
                 let mut bad = None;
                 for k in 0..f.len() {
                     let i = c * CHUNK + k;
-                    let mut fi = Vector3::zeros();
-                    let mut ti = Vector3::zeros();
-                    let r = radius[i];
-                    let firsts = nl.first[i] as usize..nl.first[i + 1] as usize;
-                    for (o, &d) in out[firsts.clone()].iter().zip(&delta[firsts]) {
-                        fi += o.force;
-                        if FRICTIONAL {
-                            ti += o.lever * (r - 0.5 * d);
-                        }
-                    }
-                    for &q in &nl.second_pairs[nl.second[i] as usize..nl.second[i + 1] as usize] {
-                        let q = q as usize;
-                        fi -= out[q].force;
-                        if FRICTIONAL {
-                            ti += out[q].lever * (r - 0.5 * delta[q]);
-                        }
-                    }
-                    f[k] = fi;
-                    v[k] += fi * (inv_mass[i] * half);
+                    v[k] += f[k] * (inv_mass[i] * half);
                     if FRICTIONAL {
-                        t[k] = ti;
-                        w[k] += ti * (inv_inertia[i] * half);
+                        w[k] += t[k] * (inv_inertia[i] * half);
                     }
                     // NaN and inf propagate through the sum (spins only
                     // change, so can only turn non-finite, with torques)
                     let finite = if FRICTIONAL {
-                        (fi.sum() + v[k].sum() + w[k].sum()).is_finite()
+                        (f[k].sum() + v[k].sum() + w[k].sum()).is_finite()
                     } else {
-                        (fi.sum() + v[k].sum()).is_finite()
+                        (f[k].sum() + v[k].sum()).is_finite()
                     };
                     if !finite && bad.is_none() {
                         bad = Some(i);
