@@ -531,18 +531,19 @@ fn stirred_frictionless() -> System {
 
 /// mu = 0 runs a kernel that stores no tangential history, loads no spins,
 /// accumulates no torques and integrates no rotations. Skipping that work
-/// changed no bit of the results: the hashes below were taken before (commit
-/// 4f1f5cc) on a compression, a stirred run, a frictional run and a switch
-/// back to mu = 0 (which now also clears the torques left by the frictional
-/// run; the hash of that last state leaves torques out). Update them only
-/// with PHYSICS_VERSION.
+/// changed no bit of the results: the hashes below were first taken before
+/// it (commit 4f1f5cc, physics version 2) on a compression, a stirred run, a
+/// frictional run and a switch back to mu = 0 (which now also clears the
+/// torques left by the frictional run; the hash of that last state leaves
+/// torques out); these are of physics version 3. Update them only with
+/// PHYSICS_VERSION.
 #[test]
 fn frictionless_kernel_skips_rotations_and_changes_no_result() {
     one_thread(|| {
         let mut s = stirred_frictionless();
         let spins = s.particles.spin.clone();
         s.run(2000).unwrap();
-        assert_eq!(state_hash(&s, true), 0xead4_0870_6727_a730);
+        assert_eq!(state_hash(&s, true), 0x4641_f6bf_a89b_6dc7);
         // spins are carried, never changed; no torque, no tangential force
         assert_eq!(s.particles.spin, spins);
         assert!(s.particles.torque.iter().all(|t| *t == Vector3::zeros()));
@@ -555,11 +556,11 @@ fn frictionless_kernel_skips_rotations_and_changes_no_result() {
 
         s.set_friction(0.5).unwrap();
         s.run(500).unwrap();
-        assert_eq!(state_hash(&s, true), 0xd448_039b_236f_4498);
+        assert_eq!(state_hash(&s, true), 0x5bf4_4a27_1650_f09a);
         assert!(s.particles.torque.iter().any(|t| *t != Vector3::zeros()));
         s.set_friction(0.0).unwrap();
         s.run(1000).unwrap();
-        assert_eq!(state_hash(&s, false), 0x9896_2eda_b0d6_db09);
+        assert_eq!(state_hash(&s, false), 0xb1f3_309b_6987_1a59);
         // switching to mu = 0 cleared the torques of the frictional run
         assert!(s.particles.torque.iter().all(|t| *t == Vector3::zeros()));
     })

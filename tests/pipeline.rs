@@ -457,27 +457,38 @@ fn an_unconverged_relaxation_is_flagged() {
 /// the snapshot, the shear and the preparation, with hashes and logs.
 #[test]
 fn explain_traces_a_modulus_to_its_simulations() {
-    let (dir, _) = setup(&format!("{TINY}\n[analysis]\nplateau_used = \"elastic\"\n"));
+    // snapshots to 0.05 only: at 0.1 (q/p0 ~ 0.5) the sweeps of a
+    // 60-sphere packing may soften from 1e-7 on without any plateau (physics
+    // version 3's sample does), and the test needs an elastic modulus
+    let pipeline = TINY
+        .replace(
+            "snapshots = [0.0, 0.05, 0.1]",
+            "snapshots = [0.0, 0.025, 0.05]",
+        )
+        .replace("until = 0.1", "until = 0.05");
+    let (dir, _) = setup(&format!(
+        "{pipeline}\n[analysis]\nplateau_used = \"elastic\"\n"
+    ));
     let d = dir.path();
-    let o = shearband(d, &["explain", "p.toml", "A1111@0.1"]);
+    let o = shearband(d, &["explain", "p.toml", "A1111@0.05"]);
     assert!(!o.status.success());
     assert!(text(&o).contains("not computed yet"), "{}", text(&o));
     run_ok(d, &["run", "p.toml"]);
-    let out = run_ok(d, &["explain", "p.toml", "A1111@0.1"]);
+    let out = run_ok(d, &["explain", "p.toml", "A1111@0.05"]);
     println!("{out}");
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(d.join("results/tiny/report.json")).unwrap())
             .unwrap();
     let used = report["states"][2]["moduli"]["A1111"]["used"]
         .as_f64()
-        .expect("an elastic A1111 at 0.1");
+        .expect("an elastic A1111 at 0.05");
     assert!(out.contains(&format!("{used:.5e} Pa")), "{out}");
     for needle in [
-        "probe@0.100/11+/",
+        "probe@0.050/11+/",
         "direction 11 forward",
-        "reference@0.100",
-        "shear@0.100",
+        "reference@0.050",
         "shear@0.050",
+        "shear@0.025",
         "prepare",
         "probe-",
         "shear-",
@@ -498,9 +509,9 @@ fn explain_traces_a_modulus_to_its_simulations() {
 
     for (query, expected) in [
         ("A1111@0.7", "no frozen state at gamma/Delta0 = 0.7"),
-        ("A1114@0.1", "expected COMPONENT@STATE"),
+        ("A1114@0.05", "expected COMPONENT@STATE"),
         ("A1111", "expected COMPONENT@STATE"),
-        ("A2323@0.1", "not measured at this state"),
+        ("A2323@0.05", "not measured at this state"),
     ] {
         let o = shearband(d, &["explain", "p.toml", query]);
         assert!(!o.status.success(), "{query} accepted");
@@ -594,13 +605,15 @@ fn probe_a_stored_state_by_hand() {
 /// reference names no variant is refused.
 #[test]
 fn a_tradeoff_study_tabulates_cost_and_errors() {
+    // the study reads state 0.05, where every variant's 60-sphere packing has
+    // an elastic A1111 (see the explain test on state 0.1)
     let (dir, _) = setup(TINY);
     let d = dir.path();
     let study = r#"
 name = "study"
 base = "p.toml"
 reference = "tight"
-state = 0.1
+state = 0.05
 
 [[variant]]
 name = "tight"

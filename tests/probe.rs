@@ -1,7 +1,8 @@
 //! Probes of a frozen isotropic state (gamma = 0): the elastic plateau is flat
 //! from 1e-8 to 1e-6 (numerical stability at the small extreme), forward and
 //! reverse probes agree at small amplitude, the isotropic state is isotropic
-//! within a few percent, and probes are bit-identical on 1 and 2 threads.
+//! within the spread of such small packings, and probes are bit-identical on
+//! 1 and 2 threads.
 
 use shearband::stages::PackingState;
 use shearband::stages::Silent;
@@ -65,18 +66,21 @@ fn isotropic_state_probes() {
     let p33 = run(state, Direction::E33, Sign::Forward, 1e-7);
     let p12 = run(state, Direction::E12, Sign::Forward, 1e-7);
     let p13 = run(state, Direction::E13, Sign::Forward, 1e-7);
-    // Differences relative to the stiffness scale A1111: the off-diagonal
-    // A1122 is ~8x smaller than A1111, and in a 250-sphere packing the fabric
-    // fluctuates by a few percent of the scale, which is a large fraction of
-    // the small component itself (both figures are printed).
+    // Differences relative to the stiffness scale A1111, bounded by the
+    // spread of 250-sphere packings: over seeds 1-8 (`cargo run --release
+    // --example isotropy_spread -- 250`) the diagonal moduli differ by up to
+    // 6.8% of A1111 (11 of 24 pairs beyond 3%), A1122 and A1133 by up to
+    // 2.9%, A1212 and A1313 by up to 2.6%. (Sheared, the paper pipeline's
+    // elastic A1111 and A3333 differ by 9% of A1111 at gamma/Delta0 = 0.1
+    // and 17% at 0.2.)
     let scale = a1111[1];
     let checks = [
-        ("A2222 vs A3333", p22.modulus(1, 1), p33.modulus(2, 2)),
-        ("A1122 vs A1133", p22.modulus(0, 0), p33.modulus(0, 0)),
-        ("A1212 vs A1313", p12.modulus(0, 1), p13.modulus(0, 2)),
-        ("A1111 vs A3333", a1111[1], p33.modulus(2, 2)),
+        ("A2222 vs A3333", p22.modulus(1, 1), p33.modulus(2, 2), 0.08),
+        ("A1122 vs A1133", p22.modulus(0, 0), p33.modulus(0, 0), 0.04),
+        ("A1212 vs A1313", p12.modulus(0, 1), p13.modulus(0, 2), 0.04),
+        ("A1111 vs A3333", a1111[1], p33.modulus(2, 2), 0.08),
     ];
-    for (name, a, b) in checks {
+    for (name, a, b, bound) in checks {
         let own = (a - b).abs() / a.abs().max(b.abs());
         let of_scale = (a - b).abs() / scale;
         println!(
@@ -84,7 +88,7 @@ fn isotropic_state_probes() {
             100.0 * of_scale,
             100.0 * own
         );
-        assert!(of_scale < 0.03, "{name}: {a:e} vs {b:e}");
+        assert!(of_scale < bound, "{name}: {a:e} vs {b:e}");
     }
     // shear modulus far from zero: the affine tangential increment reached the springs
     assert!(p12.modulus(0, 1) > 0.2 * a1111[1]);

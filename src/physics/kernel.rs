@@ -328,7 +328,7 @@ fn scalar_chunk<L: ContactLaw>(scene: &Scene<L>, mut pairs: PairsMut) -> Option<
             continue;
         }
         let d = d2.sqrt();
-        let n = l / d;
+        let n = normal_of(&l, d);
         let overlap = rsum - d;
         let kin = PairKinematics {
             normal: n,
@@ -423,6 +423,7 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
         block.rj = [radius; LANES];
     }
     let mut out = BlockOut::default();
+    let mut geometry = Geometry::default();
     // the stress terms of a block (written in full before each read)
     let mut terms = [[0.0f64; LANES]; 18];
     let mut index_i = [0i32; LANES];
@@ -474,13 +475,22 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
                 block.delta_old[l] = ds[k];
             }
         }
-        let (any_inexact, any_bad) =
-            evaluate_block::<L, UNIFORM>(law, cell, &block, &shape, &mut out, dt, limit);
+        let (any_inexact, any_bad) = evaluate_block::<L, UNIFORM>(
+            law,
+            cell,
+            &block,
+            &shape,
+            &mut geometry,
+            &mut out,
+            dt,
+            limit,
+        );
         if any_inexact {
             // the rare lanes, through the full law one by one
             for l in 0..valid {
                 if out.touching[l] && !out.exact[l] {
-                    let (_, kin, history) = lane_kinematics::<UNIFORM>(cell, &block, &shape, l);
+                    let (n, delta) = (lane3(&geometry.normal, l), geometry.delta[l]);
+                    let (kin, history) = lane_kinematics::<UNIFORM>(&block, &shape, l, n, delta);
                     let cf = law.contact(&kin, &history, dt);
                     set_lane(&mut out, l, true, &kin, &cf);
                 }
@@ -556,25 +566,51 @@ fn overlap_bad(delta: f64, r_star: f64, limit: f64) -> bool {
     delta > limit * r_star || delta.is_nan()
 }
 
-/// Geometry and kinematics of lane `l`: whether it touches (NaN counts as
-/// touching, so that it is reported), and the law's inputs.
+/// The geometry of a block's lanes: what the law's inputs need of the
+/// positions, computed for every lane before the law runs on any. Split off
+/// so that its chain of a square root then a division per lane overlaps
+/// across lanes, instead of stalling the law's much longer lane body.
+struct Geometry {
+    normal: [[f64; LANES]; 3],
+    delta: [f64; LANES],
+    touching: [bool; LANES],
+}
+
+impl Default for Geometry {
+    fn default() -> Self {
+        Self {
+            normal: Z3,
+            delta: Z,
+            touching: [false; LANES],
+        }
+    }
+}
+
+/// Unit normal, overlap and whether lane `l` touches (NaN counts as
+/// touching, so that it is reported).
 #[inline(always)]
-fn lane_kinematics<const UNIFORM: bool>(
-    cell: &Cell,
-    b: &Block,
-    shape: &Shape,
-    l: usize,
-) -> (bool, PairKinematics, ContactHistory) {
+fn lane_geometry(cell: &Cell, b: &Block, l: usize) -> (Vector3<f64>, f64, bool) {
     let lv = cell.branch(&lane3(&b.si, l), &lane3(&b.sj, l));
-    let (ri, rj) = (b.ri[l], b.rj[l]);
-    let rsum = ri + rj;
+    let rsum = b.ri[l] + b.rj[l];
     let d2 = lv.norm_squared();
     let r2 = rsum * rsum;
     let touching = d2 < r2 || d2.is_nan() || r2.is_nan();
     let d = d2.sqrt();
-    let delta = rsum - d;
+    (normal_of(&lv, d), rsum - d, touching)
+}
+
+/// Kinematics of lane `l` from its geometry: the law's inputs.
+#[inline(always)]
+fn lane_kinematics<const UNIFORM: bool>(
+    b: &Block,
+    shape: &Shape,
+    l: usize,
+    normal: Vector3<f64>,
+    delta: f64,
+) -> (PairKinematics, ContactHistory) {
+    let (ri, rj) = (b.ri[l], b.rj[l]);
     let kin = PairKinematics {
-        normal: lv / d,
+        normal,
         delta,
         r_star: if UNIFORM {
             shape.r_star
@@ -592,7 +628,15 @@ fn lane_kinematics<const UNIFORM: bool>(
         tangential: lane3(&b.ft, l),
         delta: b.delta_old[l],
     };
-    (touching, kin, history)
+    (kin, history)
+}
+
+/// The unit vector along branch `l` of length `d`: one division and three
+/// multiplications (three divisions cost three times as much, and the
+/// kernel's lanes are bound by divisions and square roots).
+#[inline(always)]
+fn normal_of(l: &Vector3<f64>, d: f64) -> Vector3<f64> {
+    l * (1.0 / d)
 }
 
 /// Write the law's answer for lane `l`, or the empty contact if it does not touch.
@@ -614,18 +658,28 @@ fn set_lane(out: &mut BlockOut, l: usize, touching: bool, kin: &PairKinematics, 
 /// marked in `exact`. Returns whether any touching lane is inexact, and
 /// whether any is over the overlap limit.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)] // the block, its scratch and results, the law's step
 fn evaluate_block<L: ContactLaw, const UNIFORM: bool>(
     law: &L,
     cell: &Cell,
     b: &Block,
     shape: &Shape,
+    geometry: &mut Geometry,
     out: &mut BlockOut,
     dt: f64,
     limit: f64,
 ) -> (bool, bool) {
+    for l in 0..LANES {
+        let (n, delta, touching) = lane_geometry(cell, b, l);
+        set3(&mut geometry.normal, l, &n);
+        geometry.delta[l] = delta;
+        geometry.touching[l] = touching;
+    }
     let (mut any_inexact, mut any_bad) = (false, false);
     for l in 0..LANES {
-        let (touching, kin, history) = lane_kinematics::<UNIFORM>(cell, b, shape, l);
+        let touching = geometry.touching[l];
+        let (kin, history) =
+            lane_kinematics::<UNIFORM>(b, shape, l, lane3(&geometry.normal, l), geometry.delta[l]);
         let (cf, exact) = law.contact_common(&kin, &history, dt);
         out.exact[l] = exact;
         set_lane(out, l, touching, &kin, &cf);
@@ -987,7 +1041,8 @@ mod tests {
             set3(&mut b.ft, 0, &h.tangential);
             b.delta_old[0] = h.delta;
             let shape = Shape { r_star: 0.0 };
-            let (t, kin, hist) = lane_kinematics::<false>(&cell, &b, &shape, 0);
+            let (n, delta, t) = lane_geometry(&cell, &b, 0);
+            let (kin, hist) = lane_kinematics::<false>(&b, &shape, 0, n, delta);
             if t {
                 touching += 1;
                 let (cf, exact) = law.contact_common(&kin, &hist, 2e-8);

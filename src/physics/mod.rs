@@ -5,6 +5,7 @@ pub mod cell;
 pub mod contact;
 pub mod error;
 pub mod gather;
+pub mod integrate;
 pub mod kernel;
 pub mod material;
 pub mod neighbor;
@@ -29,4 +30,4 @@ pub use system::{EngineParams, System};
 
 /// Version of the physics: bump whenever a change alters results, so that
 /// content-addressed checkpoints computed before it are not reused.
-pub const PHYSICS_VERSION: u32 = 2;
+pub const PHYSICS_VERSION: u32 = 3;

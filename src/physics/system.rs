@@ -14,6 +14,7 @@ use super::contact::{
 };
 use super::error::{PhysicsError, check};
 use super::gather::{self, GatherPlan};
+use super::integrate;
 use super::kernel::{self, Histories, PairOutput, PairsMut, Scene};
 use super::material::{Material, effective_radius, effective_shear, effective_young};
 use super::neighbor::NeighborList;
@@ -923,15 +924,19 @@ impl System {
     /// First half kick and drift; returns the largest displacement since the
     /// last neighbour build, in metres, measured in the current cell.
     fn kick_drift(&mut self, dt: f64) -> f64 {
-        let h = *self.cell.matrix();
-        let h_inv = *self.cell.inverse();
-        let half = 0.5 * dt;
-        let frictional = self.frictional();
         self.contact_stress = None;
-        let reference = &self.neighbors.reference;
         let p = &mut self.particles;
-        let (force, torque) = (&p.force, &p.torque);
-        let (inv_mass, inv_inertia) = (&p.inv_mass, &p.inv_inertia);
+        let drift = integrate::Drift {
+            h: self.cell.matrix(),
+            h_inv: self.cell.inverse(),
+            dt,
+            force: &p.force,
+            torque: &p.torque,
+            inv_mass: &p.inv_mass,
+            inv_inertia: &p.inv_inertia,
+            reference: &self.neighbors.reference,
+            frictional: self.friction > 0.0,
+        };
         let max2 = (
             p.position.par_chunks_mut(CHUNK),
             p.velocity.par_chunks_mut(CHUNK),
@@ -939,22 +944,7 @@ impl System {
         )
             .into_par_iter()
             .enumerate()
-            .map(|(c, (s, v, w))| {
-                // four running maxima, so that no chain of max waits on the
-                // last (a max is the same in any order)
-                let mut max2 = [0.0f64; 4];
-                for k in 0..s.len() {
-                    let i = c * CHUNK + k;
-                    v[k] += force[i] * (inv_mass[i] * half);
-                    if frictional {
-                        w[k] += torque[i] * (inv_inertia[i] * half);
-                    }
-                    s[k] += h_inv * (v[k] * dt);
-                    let d2 = (h * (s[k] - reference[i])).norm_squared();
-                    max2[k % 4] = max2[k % 4].max(d2);
-                }
-                max2.into_iter().fold(0.0, f64::max)
-            })
+            .map(|(c, (s, v, w))| integrate::kick_drift(&drift, c * CHUNK, s, v, w))
             .reduce(|| 0.0, f64::max);
         max2.sqrt()
     }

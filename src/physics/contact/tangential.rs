@@ -52,8 +52,62 @@ pub struct TangentialForce {
 /// magnitude, and turn it by `twist` about n (first order; the magnitude is restored).
 #[inline(always)]
 pub fn rotate_into_plane(f: &Vector3<f64>, n: &Vector3<f64>, twist: f64) -> Vector3<f64> {
-    rotate::<true>(f, n, twist).0
+    let mag2 = f.norm_squared();
+    rotate::<true>(f, n, twist, &Reciprocals::of(mag2, 1.0)).0
 }
+
+/// 1/|F_old|^2 and 1/delta_old, from one division of their product (a
+/// division costs as much as ten multiplications, and the pair kernel's
+/// lanes are bound by them). `shared` is false where the product is not a
+/// positive normal number (a new contact, or a force so small that its
+/// square underflows): the values are then not the reciprocals.
+#[derive(Debug, Clone, Copy)]
+struct Reciprocals {
+    mag2: f64,
+    inv_mag2: f64,
+    inv_delta_old: f64,
+    shared: bool,
+}
+
+impl Reciprocals {
+    #[inline(always)]
+    fn of(mag2: f64, delta_old: f64) -> Self {
+        let product = mag2 * delta_old;
+        let shared = (f64::MIN_POSITIVE..f64::INFINITY).contains(&product);
+        let r = 1.0 / select(shared, product, 1.0);
+        Self {
+            mag2,
+            inv_mag2: r * delta_old,
+            inv_delta_old: r * mag2,
+            shared,
+        }
+    }
+}
+
+/// The stored force's magnitude is restored after the projection and the
+/// twist by sqrt(|F|^2 / |p'|^2) = 1 / sqrt((1 - u)(1 + twist^2)), with
+/// u = (n.F)^2 / |F|^2: the projection removes (n.F)^2 from |F|^2 and the
+/// twist, at right angles to p, adds twist^2 |p|^2. Per step u and twist^2
+/// are at most ~1e-10, where this second-order series is exact in double
+/// precision (its next terms are below 1e-18 for u, twist^2 < 1e-6) and
+/// saves a division and a square root.
+#[inline(always)]
+fn magnitude_series(u: f64, t2: f64) -> f64 {
+    1.0 + 0.5 * u - 0.5 * t2 + 0.375 * u * u + 0.375 * t2 * t2 - 0.25 * u * t2
+}
+
+/// sqrt(1 + y) for |y| < 1e-3, exact in double precision (the next term,
+/// 7 y^5 / 256, is below 3e-17): the rescale sqrt(delta / delta_old) on
+/// unloading, whose per-step ratio is within 1e-3 of 1 for all but a few
+/// contacts in a thousand, without a square root.
+#[inline(always)]
+fn sqrt_series(y: f64) -> f64 {
+    1.0 + y * (0.5 + y * (-0.125 + y * (0.0625 - 0.0390625 * y)))
+}
+
+/// Where the series apply (see [`magnitude_series`], [`sqrt_series`]).
+const MAGNITUDE_SERIES_RANGE: f64 = 1e-6;
+const SQRT_SERIES_RANGE: f64 = 1e-3;
 
 /// [`rotate_into_plane`]. `EXACT = true`: every case, with branches (one
 /// pair at a time). `EXACT = false`: the common case without branches, for
@@ -65,30 +119,31 @@ fn rotate<const EXACT: bool>(
     f: &Vector3<f64>,
     n: &Vector3<f64>,
     twist: f64,
+    r: &Reciprocals,
 ) -> (Vector3<f64>, bool) {
-    let mag2 = f.norm_squared();
+    let mag2 = r.mag2;
     if EXACT && mag2 == 0.0 {
         return (*f, true);
     }
-    let mut p = f - n * n.dot(f);
+    let along = n.dot(f);
+    let mut p = f - n * along;
     p += n.cross(&p) * twist;
-    let p2 = p.norm_squared();
-    if EXACT && p2 <= 0.0 {
-        return (p, true);
-    }
-    // sqrt(mag2/p2); per step the ratio is 1 to a few 1e-12, where the
-    // series 1 + x/2 - x^2/8 is exact in double precision and saves the sqrt
-    let x = mag2 / p2 - 1.0;
-    let in_series = x.abs() < 1e-6;
-    let series = 1.0 + 0.5 * x - 0.125 * x * x;
+    let u = along * along * r.inv_mag2;
+    let t2 = twist * twist;
+    let in_series = r.shared && u < MAGNITUDE_SERIES_RANGE && t2 < MAGNITUDE_SERIES_RANGE;
+    let series = magnitude_series(u, t2);
     if EXACT {
-        let scale = if in_series { series } else { (1.0 + x).sqrt() };
+        if in_series {
+            return (p * series, true);
+        }
+        let p2 = p.norm_squared();
+        // a force along n: its projection is 0
+        let scale = if p2 > 0.0 { (mag2 / p2).sqrt() } else { 1.0 };
         return (p * scale, true);
     }
-    // no stored force: nothing to carry; a force along n: its projection is 0
-    let degenerate = mag2 == 0.0 || p2 <= 0.0;
-    let rotated = select3(mag2 == 0.0, f, &select3(p2 <= 0.0, &p, &(p * series)));
-    (rotated, in_series || degenerate)
+    // no stored force: nothing to carry
+    let rotated = select3(mag2 == 0.0, f, &(p * series));
+    (rotated, in_series || mag2 == 0.0)
 }
 
 /// One step of the tangential spring.
@@ -98,11 +153,12 @@ pub fn mindlin_step(s: &TangentialStep) -> TangentialForce {
 }
 
 /// The common case of [`mindlin_step`], without branches (so that the pair
-/// kernel vectorizes it) and without its two rare and costly cases: a stored
-/// force turned by more than ~1e-3 rad in one step (the magnitude then needs
-/// a square root) and the Coulomb truncation. The flag is true when the
-/// answer is that of [`mindlin_step`], bit for bit; when it is false the
-/// caller must call [`mindlin_step`] (the kernel does, pair by pair).
+/// kernel vectorizes it) and without its rare and costly cases: a stored
+/// force turned by more than ~1e-3 rad in one step, an overlap that fell
+/// by more than 1e-3 of itself (both need a square root), and the Coulomb
+/// truncation. The flag is true when the answer is that of
+/// [`mindlin_step`], bit for bit; when it is false the caller must call
+/// [`mindlin_step`] (the kernel does, pair by pair).
 #[inline(always)]
 pub fn mindlin_step_common(s: &TangentialStep) -> (TangentialForce, bool) {
     step::<false>(s)
@@ -110,16 +166,28 @@ pub fn mindlin_step_common(s: &TangentialStep) -> (TangentialForce, bool) {
 
 #[inline(always)]
 fn step<const EXACT: bool>(s: &TangentialStep) -> (TangentialForce, bool) {
-    let (mut f, rotation_exact) = rotate::<EXACT>(&s.force_old, &s.normal, s.twist);
+    let r = Reciprocals::of(s.force_old.norm_squared(), s.delta_old);
+    let (mut f, rotation_exact) = rotate::<EXACT>(&s.force_old, &s.normal, s.twist, &r);
     // on unloading k_t ~ a ~ sqrt(delta) falls: scale F_t with it (x 1 is exact)
     let unloading = s.variant == TangentialVariant::Rescale && s.delta < s.delta_old;
+    let y = s.delta * r.inv_delta_old - 1.0;
+    let ratio_in_series = r.shared && y.abs() < SQRT_SERIES_RANGE;
+    let series = sqrt_series(y);
     if EXACT {
         if unloading {
-            f *= (s.delta / s.delta_old).sqrt();
+            f *= if ratio_in_series {
+                series
+            } else {
+                (s.delta / s.delta_old).sqrt()
+            };
         }
     } else {
-        f *= select(unloading, (s.delta / s.delta_old).sqrt(), 1.0);
+        f *= select(unloading, series, 1.0);
     }
+    // without a stored force any finite factor gives the same 0 (but a
+    // force whose square underflows is not 0)
+    let no_force = s.force_old.x == 0.0 && s.force_old.y == 0.0 && s.force_old.z == 0.0;
+    let rescale_exact = !unloading || ratio_in_series || no_force;
     f += s.slip * s.stiffness;
     let mag2 = f.norm_squared();
     let sliding = mag2 > s.limit * s.limit;
@@ -130,7 +198,7 @@ fn step<const EXACT: bool>(s: &TangentialStep) -> (TangentialForce, bool) {
     }
     (
         TangentialForce { force: f, sliding },
-        EXACT || (rotation_exact && !sliding),
+        EXACT || (rotation_exact && rescale_exact && !sliding),
     )
 }
 
@@ -215,31 +283,36 @@ mod tests {
         assert_eq!(mindlin_step(&loading).force.x, 1.0);
     }
 
-    /// The step as first written, with branches: the branch-free form must
-    /// give the same bits in every case.
+    /// The step written with branches, each case on its own: the
+    /// branch-free form must give the same bits in every case.
     fn branching_step(s: &TangentialStep) -> TangentialForce {
         let mag2 = s.force_old.norm_squared();
+        let product = mag2 * s.delta_old;
+        let shared = (f64::MIN_POSITIVE..f64::INFINITY).contains(&product);
+        let r = if shared { 1.0 / product } else { 1.0 };
         let mut f = if mag2 == 0.0 {
             s.force_old
         } else {
             let n = &s.normal;
-            let mut p = s.force_old - n * n.dot(&s.force_old);
+            let along = n.dot(&s.force_old);
+            let mut p = s.force_old - n * along;
             p += n.cross(&p) * s.twist;
-            let p2 = p.norm_squared();
-            if p2 <= 0.0 {
-                p
+            let (u, t2) = (along * along * (r * s.delta_old), s.twist * s.twist);
+            if shared && u < 1e-6 && t2 < 1e-6 {
+                p * (1.0 + 0.5 * u - 0.5 * t2 + 0.375 * u * u + 0.375 * t2 * t2 - 0.25 * u * t2)
+            } else if p.norm_squared() > 0.0 {
+                p * (mag2 / p.norm_squared()).sqrt()
             } else {
-                let x = mag2 / p2 - 1.0;
-                let scale = if x.abs() < 1e-6 {
-                    1.0 + 0.5 * x - 0.125 * x * x
-                } else {
-                    (1.0 + x).sqrt()
-                };
-                p * scale
+                p
             }
         };
         if s.variant == TangentialVariant::Rescale && s.delta < s.delta_old {
-            f *= (s.delta / s.delta_old).sqrt();
+            let y = s.delta * (r * mag2) - 1.0;
+            f *= if shared && y.abs() < 1e-3 {
+                1.0 + y * (0.5 + y * (-0.125 + y * (0.0625 - 0.0390625 * y)))
+            } else {
+                (s.delta / s.delta_old).sqrt()
+            };
         }
         f += s.slip * s.stiffness;
         let mag2 = f.norm_squared();
@@ -255,6 +328,43 @@ mod tests {
                 sliding: false,
             }
         }
+    }
+
+    /// The series against the functions they replace, over their ranges and
+    /// at their ends: within 2 ulp of the correctly rounded value.
+    #[test]
+    fn series_agree_with_the_square_roots() {
+        let ulp = f64::EPSILON;
+        let mut rng = crate::physics::rng::SplitMix64::new(11);
+        for k in 0..20_000 {
+            // log-uniform magnitudes up to the range, and the range itself
+            let scale = |x: f64, range: f64| range * 10f64.powf(-12.0 * x);
+            let u = if k == 0 {
+                0.999_999 * MAGNITUDE_SERIES_RANGE
+            } else {
+                scale(rng.uniform(), MAGNITUDE_SERIES_RANGE)
+            };
+            let t2 = scale(rng.uniform(), MAGNITUDE_SERIES_RANGE);
+            let exact = 1.0 / ((1.0 - u) * (1.0 + t2)).sqrt();
+            assert!(
+                (magnitude_series(u, t2) - exact).abs() <= 2.0 * ulp,
+                "u {u} t2 {t2}"
+            );
+            let sign = if k % 2 == 0 { -1.0 } else { 1.0 };
+            let y = sign
+                * if k < 2 {
+                    0.999_999 * SQRT_SERIES_RANGE
+                } else {
+                    scale(rng.uniform(), SQRT_SERIES_RANGE)
+                };
+            assert!(
+                (sqrt_series(y) - (1.0 + y).sqrt()).abs() <= 2.0 * ulp,
+                "y {y}"
+            );
+        }
+        // just outside, the series' error would show: they are not used there
+        let y = -3e-2;
+        assert!((sqrt_series(y) - (1.0 + y).sqrt()).abs() > 2.0 * ulp);
     }
 
     #[test]
