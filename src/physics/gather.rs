@@ -119,22 +119,46 @@ pub struct Pairs<'a> {
     pub radius: &'a [f64],
 }
 
+/// The second half kick of velocity Verlet: v <- v + F (inv_mass dt/2) and,
+/// with friction, w <- w + T (inv_inertia dt/2).
+pub struct Kick<'a> {
+    /// dt/2 (s).
+    pub half_dt: f64,
+    pub inv_mass: &'a [f64],
+    pub inv_inertia: &'a [f64],
+}
+
+/// The particles one task owns, `first..first + force.len()`: their net
+/// force and torque (written), velocity and spin (kicked).
+pub struct ParticlesMut<'a> {
+    pub force: &'a mut [Vector3<f64>],
+    pub torque: &'a mut [Vector3<f64>],
+    pub velocity: &'a mut [Vector3<f64>],
+    pub spin: &'a mut [Vector3<f64>],
+}
+
 /// Net force (and with `FRICTIONAL`, torque) of particles
-/// `first..first + force.len()`, into `force` and `torque`. `first` is a
-/// multiple of the group size.
-pub fn gather_sums<const FRICTIONAL: bool>(
+/// `first..first + p.force.len()`, then the kick. `first` is a multiple of
+/// the group size. Returns the first particle whose force, velocity or spin
+/// is not finite (NaN and inf propagate through the sums).
+pub fn gather_and_kick<const FRICTIONAL: bool>(
     pairs: &Pairs,
+    kick: &Kick,
     first: usize,
-    force: &mut [Vector3<f64>],
-    torque: &mut [Vector3<f64>],
-) {
+    p: ParticlesMut,
+) -> Option<usize> {
     let nl = pairs.neighbors;
-    let end = first + force.len();
+    let len = p.force.len();
+    let end = first + len;
     assert!(
         first.is_multiple_of(GROUP)
-            && torque.len() == force.len()
+            && [p.torque.len(), p.velocity.len(), p.spin.len()]
+                .iter()
+                .all(|&n| n == len)
             && end < nl.first.len()
             && pairs.radius.len() + 1 == nl.first.len()
+            && kick.inv_mass.len() >= end
+            && kick.inv_inertia.len() >= end
             && pairs.output.len() == nl.len()
             && pairs.delta.len() == nl.len(),
         "gather inputs disagree with the neighbour list"
@@ -146,9 +170,46 @@ pub fn gather_sums<const FRICTIONAL: bool>(
             // SAFETY: the CPU has AVX-512F; the plan is the list's, so its
             // pair indices are < the pair count, and its groups cover the
             // particles (checked above)
-            unsafe { sums_avx512::<FRICTIONAL>(pairs, first, force, torque) }
+            unsafe { gather_and_kick_avx512::<FRICTIONAL>(pairs, kick, first, p) }
         }
-        _ => sums_scalar::<FRICTIONAL>(pairs, first, force, torque),
+        _ => {
+            sums_scalar::<FRICTIONAL>(pairs, first, p.force, p.torque);
+            kick_scalar::<FRICTIONAL>(kick, first, p, 0..len)
+        }
+    }
+}
+
+/// The kick of particles `range` of a task's, one at a time; the first not
+/// finite.
+fn kick_scalar<const FRICTIONAL: bool>(
+    kick: &Kick,
+    first: usize,
+    p: ParticlesMut,
+    range: std::ops::Range<usize>,
+) -> Option<usize> {
+    let mut bad = None;
+    for k in range {
+        let i = first + k;
+        p.velocity[k] += p.force[k] * (kick.inv_mass[i] * kick.half_dt);
+        if FRICTIONAL {
+            p.spin[k] += p.torque[k] * (kick.inv_inertia[i] * kick.half_dt);
+        }
+        if bad.is_none() && !finite::<FRICTIONAL>(&p, k) {
+            bad = Some(i);
+        }
+    }
+    bad
+}
+
+/// Whether particle k's force, velocity and (with friction) spin are finite:
+/// their sum is (spins only change with torques, so can only turn
+/// non-finite with them).
+#[inline(always)]
+fn finite<const FRICTIONAL: bool>(p: &ParticlesMut, k: usize) -> bool {
+    if FRICTIONAL {
+        (p.force[k].sum() + p.velocity[k].sum() + p.spin[k].sum()).is_finite()
+    } else {
+        (p.force[k].sum() + p.velocity[k].sum()).is_finite()
     }
 }
 
@@ -192,34 +253,42 @@ fn sums_scalar<const FRICTIONAL: bool>(
     }
 }
 
-/// Eight particles at a time, one per lane (see the module's comment).
+/// Eight particles at a time, one per lane (see the module's comment); a
+/// whole group's sums are transposed to the particle arrays' layout in
+/// registers and kicked there, a last short group is kicked one particle at
+/// a time.
 ///
 /// # Safety
-/// The CPU has AVX-512F; `pairs.plan` is the plan of `pairs.neighbors`, and
-/// `output` and `delta` hold one entry per pair of it.
+/// The CPU has AVX-512F; `pairs.plan` is the plan of `pairs.neighbors`,
+/// `output` and `delta` hold one entry per pair of it, and the particle
+/// arrays hold the task's particles (checked by [`gather_and_kick`]).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn sums_avx512<const FRICTIONAL: bool>(
+unsafe fn gather_and_kick_avx512<const FRICTIONAL: bool>(
     pairs: &Pairs,
+    kick: &Kick,
     first: usize,
-    force: &mut [Vector3<f64>],
-    torque: &mut [Vector3<f64>],
-) {
+    p: ParticlesMut,
+) -> Option<usize> {
     use std::arch::x86_64::*;
     let plan = pairs.plan;
     // PairOutput is 6 doubles: force, then lever
     const _: () = assert!(std::mem::size_of::<PairOutput>() == 48);
     let out = pairs.output.as_ptr() as *const f64;
     let delta = pairs.delta.as_ptr();
-    for start in (0..force.len()).step_by(GROUP) {
-        let valid = GROUP.min(force.len() - start);
+    let len = p.force.len();
+    let mut bad = None;
+    for start in (0..len).step_by(GROUP) {
+        let valid = GROUP.min(len - start);
         let g = (first + start) / GROUP;
+        let i0 = first + start;
         let lanes: __mmask8 = ((1u16 << valid) - 1) as u8;
-        // SAFETY: AVX-512F; the radii of particles first + start.. (lanes
-        // beyond `valid` are not loaded); the plan's offsets index pairs
-        // of the list and its masks leave the others off
+        // SAFETY: AVX-512F; the radii of particles i0.. (lanes beyond
+        // `valid` are not loaded); the plan's offsets index pairs of the
+        // list and its masks leave the others off; a whole group's 24
+        // doubles of each particle array exist
         unsafe {
-            let radius = _mm512_maskz_loadu_pd(lanes, pairs.radius.as_ptr().add(first + start));
+            let radius = _mm512_maskz_loadu_pd(lanes, pairs.radius.as_ptr().add(i0));
             let half = _mm512_set1_pd(0.5);
             let mut f = [_mm512_setzero_pd(); 3];
             let mut t = [_mm512_setzero_pd(); 3];
@@ -246,20 +315,88 @@ unsafe fn sums_avx512<const FRICTIONAL: bool>(
                     }
                 }
             }
-            let mut lanes_of = [[0.0f64; GROUP]; 6];
-            for c in 0..3 {
-                _mm512_storeu_pd(lanes_of[c].as_mut_ptr(), f[c]);
-                _mm512_storeu_pd(lanes_of[3 + c].as_mut_ptr(), t[c]);
-            }
-            for l in 0..valid {
-                force[start + l] = Vector3::new(lanes_of[0][l], lanes_of[1][l], lanes_of[2][l]);
-                if FRICTIONAL {
-                    torque[start + l] =
-                        Vector3::new(lanes_of[3][l], lanes_of[4][l], lanes_of[5][l]);
+            if valid < GROUP {
+                let mut lanes_of = [[0.0f64; GROUP]; 6];
+                for c in 0..3 {
+                    _mm512_storeu_pd(lanes_of[c].as_mut_ptr(), f[c]);
+                    _mm512_storeu_pd(lanes_of[3 + c].as_mut_ptr(), t[c]);
                 }
+                let lane = |c: usize, l: usize| {
+                    Vector3::new(lanes_of[c][l], lanes_of[c + 1][l], lanes_of[c + 2][l])
+                };
+                for (l, force) in p.force[start..].iter_mut().enumerate() {
+                    *force = lane(0, l);
+                }
+                if FRICTIONAL {
+                    for (l, torque) in p.torque[start..].iter_mut().enumerate() {
+                        *torque = lane(3, l);
+                    }
+                }
+                let rest = ParticlesMut {
+                    force: &mut *p.force,
+                    torque: &mut *p.torque,
+                    velocity: &mut *p.velocity,
+                    spin: &mut *p.spin,
+                };
+                let tail_bad = kick_scalar::<FRICTIONAL>(kick, first, rest, start..len);
+                return bad.or(tail_bad);
+            }
+            // the kick, element by element in the arrays' layout: v + F m
+            let at = |a: *mut Vector3<f64>, c: usize| (a as *mut f64).add(3 * start + 8 * c);
+            let kicked = |sums: [__m512d; 3],
+                          into: *mut Vector3<f64>,
+                          by: *mut Vector3<f64>,
+                          factor: *const f64| {
+                let m = _mm512_mul_pd(
+                    _mm512_loadu_pd(factor.add(i0)),
+                    _mm512_set1_pd(kick.half_dt),
+                );
+                let sums = simd::to_triples(sums);
+                let mut ok: __mmask8 = 0xff;
+                for (c, sum) in sums.into_iter().enumerate() {
+                    _mm512_storeu_pd(at(by, c), sum);
+                    let x = _mm512_add_pd(
+                        _mm512_loadu_pd(at(into, c)),
+                        _mm512_mul_pd(sum, simd::spread_over_triples(m, c)),
+                    );
+                    _mm512_storeu_pd(at(into, c), x);
+                    ok &= finite_enough(sum) & finite_enough(x);
+                }
+                ok
+            };
+            let mut ok = kicked(
+                f,
+                p.velocity.as_mut_ptr(),
+                p.force.as_mut_ptr(),
+                kick.inv_mass.as_ptr(),
+            );
+            if FRICTIONAL {
+                ok &= kicked(
+                    t,
+                    p.spin.as_mut_ptr(),
+                    p.torque.as_mut_ptr(),
+                    kick.inv_inertia.as_ptr(),
+                );
+            }
+            // every element within 1e300: all sums are finite; else ask
+            // each particle as the one-at-a-time loop does
+            if ok != 0xff && bad.is_none() {
+                bad = (start..start + GROUP)
+                    .find(|&k| !finite::<FRICTIONAL>(&p, k))
+                    .map(|k| first + k);
             }
         }
     }
+    bad
+}
+
+/// The lanes whose |x| <= 1e300 (NaN fails).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn finite_enough(x: std::arch::x86_64::__m512d) -> std::arch::x86_64::__mmask8 {
+    use std::arch::x86_64::*;
+    _mm512_cmp_pd_mask::<_CMP_LE_OQ>(_mm512_abs_pd(x), _mm512_set1_pd(1e300))
 }
 
 #[cfg(test)]
@@ -269,11 +406,12 @@ mod tests {
     use crate::physics::rng::SplitMix64;
     use crate::physics::simd::{LIMIT_TEST_LOCK, detected, set_isa_limit};
 
-    /// Sums of every copy this CPU has, bit for bit, for random outputs on a
-    /// random list (particles with no pair, an uneven last group, chunks
-    /// starting at group boundaries).
+    /// Sums and kicks of every copy this CPU has, bit for bit, for random
+    /// outputs on a random list (particles with no pair, an uneven last
+    /// group, chunks starting at group boundaries), and the same first
+    /// particle reported where a pair's force is not finite.
     #[test]
-    fn every_copy_sums_in_the_same_order() {
+    fn every_copy_sums_and_kicks_in_the_same_order() {
         let _lock = LIMIT_TEST_LOCK.lock().unwrap_or_else(|e| e.into_inner());
         let mut rng = SplitMix64::new(3);
         let n = 203;
@@ -287,61 +425,102 @@ mod tests {
             (0..n).filter(|&i| nl.first[i] == nl.first[i + 1] && nl.second[i] == nl.second[i + 1]);
         assert!(empty.count() > 0 && nl.len() > n, "{} pairs", nl.len());
         let mut v = || (rng.uniform() - 0.5) * [1.0, 1e-9, 1e6][(rng.uniform() * 3.0) as usize];
-        let output: Vec<PairOutput> = (0..nl.len())
+        let mut output: Vec<PairOutput> = (0..nl.len())
             .map(|_| PairOutput {
                 force: Vector3::new(v(), v(), v()),
                 lever: Vector3::new(v(), v(), v()),
             })
             .collect();
+        let velocity: Vec<Vector3<f64>> = (0..n).map(|_| Vector3::new(v(), v(), v())).collect();
+        let spin: Vec<Vector3<f64>> = (0..n).map(|_| Vector3::new(v(), v(), v())).collect();
+        let inv_mass: Vec<f64> = (0..n).map(|k| 1.0 + k as f64).collect();
+        let inv_inertia: Vec<f64> = inv_mass.iter().map(|m| 3.0 * m).collect();
         let delta: Vec<f64> = (0..nl.len()).map(|_| 1e-3 * rng.uniform()).collect();
         let plan = GatherPlan::build(&nl);
         assert!(plan.is_for(&nl));
-        let pairs = Pairs {
-            neighbors: &nl,
-            plan: &plan,
-            output: &output,
-            delta: &delta,
-            radius: &radius,
+        let kick = Kick {
+            half_dt: 0.37,
+            inv_mass: &inv_mass,
+            inv_inertia: &inv_inertia,
         };
-        let sums = |frictional: bool| {
+        let run = |output: &[PairOutput], frictional: bool| {
+            let pairs = Pairs {
+                neighbors: &nl,
+                plan: &plan,
+                output,
+                delta: &delta,
+                radius: &radius,
+            };
             let mut force = vec![Vector3::repeat(f64::NAN); n];
             let mut torque = vec![Vector3::zeros(); n];
+            let (mut vel, mut w) = (velocity.clone(), spin.clone());
+            let mut bad = Vec::new();
             // in uneven pieces, each starting at a group boundary
             let mut first = 0;
             for len in [16, 8, 72, n - 96] {
-                let (f, t) = (
-                    &mut force[first..first + len],
-                    &mut torque[first..first + len],
-                );
-                if frictional {
-                    gather_sums::<true>(&pairs, first, f, t);
+                let r = first..first + len;
+                let p = ParticlesMut {
+                    force: &mut force[r.clone()],
+                    torque: &mut torque[r.clone()],
+                    velocity: &mut vel[r.clone()],
+                    spin: &mut w[r],
+                };
+                bad.push(if frictional {
+                    gather_and_kick::<true>(&pairs, &kick, first, p)
                 } else {
-                    gather_sums::<false>(&pairs, first, f, t);
-                }
+                    gather_and_kick::<false>(&pairs, &kick, first, p)
+                });
                 first += len;
             }
-            let bits: Vec<u64> = force
+            let bits: Vec<u64> = [force, torque, vel, w]
                 .iter()
-                .chain(&torque)
+                .flatten()
                 .flat_map(|x| x.iter().map(|c| c.to_bits()))
                 .collect();
-            bits
+            (bits, bad)
         };
-        for frictional in [true, false] {
-            set_isa_limit(Isa::Baseline);
-            let reference = sums(frictional);
-            for isa in Isa::ALL
-                .into_iter()
-                .filter(|&i| i > Isa::Baseline && i <= detected())
-            {
-                set_isa_limit(isa);
-                assert!(
-                    sums(frictional) == reference,
-                    "{} frictional {frictional}",
-                    isa.name()
+        // then a NaN force on a pair of particle 50's (a whole group) and an
+        // infinite one of particle 200's (the last, short group): both
+        // particles of each pair turn non-finite, and each piece reports its
+        // first
+        let pieces = [0..16, 16..24, 24..96, 96..n];
+        let mut expected = [None; 4];
+        for broken in [false, true] {
+            if broken {
+                let (a, b) = (
+                    nl.first[50] as usize,
+                    nl.second_pairs[nl.second[200] as usize] as usize,
                 );
+                output[a].force.y = f64::NAN;
+                output[b].force.x = f64::INFINITY;
+                let hit = [a, b].map(|q| [nl.pair_i[q] as usize, nl.pair_j[q] as usize]);
+                for (e, piece) in expected.iter_mut().zip(&pieces) {
+                    *e = hit
+                        .iter()
+                        .flatten()
+                        .copied()
+                        .filter(|i| piece.contains(i))
+                        .min();
+                }
+                assert!(expected.iter().flatten().count() >= 2, "{expected:?}");
             }
-            set_isa_limit(Isa::Avx512);
+            for frictional in [true, false] {
+                set_isa_limit(Isa::Baseline);
+                let reference = run(&output, frictional);
+                assert_eq!(reference.1, expected, "frictional {frictional}");
+                for isa in Isa::ALL
+                    .into_iter()
+                    .filter(|&i| i > Isa::Baseline && i <= detected())
+                {
+                    set_isa_limit(isa);
+                    assert!(
+                        run(&output, frictional) == reference,
+                        "{} frictional {frictional} broken {broken}",
+                        isa.name()
+                    );
+                }
+                set_isa_limit(Isa::Avx512);
+            }
         }
     }
 }

@@ -127,12 +127,6 @@ unsafe fn groups_avx512(
         std::array::from_fn(|r| std::array::from_fn(|c| _mm512_set1_pd(m[(r, c)])))
     };
     let (h, h_inv) = (matrix(d.h), matrix(d.h_inv));
-    // a particle's factor spread over its three components
-    let spread = [
-        _mm512_set_epi64(2, 2, 1, 1, 1, 0, 0, 0),
-        _mm512_set_epi64(5, 4, 4, 4, 3, 3, 3, 2),
-        _mm512_set_epi64(7, 7, 7, 6, 6, 6, 5, 5),
-    ];
     let mut max2 = _mm512_setzero_pd();
     for g in 0..groups {
         let k = g * GROUP;
@@ -148,7 +142,7 @@ unsafe fn groups_avx512(
                 let mut out = [_mm512_setzero_pd(); 3];
                 for (c, o) in out.iter_mut().enumerate() {
                     let by = _mm512_loadu_pd(at_i(by, c));
-                    let spread_f = _mm512_permutexvar_pd(spread[c], f);
+                    let spread_f = simd::spread_over_triples(f, c);
                     *o = _mm512_add_pd(
                         _mm512_loadu_pd(x.add(3 * k + 8 * c)),
                         _mm512_mul_pd(by, spread_f),
@@ -161,12 +155,12 @@ unsafe fn groups_avx512(
             if d.frictional {
                 kick(w.as_mut_ptr(), d.torque.as_ptr(), d.inv_inertia.as_ptr());
             }
-            let x = to_components([
+            let x = simd::to_components([
                 _mm512_mul_pd(vel[0], dt),
                 _mm512_mul_pd(vel[1], dt),
                 _mm512_mul_pd(vel[2], dt),
             ]);
-            let ds = to_triples(std::array::from_fn(|r| row_avx512(&h_inv[r], &x)));
+            let ds = simd::to_triples(std::array::from_fn(|r| row_avx512(&h_inv[r], &x)));
             let sp = s.as_mut_ptr();
             let mut e = [_mm512_setzero_pd(); 3];
             for c in 0..3 {
@@ -174,7 +168,7 @@ unsafe fn groups_avx512(
                 _mm512_storeu_pd(at(sp, c) as *mut f64, moved);
                 e[c] = _mm512_sub_pd(moved, _mm512_loadu_pd(at_i(d.reference.as_ptr(), c)));
             }
-            let e = to_components(e);
+            let e = simd::to_components(e);
             let u: [__m512d; 3] = std::array::from_fn(|r| row_avx512(&h[r], &e));
             let d2 = _mm512_add_pd(
                 _mm512_add_pd(_mm512_mul_pd(u[0], u[0]), _mm512_mul_pd(u[1], u[1])),
@@ -204,60 +198,6 @@ fn row_avx512(
         _mm512_add_pd(_mm512_mul_pd(m[0], x[0]), _mm512_mul_pd(m[1], x[1])),
         _mm512_mul_pd(m[2], x[2]),
     )
-}
-
-/// Eight 3-vectors side by side (x0 y0 z0 x1 ..., three registers) to one
-/// register per component.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-fn to_components(a: [std::arch::x86_64::__m512d; 3]) -> [std::arch::x86_64::__m512d; 3] {
-    use std::arch::x86_64::*;
-    // component c of particle p is element 3p + c of the 24: the first 16
-    // come from the first two registers, the rest from the third
-    std::array::from_fn(|c| {
-        let flat = |p: usize| 3 * p + c;
-        let lo: [i64; 8] = std::array::from_fn(|p| if flat(p) < 16 { flat(p) as i64 } else { 0 });
-        let two = _mm512_permutex2var_pd(a[0], indices(lo), a[1]);
-        let hi: [i64; 8] = std::array::from_fn(|p| {
-            if flat(p) < 16 {
-                p as i64
-            } else {
-                (8 + flat(p) - 16) as i64
-            }
-        });
-        _mm512_permutex2var_pd(two, indices(hi), a[2])
-    })
-}
-
-/// A permutation's index register, element 0 first.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-fn indices(e: [i64; 8]) -> std::arch::x86_64::__m512i {
-    std::arch::x86_64::_mm512_set_epi64(e[7], e[6], e[5], e[4], e[3], e[2], e[1], e[0])
-}
-
-/// The inverse of [`to_components`].
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-fn to_triples(x: [std::arch::x86_64::__m512d; 3]) -> [std::arch::x86_64::__m512d; 3] {
-    use std::arch::x86_64::*;
-    // element e of register r is component (8r + e) % 3 of particle (8r + e) / 3
-    std::array::from_fn(|r| {
-        let xy: [i64; 8] = std::array::from_fn(|e| {
-            let (p, c) = ((8 * r + e) / 3, (8 * r + e) % 3);
-            // x from the first source, y from the second, z filled below
-            if c == 1 { 8 + p as i64 } else { p as i64 }
-        });
-        let two = _mm512_permutex2var_pd(x[0], indices(xy), x[1]);
-        let z: [i64; 8] = std::array::from_fn(|e| {
-            let (p, c) = ((8 * r + e) / 3, (8 * r + e) % 3);
-            if c == 2 { 8 + p as i64 } else { e as i64 }
-        });
-        _mm512_permutex2var_pd(two, indices(z), x[2])
-    })
 }
 
 #[cfg(test)]

@@ -75,3 +75,72 @@ pub fn active() -> Isa {
     };
     detected().min(limit)
 }
+
+/// Element `c` (0, 1, 2) of eight 3-vectors side by side takes particle
+/// factors `f` (one per lane) spread over their components: register c of
+/// [`to_triples`]'s layout.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(crate) fn spread_over_triples(
+    f: std::arch::x86_64::__m512d,
+    c: usize,
+) -> std::arch::x86_64::__m512d {
+    // element e of register c belongs to particle (8c + e) / 3
+    let of: [i64; 8] = std::array::from_fn(|e| ((8 * c + e) / 3) as i64);
+    std::arch::x86_64::_mm512_permutexvar_pd(indices(of), f)
+}
+
+/// Eight 3-vectors side by side (x0 y0 z0 x1 ..., three registers) to one
+/// register per component.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(crate) fn to_components(a: [std::arch::x86_64::__m512d; 3]) -> [std::arch::x86_64::__m512d; 3] {
+    use std::arch::x86_64::*;
+    // component c of particle p is element 3p + c of the 24: the first 16
+    // come from the first two registers, the rest from the third
+    std::array::from_fn(|c| {
+        let flat = |p: usize| 3 * p + c;
+        let lo: [i64; 8] = std::array::from_fn(|p| if flat(p) < 16 { flat(p) as i64 } else { 0 });
+        let two = _mm512_permutex2var_pd(a[0], indices(lo), a[1]);
+        let hi: [i64; 8] = std::array::from_fn(|p| {
+            if flat(p) < 16 {
+                p as i64
+            } else {
+                (8 + flat(p) - 16) as i64
+            }
+        });
+        _mm512_permutex2var_pd(two, indices(hi), a[2])
+    })
+}
+
+/// A permutation's index register, element 0 first.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn indices(e: [i64; 8]) -> std::arch::x86_64::__m512i {
+    std::arch::x86_64::_mm512_set_epi64(e[7], e[6], e[5], e[4], e[3], e[2], e[1], e[0])
+}
+
+/// The inverse of [`to_components`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(crate) fn to_triples(x: [std::arch::x86_64::__m512d; 3]) -> [std::arch::x86_64::__m512d; 3] {
+    use std::arch::x86_64::*;
+    // element e of register r is component (8r + e) % 3 of particle (8r + e) / 3
+    std::array::from_fn(|r| {
+        let xy: [i64; 8] = std::array::from_fn(|e| {
+            let (p, c) = ((8 * r + e) / 3, (8 * r + e) % 3);
+            // x from the first source, y from the second, z filled below
+            if c == 1 { 8 + p as i64 } else { p as i64 }
+        });
+        let two = _mm512_permutex2var_pd(x[0], indices(xy), x[1]);
+        let z: [i64; 8] = std::array::from_fn(|e| {
+            let (p, c) = ((8 * r + e) / 3, (8 * r + e) % 3);
+            if c == 2 { 8 + p as i64 } else { e as i64 }
+        });
+        _mm512_permutex2var_pd(two, indices(z), x[2])
+    })
+}

@@ -879,7 +879,11 @@ impl System {
             delta: &self.history.delta,
             radius: &p.radius,
         };
-        let (inv_mass, inv_inertia) = (&p.inv_mass, &p.inv_inertia);
+        let kick = gather::Kick {
+            half_dt: half,
+            inv_mass: &p.inv_mass,
+            inv_inertia: &p.inv_inertia,
+        };
         let bad = (
             p.force.par_chunks_mut(CHUNK),
             p.torque.par_chunks_mut(CHUNK),
@@ -888,27 +892,14 @@ impl System {
         )
             .into_par_iter()
             .enumerate()
-            .filter_map(|(c, (f, t, v, w))| {
-                gather::gather_sums::<FRICTIONAL>(&pairs, c * CHUNK, f, t);
-                let mut bad = None;
-                for k in 0..f.len() {
-                    let i = c * CHUNK + k;
-                    v[k] += f[k] * (inv_mass[i] * half);
-                    if FRICTIONAL {
-                        w[k] += t[k] * (inv_inertia[i] * half);
-                    }
-                    // NaN and inf propagate through the sum (spins only
-                    // change, so can only turn non-finite, with torques)
-                    let finite = if FRICTIONAL {
-                        (f[k].sum() + v[k].sum() + w[k].sum()).is_finite()
-                    } else {
-                        (f[k].sum() + v[k].sum()).is_finite()
-                    };
-                    if !finite && bad.is_none() {
-                        bad = Some(i);
-                    }
-                }
-                bad
+            .filter_map(|(c, (force, torque, velocity, spin))| {
+                let mine = gather::ParticlesMut {
+                    force,
+                    torque,
+                    velocity,
+                    spin,
+                };
+                gather::gather_and_kick::<FRICTIONAL>(&pairs, &kick, c * CHUNK, mine)
             })
             .min();
         match bad {
