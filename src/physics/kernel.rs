@@ -503,10 +503,10 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
         }
         // write back; a pair apart gets the empty history and output (which it
         // already has unless it has just opened)
-        ds[start..start + valid].copy_from_slice(&out.delta[..valid]);
+        copy_lanes(&mut ds[start..], &out.delta, valid);
         if L::FRICTIONAL {
             for (t, ot) in ts.components().iter_mut().zip(&out.tangential) {
-                t[start..start + valid].copy_from_slice(&ot[..valid]);
+                copy_lanes(&mut t[start..], ot, valid);
             }
         }
         for l in 0..valid {
@@ -526,6 +526,17 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
         }
     }
     bad
+}
+
+/// The first `valid` lanes of a block's row into `dst` (a whole block in one
+/// fixed-size copy, which compiles to vector moves, not a call).
+#[inline(always)]
+fn copy_lanes(dst: &mut [f64], src: &[f64; LANES], valid: usize) {
+    if valid == LANES {
+        dst[..LANES].copy_from_slice(src);
+    } else {
+        dst[..valid].copy_from_slice(&src[..valid]);
+    }
 }
 
 /// Add the stress terms of a block's first `valid` lanes to `acc`, lane by

@@ -76,51 +76,108 @@ pub fn active() -> Isa {
     detected().min(limit)
 }
 
-/// Element `c` (0, 1, 2) of eight 3-vectors side by side takes particle
-/// factors `f` (one per lane) spread over their components: register c of
-/// [`to_triples`]'s layout.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-pub(crate) fn spread_over_triples(
-    f: std::arch::x86_64::__m512d,
-    c: usize,
-) -> std::arch::x86_64::__m512d {
-    // element e of register c belongs to particle (8c + e) / 3
-    let of: [i64; 8] = std::array::from_fn(|e| ((8 * c + e) / 3) as i64);
-    std::arch::x86_64::_mm512_permutexvar_pd(indices(of), f)
+// Eight 3-vectors side by side fill three registers, x0 y0 z0 x1 y1 z1 x2
+// y2 | z2 x3 ... ; element 3p + c of the 24 is component c of particle p.
+// The transposes to one register per component and back are two
+// two-source permutes per register, with these index tables (an index of 8
+// or more names the second source's element minus 8).
+
+/// Component c: particles whose element lies in the first two registers,
+/// then the rest from the third.
+const COMPONENTS_LO: [[i64; 8]; 3] = components_table(true);
+const COMPONENTS_HI: [[i64; 8]; 3] = components_table(false);
+/// Register r of the triples: x and y from the x and y registers, then z.
+const TRIPLES_XY: [[i64; 8]; 3] = triples_table(true);
+const TRIPLES_Z: [[i64; 8]; 3] = triples_table(false);
+/// Register r of the triples: the particle of each element.
+const SPREAD: [[i64; 8]; 3] = spread_table();
+
+const fn components_table(lo: bool) -> [[i64; 8]; 3] {
+    let mut t = [[0i64; 8]; 3];
+    let mut c = 0;
+    while c < 3 {
+        let mut p = 0;
+        while p < 8 {
+            let flat = 3 * p + c;
+            t[c][p] = match (lo, flat < 16) {
+                (true, true) => flat as i64,
+                (true, false) => 0,
+                (false, true) => p as i64,
+                (false, false) => (8 + flat - 16) as i64,
+            };
+            p += 1;
+        }
+        c += 1;
+    }
+    t
 }
 
-/// Eight 3-vectors side by side (x0 y0 z0 x1 ..., three registers) to one
-/// register per component.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-pub(crate) fn to_components(a: [std::arch::x86_64::__m512d; 3]) -> [std::arch::x86_64::__m512d; 3] {
-    use std::arch::x86_64::*;
-    // component c of particle p is element 3p + c of the 24: the first 16
-    // come from the first two registers, the rest from the third
-    std::array::from_fn(|c| {
-        let flat = |p: usize| 3 * p + c;
-        let lo: [i64; 8] = std::array::from_fn(|p| if flat(p) < 16 { flat(p) as i64 } else { 0 });
-        let two = _mm512_permutex2var_pd(a[0], indices(lo), a[1]);
-        let hi: [i64; 8] = std::array::from_fn(|p| {
-            if flat(p) < 16 {
-                p as i64
-            } else {
-                (8 + flat(p) - 16) as i64
-            }
-        });
-        _mm512_permutex2var_pd(two, indices(hi), a[2])
-    })
+const fn triples_table(xy: bool) -> [[i64; 8]; 3] {
+    let mut t = [[0i64; 8]; 3];
+    let mut r = 0;
+    while r < 3 {
+        let mut e = 0;
+        while e < 8 {
+            let (p, c) = ((8 * r + e) / 3, (8 * r + e) % 3);
+            t[r][e] = match (xy, c) {
+                (true, 1) => 8 + p as i64,
+                (true, _) => p as i64,
+                (false, 2) => 8 + p as i64,
+                (false, _) => e as i64,
+            };
+            e += 1;
+        }
+        r += 1;
+    }
+    t
+}
+
+const fn spread_table() -> [[i64; 8]; 3] {
+    let mut t = [[0i64; 8]; 3];
+    let mut r = 0;
+    while r < 3 {
+        let mut e = 0;
+        while e < 8 {
+            t[r][e] = ((8 * r + e) / 3) as i64;
+            e += 1;
+        }
+        r += 1;
+    }
+    t
 }
 
 /// A permutation's index register, element 0 first.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[inline]
-fn indices(e: [i64; 8]) -> std::arch::x86_64::__m512i {
+fn indices(e: &[i64; 8]) -> std::arch::x86_64::__m512i {
     std::arch::x86_64::_mm512_set_epi64(e[7], e[6], e[5], e[4], e[3], e[2], e[1], e[0])
+}
+
+/// Per-particle factors `f` (one per lane) spread over the components of
+/// register `r` of eight 3-vectors side by side.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(crate) fn spread_over_triples(
+    f: std::arch::x86_64::__m512d,
+    r: usize,
+) -> std::arch::x86_64::__m512d {
+    std::arch::x86_64::_mm512_permutexvar_pd(indices(&SPREAD[r]), f)
+}
+
+/// Eight 3-vectors side by side (three registers) to one register per
+/// component.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(crate) fn to_components(a: [std::arch::x86_64::__m512d; 3]) -> [std::arch::x86_64::__m512d; 3] {
+    use std::arch::x86_64::*;
+    let component = |c: usize| {
+        let two = _mm512_permutex2var_pd(a[0], indices(&COMPONENTS_LO[c]), a[1]);
+        _mm512_permutex2var_pd(two, indices(&COMPONENTS_HI[c]), a[2])
+    };
+    [component(0), component(1), component(2)]
 }
 
 /// The inverse of [`to_components`].
@@ -129,18 +186,9 @@ fn indices(e: [i64; 8]) -> std::arch::x86_64::__m512i {
 #[inline]
 pub(crate) fn to_triples(x: [std::arch::x86_64::__m512d; 3]) -> [std::arch::x86_64::__m512d; 3] {
     use std::arch::x86_64::*;
-    // element e of register r is component (8r + e) % 3 of particle (8r + e) / 3
-    std::array::from_fn(|r| {
-        let xy: [i64; 8] = std::array::from_fn(|e| {
-            let (p, c) = ((8 * r + e) / 3, (8 * r + e) % 3);
-            // x from the first source, y from the second, z filled below
-            if c == 1 { 8 + p as i64 } else { p as i64 }
-        });
-        let two = _mm512_permutex2var_pd(x[0], indices(xy), x[1]);
-        let z: [i64; 8] = std::array::from_fn(|e| {
-            let (p, c) = ((8 * r + e) / 3, (8 * r + e) % 3);
-            if c == 2 { 8 + p as i64 } else { e as i64 }
-        });
-        _mm512_permutex2var_pd(two, indices(z), x[2])
-    })
+    let register = |r: usize| {
+        let two = _mm512_permutex2var_pd(x[0], indices(&TRIPLES_XY[r]), x[1]);
+        _mm512_permutex2var_pd(two, indices(&TRIPLES_Z[r]), x[2])
+    };
+    [register(0), register(1), register(2)]
 }
