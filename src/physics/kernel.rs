@@ -2,7 +2,8 @@
 //! law.
 //!
 //! On CPUs with AVX-512 the pairs are taken in blocks of [`LANES`]: their
-//! particle data are gathered into structure-of-arrays form, the law's
+//! particle data are gathered into structure-of-arrays form, every lane's
+//! geometry (normal, overlap) is computed, then the law's
 //! common case runs once per lane in a loop with no branches (see
 //! [`ContactLaw::contact_common`]), the rare lanes it cannot answer (a
 //! sliding contact, a contact frame turned by more than ~1e-3 rad in a step)
