@@ -1,5 +1,6 @@
-//! The pair kernel and gather alone, on a frozen packing (no motion), 1 thread:
-//! `cargo run --release --example kernel_timing -- CACHE_FILE [CALLS]`.
+//! The pair kernel and gather alone, on a frozen packing (no motion), on 1
+//! thread or more:
+//! `cargo run --release --example kernel_timing -- CACHE_FILE [CALLS] [THREADS]`.
 use shearband::physics::System;
 use shearband::store::codec;
 
@@ -7,9 +8,10 @@ fn main() {
     let mut args = std::env::args().skip(1);
     let path = args.next().expect("cache file");
     let calls: usize = args.next().map(|s| s.parse().unwrap()).unwrap_or(2000);
+    let threads: usize = args.next().map(|s| s.parse().unwrap()).unwrap_or(1);
     let sys: System = codec::decode(&std::fs::read(path).unwrap()).unwrap();
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
+        .num_threads(threads)
         .build()
         .unwrap();
     let n = sys.len() as f64;
