@@ -530,12 +530,13 @@ fn stirred_frictionless() -> System {
 }
 
 /// mu = 0 runs a kernel that stores no tangential history, loads no spins,
-/// accumulates no torques and integrates no rotations. Skipping that work
-/// changed no bit of the results: the hashes below were first taken before
-/// it (commit 4f1f5cc, physics version 2) on a compression, a stirred run, a
-/// frictional run and a switch back to mu = 0 (which now also clears the
-/// torques left by the frictional run; the hash of that last state leaves
-/// torques out); these are of physics version 3. Update them only with
+/// accumulates no torques and integrates no rotations. When it was written
+/// (commit 4f1f5cc, physics version 2), skipping that work changed no bit:
+/// the hashes then were those of the run before it, on a compression, a
+/// stirred run, a frictional run and a switch back to mu = 0 (which now also
+/// clears the torques left by the frictional run; the hash of that last
+/// state leaves torques out). The hashes below are physics version 3's, so
+/// they now guard against any change of result; update them only with
 /// PHYSICS_VERSION.
 #[test]
 fn frictionless_kernel_skips_rotations_and_changes_no_result() {

@@ -606,7 +606,7 @@ fn probe_a_stored_state_by_hand() {
 #[test]
 fn a_tradeoff_study_tabulates_cost_and_errors() {
     // the study reads state 0.05, where every variant's 60-sphere packing has
-    // an elastic A1111 (see the explain test on state 0.1)
+    // an elastic A1111 (at 0.1 it may have none: see the explain test)
     let (dir, _) = setup(TINY);
     let d = dir.path();
     let study = r#"

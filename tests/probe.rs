@@ -76,8 +76,8 @@ fn isotropic_state_probes() {
     let scale = a1111[1];
     let checks = [
         ("A2222 vs A3333", p22.modulus(1, 1), p33.modulus(2, 2), 0.08),
-        ("A1122 vs A1133", p22.modulus(0, 0), p33.modulus(0, 0), 0.04),
-        ("A1212 vs A1313", p12.modulus(0, 1), p13.modulus(0, 2), 0.04),
+        ("A1122 vs A1133", p22.modulus(0, 0), p33.modulus(0, 0), 0.03),
+        ("A1212 vs A1313", p12.modulus(0, 1), p13.modulus(0, 2), 0.03),
         ("A1111 vs A3333", a1111[1], p33.modulus(2, 2), 0.08),
     ];
     for (name, a, b, bound) in checks {

@@ -43,10 +43,25 @@ pub struct GatherPlan {
 impl GatherPlan {
     pub fn build(nl: &NeighborList) -> Self {
         let n = nl.first.len() - 1;
-        // the kernel below addresses pair q's record at 6 q doubles
+        // the AVX-512 copy addresses pair q's record at 6 q doubles, and
+        // loads without bounds checks what the plan names: every pair
+        // number it copies must be one of the list's
         assert!(
             nl.len() <= i32::MAX as usize / 6,
             "too many pairs for 32-bit gather offsets"
+        );
+        let pairs = nl.len();
+        assert!(
+            nl.first.windows(2).all(|w| w[0] <= w[1])
+                && nl.first.last().is_some_and(|&e| e as usize == pairs)
+                && nl.second.len() == nl.first.len()
+                && nl.second.windows(2).all(|w| w[0] <= w[1])
+                && nl
+                    .second
+                    .last()
+                    .is_some_and(|&e| e as usize == nl.second_pairs.len())
+                && nl.second_pairs.iter().all(|&q| (q as usize) < pairs),
+            "a neighbour list whose offsets or pair numbers are out of range"
         );
         let groups = n.div_ceil(GROUP);
         let mut plan = Self {

@@ -6,7 +6,8 @@
 //! geometry (normal, overlap) is computed, then the law's
 //! common case runs once per lane in a loop with no branches (see
 //! [`ContactLaw::contact_common`]), the rare lanes it cannot answer (a
-//! sliding contact, a contact frame turned by more than ~1e-3 rad in a step)
+//! sliding contact, a contact frame turned by more than ~1e-3 rad in a step,
+//! an overlap that fell by more than 1e-3 of itself)
 //! go through the full law one by one, and the results are written back.
 //! The compiler turns the lane loop into AVX-512 instructions, one pair per
 //! vector lane. Elsewhere the pairs go through the law one at a time.

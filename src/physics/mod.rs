@@ -4,8 +4,9 @@
 pub mod cell;
 pub mod contact;
 pub mod error;
-pub mod gather;
-pub mod integrate;
+// the engine's own loops (`System` runs them on its private neighbour list)
+pub(crate) mod gather;
+pub(crate) mod integrate;
 pub mod kernel;
 pub mod material;
 pub mod neighbor;

@@ -1,9 +1,10 @@
 //! Which vector instructions the hot loops use.
 //!
-//! The crate is built for baseline x86-64 (SSE2). The pair kernel has a
-//! blocked copy built for AVX-512, chosen at run time where the CPU has it;
-//! elsewhere the pairs are evaluated one at a time. Neither fuses a multiply
-//! and an add or reorders a sum, so both give the same bits;
+//! The crate is built for baseline x86-64 (SSE2). The pair kernel, the
+//! passes over the pairs, the gather and the kicks have copies built for
+//! AVX-512, chosen at run time where the CPU has it; elsewhere they take one
+//! pair or particle at a time. Neither fuses a multiply and an add or
+//! reorders a sum, so both give the same bits;
 //! [`set_isa_limit`] (or the environment variable
 //! `SHEARBAND_ISA=baseline|avx512`) runs the baseline one on any CPU, for
 //! tests and benchmarks.

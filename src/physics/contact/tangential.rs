@@ -88,16 +88,16 @@ impl Reciprocals {
 /// twist by sqrt(|F|^2 / |p'|^2) = 1 / sqrt((1 - u)(1 + twist^2)), with
 /// u = (n.F)^2 / |F|^2: the projection removes (n.F)^2 from |F|^2 and the
 /// twist, at right angles to p, adds twist^2 |p|^2. Per step u and twist^2
-/// are at most ~1e-10, where this second-order series is exact in double
-/// precision (its next terms are below 1e-18 for u, twist^2 < 1e-6) and
+/// are at most ~1e-10; for u, twist^2 < 1e-6 this second-order series is
+/// within 2 ulp of the square root (its next terms are below 1e-18) and
 /// saves a division and a square root.
 #[inline(always)]
 fn magnitude_series(u: f64, t2: f64) -> f64 {
     1.0 + 0.5 * u - 0.5 * t2 + 0.375 * u * u + 0.375 * t2 * t2 - 0.25 * u * t2
 }
 
-/// sqrt(1 + y) for |y| < 1e-3, exact in double precision (the next term,
-/// 7 y^5 / 256, is below 3e-17): the rescale sqrt(delta / delta_old) on
+/// sqrt(1 + y) for |y| < 1e-3, within 2 ulp of the square root (the next
+/// term, 7 y^5 / 256, is below 3e-17): the rescale sqrt(delta / delta_old) on
 /// unloading, whose per-step ratio is within 1e-3 of 1 for all but a few
 /// contacts in a thousand, without a square root.
 #[inline(always)]
@@ -185,9 +185,11 @@ fn step<const EXACT: bool>(s: &TangentialStep) -> (TangentialForce, bool) {
         f *= select(unloading, series, 1.0);
     }
     // without a stored force any finite factor gives the same 0 (but a
-    // force whose square underflows is not 0)
+    // force whose square underflows is not 0), and the exact path's square
+    // root is finite where delta >= 0 (the kernel's touching lanes; a pair
+    // apart would get NaN)
     let no_force = s.force_old.x == 0.0 && s.force_old.y == 0.0 && s.force_old.z == 0.0;
-    let rescale_exact = !unloading || ratio_in_series || no_force;
+    let rescale_exact = !unloading || ratio_in_series || (no_force && s.delta >= 0.0);
     f += s.slip * s.stiffness;
     let mag2 = f.norm_squared();
     let sliding = mag2 > s.limit * s.limit;
@@ -372,6 +374,7 @@ mod tests {
         let mut rng = crate::physics::rng::SplitMix64::new(7);
         let mut u = move || rng.uniform() - 0.5;
         let mut cases = [0usize; 4];
+        let mut rescaled_by_series = 0;
         for k in 0..20_000 {
             let n = Vector3::new(u(), u(), u()).normalize();
             let scale = [0.0, 1e-3, 1.0][k % 3];
@@ -379,10 +382,19 @@ mod tests {
             if k % 7 == 0 {
                 force_old = n * 0.3; // along n: projects to zero
             }
+            let delta_old = [0.0, 1e-7, 2e-7][k % 5 % 3];
+            let delta = match k % 4 {
+                // unloading by up to 2e-3 of itself: half within the series
+                1 => delta_old * (1.0 - 2e-3 * (u() + 0.5)),
+                // apart (the kernel never asks the law there, but the flag
+                // must still be honest)
+                3 if k % 17 == 0 => -1e-9,
+                _ => 1e-7 * (1.0 + u()),
+            };
             let s = TangentialStep {
                 force_old,
-                delta_old: [0.0, 1e-7, 2e-7][k % 5 % 3],
-                delta: 1e-7 * (1.0 + u()),
+                delta_old,
+                delta,
                 normal: n,
                 twist: u() * [1e-8, 1e-2][k % 2],
                 slip: Vector3::new(u(), u(), u()) * 1e-9,
@@ -406,12 +418,91 @@ mod tests {
                 assert_eq!(bits(&c.force), bits(&a.force), "common case {k}");
             }
             cases[a.sliding as usize + 2 * exact as usize] += 1;
+            let y = (s.delta / s.delta_old - 1.0).abs();
+            rescaled_by_series += (s.delta < s.delta_old && y < 1e-3 && scale > 0.0) as usize;
         }
+        assert!(
+            rescaled_by_series > 500,
+            "{rescaled_by_series} rescales by the series"
+        );
         // turned beyond the series, sliding, the common case (a sliding
         // step is never exact)
         assert!(
             cases[..3].iter().all(|&c| c > 100) && cases[3] == 0,
             "cases {cases:?}"
         );
+    }
+
+    /// Within the series' ranges, the step against the formulas they replace,
+    /// written out with their square roots: the magnitude restored to |F|
+    /// after the projection and twist, the rescale sqrt(delta/delta_old).
+    #[test]
+    fn step_matches_the_unreduced_formulas() {
+        let mut rng = crate::physics::rng::SplitMix64::new(13);
+        let mut u = move || rng.uniform() - 0.5;
+        for k in 0..20_000 {
+            let n = Vector3::new(u(), u(), u()).normalize();
+            // a stored force nearly in the tangent plane, as after a step
+            let t = n.cross(&Vector3::new(u(), u(), u())).normalize();
+            let force_old = (t + n * (1e-4 * u())) * 10f64.powf(-6.0 * (u() + 0.5));
+            let delta_old = 1e-7;
+            let s = TangentialStep {
+                force_old,
+                delta_old,
+                delta: delta_old * (1.0 + 1.8e-3 * u()),
+                normal: n,
+                twist: 1e-4 * u(),
+                slip: Vector3::new(u(), u(), u()) * 1e-12,
+                stiffness: 1e6,
+                limit: 1.0,
+                variant: TangentialVariant::Rescale,
+            };
+            let mut p = force_old - n * n.dot(&force_old);
+            p += n.cross(&p) * s.twist;
+            p *= (force_old.norm_squared() / p.norm_squared()).sqrt();
+            if s.delta < s.delta_old {
+                p *= (s.delta / s.delta_old).sqrt();
+            }
+            let direct = p + s.slip * s.stiffness;
+            let (got, exact) = mindlin_step_common(&s);
+            assert!(exact, "case {k} left the series");
+            let err = (got.force - direct).norm() / direct.norm();
+            assert!(err < 8.0 * f64::EPSILON, "case {k}: relative error {err:e}");
+        }
+    }
+
+    /// Forces from 1e-170 N (whose square underflows) to 1e160 N (whose
+    /// square times delta_old overflows), subnormal and zero delta_old:
+    /// wherever the branch-free step says it is exact, it is.
+    #[test]
+    fn common_step_is_exact_where_it_says_so_at_the_extremes() {
+        let mut rng = crate::physics::rng::SplitMix64::new(17);
+        let mut u = move || rng.uniform() - 0.5;
+        let mut exact_cases = 0;
+        for k in 0..20_000 {
+            let n = Vector3::new(u(), u(), u()).normalize();
+            let t = n.cross(&Vector3::new(u(), u(), u())).normalize();
+            let magnitude = 10f64.powf(-170.0 + 330.0 * (u() + 0.5));
+            let delta_old = [0.0, 5e-324, 1e-300, 1e-7][k % 4];
+            let s = TangentialStep {
+                force_old: t * magnitude,
+                delta_old,
+                delta: delta_old * (1.0 - 1e-4 * (u() + 0.5)),
+                normal: n,
+                twist: 1e-6 * u(),
+                slip: Vector3::zeros(),
+                stiffness: 1e6,
+                limit: f64::MAX,
+                variant: TangentialVariant::Rescale,
+            };
+            let (c, exact) = mindlin_step_common(&s);
+            if exact {
+                exact_cases += 1;
+                let a = mindlin_step(&s);
+                let bits = |f: &Vector3<f64>| f.map(|x| x.to_bits());
+                assert_eq!(bits(&c.force), bits(&a.force), "case {k}: {s:?}");
+            }
+        }
+        assert!(exact_cases > 5000, "{exact_cases} exact cases");
     }
 }
