@@ -10,7 +10,9 @@
 //! vector lane, in lockstep: a [`GatherPlan`] lists each group's pairs step by
 //! step, a lane whose particle has no pair left is masked off, and so every
 //! lane does exactly the adds of the one-at-a-time loop, in its order, and
-//! gives its bits (the test below and `tests/engine.rs` check it).
+//! gives its bits (the test below and `tests/engine.rs` check it). The
+//! second half kick of velocity Verlet follows the sums in the same pass,
+//! while they are in registers.
 
 use super::kernel::PairOutput;
 use super::neighbor::NeighborList;
