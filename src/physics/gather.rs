@@ -369,15 +369,13 @@ unsafe fn gather_and_kick_avx512<const FRICTIONAL: bool>(
                     _mm512_set1_pd(kick.half_dt),
                 );
                 let sums = simd::to_triples(sums);
+                let before = [0, 1, 2].map(|c| _mm512_loadu_pd(at(into, c)));
+                let after = simd::add_scaled_triples(before, sums, m);
                 let mut ok: __mmask8 = 0xff;
-                for (c, sum) in sums.into_iter().enumerate() {
-                    _mm512_storeu_pd(at(by, c), sum);
-                    let x = _mm512_add_pd(
-                        _mm512_loadu_pd(at(into, c)),
-                        _mm512_mul_pd(sum, simd::spread_over_triples(m, c)),
-                    );
-                    _mm512_storeu_pd(at(into, c), x);
-                    ok &= finite_enough(sum) & finite_enough(x);
+                for c in 0..3 {
+                    _mm512_storeu_pd(at(by, c), sums[c]);
+                    _mm512_storeu_pd(at(into, c), after[c]);
+                    ok &= finite_enough(sums[c]) & finite_enough(after[c]);
                 }
                 ok
             };

@@ -137,19 +137,15 @@ unsafe fn groups_avx512(
             let at = |p: *const Vector3<f64>, c: usize| (p as *const f64).add(3 * k + 8 * c);
             let at_i = |p: *const Vector3<f64>, c: usize| (p as *const f64).add(3 * i + 8 * c);
             let kick = |x: *mut Vector3<f64>, by: *const Vector3<f64>, factor: *const f64| {
-                let f = _mm512_mul_pd(_mm512_loadu_pd(factor.add(i)), _mm512_set1_pd(half));
+                let m = _mm512_mul_pd(_mm512_loadu_pd(factor.add(i)), _mm512_set1_pd(half));
                 let x = x as *mut f64;
-                let mut out = [_mm512_setzero_pd(); 3];
-                for (c, o) in out.iter_mut().enumerate() {
-                    let by = _mm512_loadu_pd(at_i(by, c));
-                    let spread_f = simd::spread_over_triples(f, c);
-                    *o = _mm512_add_pd(
-                        _mm512_loadu_pd(x.add(3 * k + 8 * c)),
-                        _mm512_mul_pd(by, spread_f),
-                    );
-                    _mm512_storeu_pd(x.add(3 * k + 8 * c), *o);
+                let before = [0, 1, 2].map(|c| _mm512_loadu_pd(x.add(3 * k + 8 * c)));
+                let by = [0, 1, 2].map(|c| _mm512_loadu_pd(at_i(by, c)));
+                let after = simd::add_scaled_triples(before, by, m);
+                for (c, a) in after.iter().enumerate() {
+                    _mm512_storeu_pd(x.add(3 * k + 8 * c), *a);
                 }
-                out
+                after
             };
             let vel = kick(v.as_mut_ptr(), d.force.as_ptr(), d.inv_mass.as_ptr());
             if d.frictional {

@@ -173,12 +173,7 @@ pub(crate) fn spread_over_triples(
 #[target_feature(enable = "avx512f")]
 #[inline]
 pub(crate) fn to_components(a: [std::arch::x86_64::__m512d; 3]) -> [std::arch::x86_64::__m512d; 3] {
-    use std::arch::x86_64::*;
-    let component = |c: usize| {
-        let two = _mm512_permutex2var_pd(a[0], indices(&COMPONENTS_LO[c]), a[1]);
-        _mm512_permutex2var_pd(two, indices(&COMPONENTS_HI[c]), a[2])
-    };
-    [component(0), component(1), component(2)]
+    permute_three(a, &COMPONENTS_LO, &COMPONENTS_HI)
 }
 
 /// The inverse of [`to_components`].
@@ -186,10 +181,39 @@ pub(crate) fn to_components(a: [std::arch::x86_64::__m512d; 3]) -> [std::arch::x
 #[target_feature(enable = "avx512f")]
 #[inline]
 pub(crate) fn to_triples(x: [std::arch::x86_64::__m512d; 3]) -> [std::arch::x86_64::__m512d; 3] {
+    permute_three(x, &TRIPLES_XY, &TRIPLES_Z)
+}
+
+/// Output register r: a two-source permute of the first two inputs by
+/// `first[r]`, then of that and the third by `second[r]`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn permute_three(
+    a: [std::arch::x86_64::__m512d; 3],
+    first: &[[i64; 8]; 3],
+    second: &[[i64; 8]; 3],
+) -> [std::arch::x86_64::__m512d; 3] {
     use std::arch::x86_64::*;
-    let register = |r: usize| {
-        let two = _mm512_permutex2var_pd(x[0], indices(&TRIPLES_XY[r]), x[1]);
-        _mm512_permutex2var_pd(two, indices(&TRIPLES_Z[r]), x[2])
+    let one = |r: usize| {
+        let two = _mm512_permutex2var_pd(a[0], indices(&first[r]), a[1]);
+        _mm512_permutex2var_pd(two, indices(&second[r]), a[2])
     };
-    [register(0), register(1), register(2)]
+    [one(0), one(1), one(2)]
+}
+
+/// x + by m element by element, for eight 3-vectors side by side and one
+/// factor per particle in `m`: velocity Verlet's kick v + F (inv_mass dt/2)
+/// in the particle arrays' layout.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(crate) fn add_scaled_triples(
+    x: [std::arch::x86_64::__m512d; 3],
+    by: [std::arch::x86_64::__m512d; 3],
+    m: std::arch::x86_64::__m512d,
+) -> [std::arch::x86_64::__m512d; 3] {
+    use std::arch::x86_64::*;
+    let one = |r: usize| _mm512_add_pd(x[r], _mm512_mul_pd(by[r], spread_over_triples(m, r)));
+    [one(0), one(1), one(2)]
 }
