@@ -21,6 +21,7 @@ pub mod soa;
 pub mod stability;
 pub mod stress;
 pub mod system;
+pub mod team;
 
 pub use cell::Cell;
 pub use error::PhysicsError;

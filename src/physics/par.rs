@@ -2,8 +2,6 @@
 //! not depend on the thread count, and the partial results are combined in chunk
 //! order, so a sum is bit-identical on 1 or many threads.
 
-use rayon::prelude::*;
-
 /// Chunk length for parallel work over particles or pairs: small enough that
 /// 1000 particles still make several tasks, fixed so sums do not depend on
 /// the thread count.
@@ -31,10 +29,9 @@ where
     T: Send + Sync + Copy + std::ops::Add<Output = T>,
     F: Fn(std::ops::Range<usize>) -> T + Sync,
 {
-    let partials: Vec<T> = (0..n.div_ceil(CHUNK))
-        .into_par_iter()
-        .map(|c| partial(c * CHUNK..((c + 1) * CHUNK).min(n)))
-        .collect();
+    let chunks: Vec<usize> = (0..n.div_ceil(CHUNK)).collect();
+    let partials =
+        super::team::map_pieces(chunks, |_, c| partial(c * CHUNK..((c + 1) * CHUNK).min(n)));
     sum_of_partials(partials, zero)
 }
 

@@ -50,6 +50,15 @@ impl Vec3s {
         Vec3sMut::new(&mut x[range.clone()], &mut y[range.clone()], &mut z[range])
     }
 
+    /// Consecutive pieces of `size` entries (the last one shorter).
+    pub fn chunks_mut(&mut self, size: usize) -> impl Iterator<Item = Vec3sMut<'_>> {
+        let [x, y, z] = &mut self.0;
+        x.chunks_mut(size)
+            .zip(y.chunks_mut(size))
+            .zip(z.chunks_mut(size))
+            .map(|((x, y), z)| Vec3sMut::new(x, y, z))
+    }
+
     /// Consecutive pieces of `size` entries (the last one shorter), for
     /// parallel tasks.
     pub fn par_chunks_mut(

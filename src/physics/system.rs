@@ -23,6 +23,7 @@ use super::par::{CHUNK, chunked_sum, sum_of_chunks, sum_of_partials};
 use super::particles::Particles;
 use super::stability::{ModeContact, max_omega2, omega2_upper_bound};
 use super::stress::Stress;
+use super::team;
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -820,24 +821,26 @@ impl System {
         } else {
             (0..nl.len().div_ceil(kernel::TASK)).map(|_| None).collect()
         };
-        let worst = h
+        let pieces: Vec<_> = h
             .tangential
-            .par_chunks_mut(kernel::TASK)
-            .zip(h.delta.par_chunks_mut(kernel::TASK))
-            .zip(self.output.par_chunks_mut(kernel::TASK))
-            .zip(slots.par_iter_mut())
-            .enumerate()
-            .filter_map(|(c, (((tangential, delta), output), stress))| {
-                let pairs = PairsMut {
-                    first: c * kernel::TASK,
-                    tangential,
-                    delta,
-                    output,
-                    stress: stress.take(),
-                };
-                kernel::evaluate_chunk(&scene, pairs)
-            })
-            .min_by_key(|(pair, _)| *pair);
+            .chunks_mut(kernel::TASK)
+            .zip(h.delta.chunks_mut(kernel::TASK))
+            .zip(self.output.chunks_mut(kernel::TASK))
+            .zip(slots.iter_mut())
+            .collect();
+        let worst = team::map_pieces(pieces, |c, (((tangential, delta), output), stress)| {
+            let pairs = PairsMut {
+                first: c * kernel::TASK,
+                tangential,
+                delta,
+                output,
+                stress: stress.take(),
+            };
+            kernel::evaluate_chunk(&scene, pairs)
+        })
+        .into_iter()
+        .flatten()
+        .min_by_key(|(pair, _)| *pair);
         drop(slots);
         if worst.is_none() && self.tracking_stress {
             // added in chunk order, as `stress` adds them
@@ -884,24 +887,25 @@ impl System {
             inv_mass: &p.inv_mass,
             inv_inertia: &p.inv_inertia,
         };
-        let bad = (
-            p.force.par_chunks_mut(CHUNK),
-            p.torque.par_chunks_mut(CHUNK),
-            p.velocity.par_chunks_mut(CHUNK),
-            p.spin.par_chunks_mut(CHUNK),
-        )
-            .into_par_iter()
-            .enumerate()
-            .filter_map(|(c, (force, torque, velocity, spin))| {
-                let mine = gather::ParticlesMut {
-                    force,
-                    torque,
-                    velocity,
-                    spin,
-                };
-                gather::gather_and_kick::<FRICTIONAL>(&pairs, &kick, c * CHUNK, mine)
-            })
-            .min();
+        let pieces: Vec<_> = p
+            .force
+            .chunks_mut(CHUNK)
+            .zip(p.torque.chunks_mut(CHUNK))
+            .zip(p.velocity.chunks_mut(CHUNK))
+            .zip(p.spin.chunks_mut(CHUNK))
+            .collect();
+        let bad = team::map_pieces(pieces, |c, (((force, torque), velocity), spin)| {
+            let mine = gather::ParticlesMut {
+                force,
+                torque,
+                velocity,
+                spin,
+            };
+            gather::gather_and_kick::<FRICTIONAL>(&pairs, &kick, c * CHUNK, mine)
+        })
+        .into_iter()
+        .flatten()
+        .min();
         match bad {
             Some(i) => Err(PhysicsError::NonFinite {
                 quantity: "force or velocity",
@@ -928,15 +932,17 @@ impl System {
             reference: &self.neighbors.reference,
             frictional: self.friction > 0.0,
         };
-        let max2 = (
-            p.position.par_chunks_mut(CHUNK),
-            p.velocity.par_chunks_mut(CHUNK),
-            p.spin.par_chunks_mut(CHUNK),
-        )
-            .into_par_iter()
-            .enumerate()
-            .map(|(c, (s, v, w))| integrate::kick_drift(&drift, c * CHUNK, s, v, w))
-            .reduce(|| 0.0, f64::max);
+        let pieces: Vec<_> = p
+            .position
+            .chunks_mut(CHUNK)
+            .zip(p.velocity.chunks_mut(CHUNK))
+            .zip(p.spin.chunks_mut(CHUNK))
+            .collect();
+        let max2 = team::map_pieces(pieces, |c, ((s, v), w)| {
+            integrate::kick_drift(&drift, c * CHUNK, s, v, w)
+        })
+        .into_iter()
+        .fold(0.0, f64::max);
         max2.sqrt()
     }
 

@@ -14,6 +14,7 @@ pub use plan::{ProbeJob, Task, plan};
 
 use crate::log::StageLog;
 use crate::physics::PHYSICS_VERSION;
+use crate::physics::team;
 use crate::stages::assemble::{LabelledProbe, StateTensor, assemble};
 use crate::stages::evaluate::{EvaluateInput, PreparedSummary, Report, StateInput, evaluate};
 use crate::stages::prepare::{Prepared, prepare};
@@ -248,15 +249,18 @@ impl Runner {
         let probe_tasks: Vec<&Task> = by_kind("probe").collect();
         let done = AtomicUsize::new(0);
         let progress = SweepProgress::new(probe_tasks.len());
+        // the probes are the parallel work: each steps on one thread
         let probes: Vec<(ProbeResult, TaskRecord)> = pool.install(|| {
-            probe_tasks
-                .par_iter()
-                .map(|t| {
-                    let r = self.probe_task(t, &references[&t.inputs[0]]);
-                    progress.tick(done.fetch_add(1, Ordering::Relaxed) + 1);
-                    r
-                })
-                .collect::<Result<Vec<_>>>()
+            team::one_thread_each(|| {
+                probe_tasks
+                    .par_iter()
+                    .map(|t| {
+                        let r = self.probe_task(t, &references[&t.inputs[0]]);
+                        progress.tick(done.fetch_add(1, Ordering::Relaxed) + 1);
+                        r
+                    })
+                    .collect::<Result<Vec<_>>>()
+            })
         })?;
         progress.finish();
         let probe_wall_time_s = probe_start.elapsed().as_secs_f64();

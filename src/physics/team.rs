@@ -1,0 +1,364 @@
+//! A team of threads for the phases of a time step: the caller and up to
+//! `size - 1` helper threads each take one share of a phase's work, as an
+//! OpenMP parallel region does.
+//!
+//! Why not rayon here: a step is three short parallel phases (tens to
+//! hundreds of microseconds each), back to back, thousands of times. Rayon's
+//! idle workers go to sleep between them, and a sleeping worker takes 5-15 us
+//! to wake, or misses the job and leaves it to the caller; a static split over
+//! rayon ran as slowly as one thread. The team's helpers spin for a while
+//! after each phase (so the next one starts at once), then sleep. A share is
+//! the same contiguous run of the work step after step, so each core finds
+//! its particles and pairs in its own cache.
+//!
+//! Results never depend on the team: the work is cut into the same fixed
+//! chunks whatever the team's size, and each caller combines the shares'
+//! results in share order.
+//!
+//! The team's size is rayon's thread count where the caller runs
+//! (`RAYON_NUM_THREADS`, or the pool it was installed in). While
+//! [`one_thread_each`] runs, as when probes fan out over rayon's threads, or
+//! while another caller holds the team, a caller runs its phases alone:
+//! helpers never compete with busy rayon threads for the cores.
+
+use std::any::Any;
+use std::cell::UnsafeCell;
+use std::ops::Range;
+use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
+use std::sync::atomic::{AtomicBool, AtomicPtr, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, OnceLock, TryLockError};
+use std::thread::{self, Thread};
+use std::time::{Duration, Instant};
+
+/// How long a helper spins for the next phase before it sleeps: longer than
+/// the serial gaps inside a step and between steps, short enough that an
+/// idle helper costs nothing noticeable.
+const SPIN: Duration = Duration::from_micros(200);
+
+/// Run each share `k` of `0..shares` as `f(k)`, on the team where it is free,
+/// and return the results in share order. `shares` is normally [`size`].
+pub fn map_shares<R, F>(shares: usize, f: F) -> Vec<R>
+where
+    R: Send,
+    F: Fn(usize) -> R + Sync,
+{
+    let slots: Vec<Slot<R>> = (0..shares).map(|_| Slot(UnsafeCell::new(None))).collect();
+    let run = |k: usize| {
+        let r = f(k);
+        // SAFETY: share k is run exactly once, by one thread, and the slots
+        // are read only after every share has finished.
+        unsafe { *slots[k].0.get() = Some(r) };
+    };
+    match (shares > 1).then(acquire).flatten() {
+        Some(mut team) => team.run(shares, &run),
+        None => (0..shares).for_each(run),
+    }
+    slots
+        .into_iter()
+        .map(|s| s.0.into_inner().expect("every share ran"))
+        .collect()
+}
+
+/// `f(i, piece)` for every piece, the team's members each taking a
+/// contiguous run of them (the same run phase after phase), and the results
+/// in piece order.
+pub fn map_pieces<P, R, F>(pieces: Vec<P>, f: F) -> Vec<R>
+where
+    P: Send,
+    R: Send,
+    F: Fn(usize, P) -> R + Sync,
+{
+    let n = pieces.len();
+    let shares = size().min(n).max(1);
+    let cells: Vec<Slot<P>> = pieces
+        .into_iter()
+        .map(|p| Slot(UnsafeCell::new(Some(p))))
+        .collect();
+    let runs = map_shares(shares, |k| {
+        share(n, shares, k)
+            .map(|i| {
+                // SAFETY: piece i lies in share k's run only, and share k
+                // runs once.
+                let piece = unsafe { (*cells[i].0.get()).take() }.expect("piece taken once");
+                f(i, piece)
+            })
+            .collect::<Vec<R>>()
+    });
+    runs.into_iter().flatten().collect()
+}
+
+/// The contiguous range of `0..n` that share `k` of `shares` takes (the
+/// first shares get one more where `n` does not divide evenly).
+pub fn share(n: usize, shares: usize, k: usize) -> Range<usize> {
+    let (base, extra) = (n / shares, n % shares);
+    let start = k * base + k.min(extra);
+    start..start + base + usize::from(k < extra)
+}
+
+/// How many shares a caller here should cut its work into: rayon's thread
+/// count, or 1 inside [`one_thread_each`].
+pub fn size() -> usize {
+    if ALONE.load(Ordering::SeqCst) > 0 {
+        1
+    } else {
+        rayon::current_num_threads().clamp(1, MAX_SIZE)
+    }
+}
+
+/// Run `f` with every caller's phases on its own thread: for work that is
+/// already spread over the threads (independent simulations in parallel).
+pub fn one_thread_each<R>(f: impl FnOnce() -> R) -> R {
+    struct Guard;
+    impl Drop for Guard {
+        fn drop(&mut self) {
+            ALONE.fetch_sub(1, Ordering::SeqCst);
+        }
+    }
+    ALONE.fetch_add(1, Ordering::SeqCst);
+    let _guard = Guard;
+    f()
+}
+
+static ALONE: AtomicUsize = AtomicUsize::new(0);
+
+struct Slot<R>(UnsafeCell<Option<R>>);
+// SAFETY: each slot is used by one share's thread only (see map_shares and
+// map_pieces).
+unsafe impl<R: Send> Sync for Slot<R> {}
+
+/// The job helpers run: share `k` is `(*job)(k)`.
+type Job<'a> = &'a (dyn Fn(usize) + Sync);
+
+/// The most threads a team has (claims are bits of one word).
+const MAX_SIZE: usize = 64;
+
+struct Shared {
+    /// The phase: a count bumped once per phase, times 128, plus its number
+    /// of shares (one word, so that a helper reads both at once).
+    phase: AtomicU64,
+    /// The phase's job, valid while `remaining > 0`.
+    job: AtomicPtr<Job<'static>>,
+    /// Bit k: share k is taken.
+    claimed: AtomicU64,
+    /// Helpers of this phase that have not finished it.
+    remaining: AtomicUsize,
+    /// A panic from a helper's share, passed on to the caller.
+    panic: Mutex<Option<Box<dyn Any + Send>>>,
+}
+
+impl Shared {
+    /// Take share `k` if no one has; then any share left, in order. Runs them.
+    fn work(&self, own: usize, shares: usize, job: Job<'_>) {
+        let take = |k: usize| {
+            let bit = 1u64 << k;
+            if self.claimed.fetch_or(bit, Ordering::SeqCst) & bit == 0 {
+                job(k);
+            }
+        };
+        take(own);
+        (0..shares).filter(|&k| k != own).for_each(take);
+    }
+}
+
+struct Helper {
+    thread: Thread,
+    sleeping: Arc<AtomicBool>,
+}
+
+struct Team {
+    shared: Arc<Shared>,
+    helpers: Vec<Helper>,
+}
+
+/// The team, if no one else holds it.
+fn acquire() -> Option<std::sync::MutexGuard<'static, Team>> {
+    static TEAM: OnceLock<Mutex<Team>> = OnceLock::new();
+    let team = TEAM.get_or_init(|| {
+        Mutex::new(Team {
+            shared: Arc::new(Shared {
+                phase: AtomicU64::new(0),
+                job: AtomicPtr::new(std::ptr::null_mut()),
+                claimed: AtomicU64::new(0),
+                remaining: AtomicUsize::new(0),
+                panic: Mutex::new(None),
+            }),
+            helpers: Vec::new(),
+        })
+    });
+    match team.try_lock() {
+        Ok(guard) => Some(guard),
+        // a panic in an earlier phase was passed on; the team is intact
+        Err(TryLockError::Poisoned(p)) => Some(p.into_inner()),
+        Err(TryLockError::WouldBlock) => None,
+    }
+}
+
+impl Team {
+    /// Run shares `0..shares` on the caller (share 0) and helpers 1..shares
+    /// (share k on helper k, unless the caller got there first).
+    fn run(&mut self, shares: usize, f: Job<'_>) {
+        let shares = shares.min(MAX_SIZE);
+        while self.helpers.len() < shares - 1 {
+            self.spawn_helper();
+        }
+        let s = &*self.shared;
+        // SAFETY: the pointer is only used while this call waits below for
+        // every helper of the phase to finish, so the borrow outlives its uses.
+        let mut job: Job<'static> = unsafe { std::mem::transmute::<Job<'_>, Job<'static>>(f) };
+        s.job.store(&mut job, Ordering::SeqCst);
+        s.claimed.store(0, Ordering::SeqCst);
+        s.remaining.store(shares - 1, Ordering::SeqCst);
+        let count = s.phase.load(Ordering::SeqCst) / 128 + 1;
+        s.phase.store(count * 128 + shares as u64, Ordering::SeqCst);
+        for h in &self.helpers[..shares - 1] {
+            if h.sleeping.load(Ordering::SeqCst) {
+                h.thread.unpark();
+            }
+        }
+        let mine = catch_unwind(AssertUnwindSafe(|| s.work(0, shares, f)));
+        let start = Instant::now();
+        while s.remaining.load(Ordering::SeqCst) > 0 {
+            if start.elapsed() < SPIN {
+                std::hint::spin_loop();
+            } else {
+                thread::yield_now();
+            }
+        }
+        s.job.store(std::ptr::null_mut(), Ordering::SeqCst);
+        let theirs = s.panic.lock().unwrap_or_else(|p| p.into_inner()).take();
+        if let Err(payload) = mine {
+            resume_unwind(payload);
+        }
+        if let Some(payload) = theirs {
+            resume_unwind(payload);
+        }
+    }
+
+    fn spawn_helper(&mut self) {
+        let shared = Arc::clone(&self.shared);
+        let sleeping = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&sleeping);
+        let index = self.helpers.len() + 1;
+        // a helper starts with the next phase
+        let seen = shared.phase.load(Ordering::SeqCst);
+        let handle = thread::Builder::new()
+            .name(format!("shearband-team-{index}"))
+            .spawn(move || helper_loop(&shared, &flag, index, seen))
+            .expect("spawn a team thread");
+        self.helpers.push(Helper {
+            thread: handle.thread().clone(),
+            sleeping,
+        });
+    }
+}
+
+fn helper_loop(s: &Shared, sleeping: &AtomicBool, index: usize, mut seen: u64) {
+    loop {
+        // wait for the next phase: spin, then sleep until woken
+        let start = Instant::now();
+        let phase = loop {
+            let phase = s.phase.load(Ordering::SeqCst);
+            if phase != seen {
+                break phase;
+            }
+            if start.elapsed() < SPIN {
+                std::hint::spin_loop();
+                continue;
+            }
+            sleeping.store(true, Ordering::SeqCst);
+            // checked again after saying so: a caller that moved the phase
+            // on before it saw the flag has not unparked us
+            if s.phase.load(Ordering::SeqCst) == seen {
+                thread::park();
+            }
+            sleeping.store(false, Ordering::SeqCst);
+        };
+        seen = phase;
+        let shares = (phase % 128) as usize;
+        // helpers beyond this phase's shares have no part in it
+        if index >= shares {
+            continue;
+        }
+        // SAFETY: the caller keeps the job alive until `remaining` is 0,
+        // which needs this helper's decrement below.
+        let job: Job<'_> = unsafe { *s.job.load(Ordering::SeqCst) };
+        if let Err(payload) = catch_unwind(AssertUnwindSafe(|| s.work(index, shares, job))) {
+            *s.panic.lock().unwrap_or_else(|p| p.into_inner()) = Some(payload);
+        }
+        s.remaining.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shares_cover_the_range_in_order() {
+        for n in [0, 1, 7, 8, 1000] {
+            for shares in 1..5 {
+                let all: Vec<usize> = (0..shares).flat_map(|k| share(n, shares, k)).collect();
+                assert_eq!(all, (0..n).collect::<Vec<_>>(), "n={n} shares={shares}");
+            }
+        }
+    }
+
+    #[test]
+    fn results_come_back_in_share_order() {
+        for shares in [1, 2, 3, 4] {
+            for _ in 0..200 {
+                let r = map_shares(shares, |k| k * k);
+                assert_eq!(r, (0..shares).map(|k| k * k).collect::<Vec<_>>());
+            }
+        }
+    }
+
+    #[test]
+    fn a_panic_in_a_share_reaches_the_caller_and_the_team_goes_on() {
+        for bad in [0, 1] {
+            let r = catch_unwind(|| {
+                map_shares(2, |k| {
+                    if k == bad {
+                        panic!("share {k}");
+                    }
+                    k
+                })
+            });
+            assert!(r.is_err(), "share {bad}'s panic was lost");
+        }
+        assert_eq!(map_shares(2, |k| k + 1), vec![1, 2]);
+    }
+
+    #[test]
+    fn inside_one_thread_each_the_team_is_one_thread() {
+        one_thread_each(|| assert_eq!(size(), 1));
+    }
+
+    /// Callers at once: one holds the team, the others run alone, and every
+    /// one gets its own pieces' results in order.
+    #[test]
+    fn callers_at_once_each_get_their_results() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            std::thread::scope(|scope| {
+                for caller in 0..4usize {
+                    scope.spawn(move || {
+                        for round in 0..300usize {
+                            let pieces: Vec<usize> = (0..7).map(|i| caller * 1000 + i).collect();
+                            let r = map_pieces(pieces.clone(), |i, p| (i, p + round));
+                            let want: Vec<_> = pieces
+                                .iter()
+                                .enumerate()
+                                .map(|(i, p)| (i, p + round))
+                                .collect();
+                            assert_eq!(r, want);
+                        }
+                    });
+                }
+            });
+        });
+    }
+}
