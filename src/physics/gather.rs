@@ -20,7 +20,7 @@ use super::simd::{self, Isa};
 use nalgebra::Vector3;
 
 /// Particles summed together, one per AVX-512 lane of doubles.
-const GROUP: usize = 8;
+pub(crate) const GROUP: usize = 8;
 
 /// The pairs of each group of [`GROUP`] consecutive particles, step by step:
 /// at step m, lane l holds the m-th pair of particle `GROUP g + l` (its

@@ -35,12 +35,8 @@ use serde::{Deserialize, Serialize};
 /// 32, 64 and 128).
 pub const LANES: usize = 64;
 
-/// Pairs per parallel task: whole blocks, and few enough tasks that their
-/// start-up costs little. (The split does not change any result.)
-pub const TASK: usize = 16 * LANES;
-
-// a task's pairs are whole stress chunks, and a block lies in one
-const _: () = assert!(TASK.is_multiple_of(STRESS_CHUNK) && STRESS_CHUNK.is_multiple_of(LANES));
+// a team member's pairs are whole stress chunks, and a block lies in one
+const _: () = assert!(STRESS_CHUNK.is_multiple_of(LANES));
 
 /// Latest evaluation of one pair of the neighbour list: what the particles
 /// gather. Kept small (the force loop streams it every step); the normal force
@@ -224,7 +220,7 @@ pub fn uniform_radius(radius: &[f64]) -> Option<f64> {
     radius.iter().all(|&x| x == r).then_some(r)
 }
 
-/// The part of the pair arrays one parallel task owns: pairs
+/// The part of the pair arrays one team member owns: pairs
 /// `first..first + delta.len()`.
 pub struct PairsMut<'a> {
     pub first: usize,
@@ -238,7 +234,7 @@ pub struct PairsMut<'a> {
     pub stress: Option<&'a mut [StressSums]>,
 }
 
-/// Evaluate one task's pairs into their histories and outputs. Returns the
+/// Evaluate a run of pairs (one team member's) into their histories and outputs. Returns the
 /// first pair over the overlap limit, if any.
 ///
 /// Contract: the neighbour list was built (`NeighborList::build`) for these
@@ -252,7 +248,7 @@ pub(crate) fn evaluate_chunk<L: ContactLaw>(scene: &Scene<L>, pairs: PairsMut) -
         "pair arrays of different lengths"
     );
     if let Some(sums) = &pairs.stress {
-        // a partial sum is one chunk's, summed by one task
+        // a partial sum is one chunk's, summed by one member
         let end = pairs.first + pairs.delta.len();
         assert!(
             pairs.first.is_multiple_of(STRESS_CHUNK)

@@ -3,6 +3,7 @@
 //! with one vector load or store instead of gathering them from 24-byte
 //! records.
 
+use super::team::split_at_points;
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
@@ -50,13 +51,15 @@ impl Vec3s {
         Vec3sMut::new(&mut x[range.clone()], &mut y[range.clone()], &mut z[range])
     }
 
-    /// Consecutive pieces of `size` entries (the last one shorter).
-    pub fn chunks_mut(&mut self, size: usize) -> impl Iterator<Item = Vec3sMut<'_>> {
+    /// The runs between consecutive `points` (from 0 to the length).
+    pub fn split_at_points(&mut self, points: &[usize]) -> Vec<Vec3sMut<'_>> {
         let [x, y, z] = &mut self.0;
-        x.chunks_mut(size)
-            .zip(y.chunks_mut(size))
-            .zip(z.chunks_mut(size))
+        let [x, y, z] = [x, y, z].map(|c| split_at_points(c, points));
+        x.into_iter()
+            .zip(y)
+            .zip(z)
             .map(|((x, y), z)| Vec3sMut::new(x, y, z))
+            .collect()
     }
 
     /// Consecutive pieces of `size` entries (the last one shorter), for

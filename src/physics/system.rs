@@ -19,7 +19,7 @@ use super::kernel::{self, Histories, PairOutput, PairsMut, Scene};
 use super::material::{Material, effective_radius, effective_shear, effective_young};
 use super::neighbor::NeighborList;
 use super::pair_passes::{self, PairView, STRESS_CHUNK, StressSums};
-use super::par::{CHUNK, chunked_sum, sum_of_chunks, sum_of_partials};
+use super::par::{chunked_sum, sum_of_chunks, sum_of_partials};
 use super::particles::Particles;
 use super::stability::{ModeContact, max_omega2, omega2_upper_bound};
 use super::stress::Stress;
@@ -171,6 +171,12 @@ pub struct PhaseTimes {
     /// Gathering forces onto particles and the second half kick (s).
     pub gather: f64,
 }
+
+/// The least work a team member is given in a step's phases (a phase
+/// takes about 0.01-0.05 us per particle; handing out a share costs about
+/// 1 us).
+const MIN_PARTICLES_PER_MEMBER: usize = 256;
+const MIN_PAIRS_PER_MEMBER: usize = 1024;
 
 impl System {
     /// Set up a system and evaluate its initial forces.
@@ -505,10 +511,12 @@ impl System {
                 neighbors: &self.neighbors,
                 delta: &h.delta,
             };
-            h.tangential
-                .par_chunks_mut(CHUNK)
-                .enumerate()
-                .for_each(|(c, t)| pair_passes::add_affine_slip(&view, &law, deps, c * CHUNK, t));
+            let points =
+                team::split_points(h.tangential.len(), kernel::LANES, MIN_PAIRS_PER_MEMBER);
+            let pieces = h.tangential.split_at_points(&points);
+            team::map_pieces(pieces, |k, t| {
+                pair_passes::add_affine_slip(&view, &law, deps, points[k], t)
+            });
         }
         self.cell.apply_strain(deps)
     }
@@ -807,41 +815,44 @@ impl System {
             uniform_radius: kernel::uniform_radius(&self.particles.radius),
         };
         let h = &mut self.history;
-        // the stress partials, one per stress chunk, a task's chunks together
+        // a share of whole stress chunks per member of the team
+        let points = team::split_points(nl.len(), STRESS_CHUNK, MIN_PAIRS_PER_MEMBER);
         let mut partials = if self.tracking_stress {
             vec![StressSums::default(); nl.len().div_ceil(STRESS_CHUNK)]
         } else {
             Vec::new()
         };
-        let mut slots: Vec<Option<&mut [StressSums]>> = if self.tracking_stress {
-            partials
-                .chunks_mut(kernel::TASK / STRESS_CHUNK)
+        let stress: Vec<Option<&mut [StressSums]>> = if self.tracking_stress {
+            let chunk_points: Vec<usize> =
+                points.iter().map(|p| p.div_ceil(STRESS_CHUNK)).collect();
+            team::split_at_points(&mut partials, &chunk_points)
+                .into_iter()
                 .map(Some)
                 .collect()
         } else {
-            (0..nl.len().div_ceil(kernel::TASK)).map(|_| None).collect()
+            points.windows(2).map(|_| None).collect()
         };
         let pieces: Vec<_> = h
             .tangential
-            .chunks_mut(kernel::TASK)
-            .zip(h.delta.chunks_mut(kernel::TASK))
-            .zip(self.output.chunks_mut(kernel::TASK))
-            .zip(slots.iter_mut())
+            .split_at_points(&points)
+            .into_iter()
+            .zip(team::split_at_points(&mut h.delta, &points))
+            .zip(team::split_at_points(&mut self.output, &points))
+            .zip(stress)
             .collect();
-        let worst = team::map_pieces(pieces, |c, (((tangential, delta), output), stress)| {
+        let worst = team::map_pieces(pieces, |k, (((tangential, delta), output), stress)| {
             let pairs = PairsMut {
-                first: c * kernel::TASK,
+                first: points[k],
                 tangential,
                 delta,
                 output,
-                stress: stress.take(),
+                stress,
             };
             kernel::evaluate_chunk(&scene, pairs)
         })
         .into_iter()
         .flatten()
         .min_by_key(|(pair, _)| *pair);
-        drop(slots);
         if worst.is_none() && self.tracking_stress {
             // added in chunk order, as `stress` adds them
             self.contact_stress = Some(sum_of_partials(partials, StressSums::default()));
@@ -887,21 +898,21 @@ impl System {
             inv_mass: &p.inv_mass,
             inv_inertia: &p.inv_inertia,
         };
-        let pieces: Vec<_> = p
-            .force
-            .chunks_mut(CHUNK)
-            .zip(p.torque.chunks_mut(CHUNK))
-            .zip(p.velocity.chunks_mut(CHUNK))
-            .zip(p.spin.chunks_mut(CHUNK))
+        let points = team::split_points(p.len(), gather::GROUP, MIN_PARTICLES_PER_MEMBER);
+        let pieces: Vec<_> = team::split_at_points(&mut p.force, &points)
+            .into_iter()
+            .zip(team::split_at_points(&mut p.torque, &points))
+            .zip(team::split_at_points(&mut p.velocity, &points))
+            .zip(team::split_at_points(&mut p.spin, &points))
             .collect();
-        let bad = team::map_pieces(pieces, |c, (((force, torque), velocity), spin)| {
+        let bad = team::map_pieces(pieces, |k, (((force, torque), velocity), spin)| {
             let mine = gather::ParticlesMut {
                 force,
                 torque,
                 velocity,
                 spin,
             };
-            gather::gather_and_kick::<FRICTIONAL>(&pairs, &kick, c * CHUNK, mine)
+            gather::gather_and_kick::<FRICTIONAL>(&pairs, &kick, points[k], mine)
         })
         .into_iter()
         .flatten()
@@ -932,14 +943,14 @@ impl System {
             reference: &self.neighbors.reference,
             frictional: self.friction > 0.0,
         };
-        let pieces: Vec<_> = p
-            .position
-            .chunks_mut(CHUNK)
-            .zip(p.velocity.chunks_mut(CHUNK))
-            .zip(p.spin.chunks_mut(CHUNK))
+        let points = team::split_points(p.len(), gather::GROUP, MIN_PARTICLES_PER_MEMBER);
+        let pieces: Vec<_> = team::split_at_points(&mut p.position, &points)
+            .into_iter()
+            .zip(team::split_at_points(&mut p.velocity, &points))
+            .zip(team::split_at_points(&mut p.spin, &points))
             .collect();
-        let max2 = team::map_pieces(pieces, |c, ((s, v), w)| {
-            integrate::kick_drift(&drift, c * CHUNK, s, v, w)
+        let max2 = team::map_pieces(pieces, |k, ((s, v), w)| {
+            integrate::kick_drift(&drift, points[k], s, v, w)
         })
         .into_iter()
         .fold(0.0, f64::max);

@@ -33,7 +33,7 @@ use std::time::{Duration, Instant};
 /// How long a helper spins for the next phase before it sleeps: longer than
 /// the serial gaps inside a step and between steps, short enough that an
 /// idle helper costs nothing noticeable.
-const SPIN: Duration = Duration::from_micros(200);
+const SPIN: Duration = Duration::from_micros(50);
 
 /// Run each share `k` of `0..shares` as `f(k)`, on the team where it is free,
 /// and return the results in share order. `shares` is normally [`size`].
@@ -87,6 +87,37 @@ where
     runs.into_iter().flatten().collect()
 }
 
+/// Where the team's shares of `0..n` start, and `n` at the end: one share
+/// per member, each starting at a multiple of `align` (so that it holds whole
+/// blocks of the work), as equal as that allows, and none under `min_share`
+/// items (fewer members for less work: below that a share costs more to hand
+/// out than it saves).
+pub fn split_points(n: usize, align: usize, min_share: usize) -> Vec<usize> {
+    let units = n.div_ceil(align.max(1));
+    let shares = size().min(n / min_share.max(1)).min(units).max(1);
+    (0..shares)
+        .map(|k| share(units, shares, k).start * align)
+        .chain(std::iter::once(n))
+        .collect()
+}
+
+/// `s` cut at `points` (ascending, from 0 to `s.len()`): one piece between
+/// each two points.
+pub fn split_at_points<'a, T>(mut s: &'a mut [T], points: &[usize]) -> Vec<&'a mut [T]> {
+    assert!(
+        points.first() == Some(&0) && points.last() == Some(&s.len()),
+        "split points must run from 0 to the length"
+    );
+    points
+        .windows(2)
+        .map(|w| {
+            let (piece, rest) = std::mem::take(&mut s).split_at_mut(w[1] - w[0]);
+            s = rest;
+            piece
+        })
+        .collect()
+}
+
 /// The contiguous range of `0..n` that share `k` of `shares` takes (the
 /// first shares get one more where `n` does not divide evenly).
 pub fn share(n: usize, shares: usize, k: usize) -> Range<usize> {
@@ -135,13 +166,13 @@ const MAX_SIZE: usize = 64;
 struct Shared {
     /// The phase: a count bumped once per phase, times 128, plus its number
     /// of shares (one word, so that a helper reads both at once).
-    phase: AtomicU64,
+    phase: Line<AtomicU64>,
     /// The phase's job, valid while `remaining > 0`.
     job: AtomicPtr<Job<'static>>,
     /// Bit k: share k is taken.
     claimed: AtomicU64,
     /// Helpers of this phase that have not finished it.
-    remaining: AtomicUsize,
+    remaining: Line<AtomicUsize>,
     /// A panic from a helper's share, passed on to the caller.
     panic: Mutex<Option<Box<dyn Any + Send>>>,
 }
@@ -157,6 +188,19 @@ impl Shared {
         };
         take(own);
         (0..shares).filter(|&k| k != own).for_each(take);
+    }
+}
+
+/// A value on cache lines of its own, so that a thread spinning on it is not
+/// disturbed by writes to its neighbours (128 bytes: the adjacent-line
+/// prefetcher fetches lines in pairs).
+#[repr(align(128))]
+struct Line<T>(T);
+
+impl<T> std::ops::Deref for Line<T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        &self.0
     }
 }
 
@@ -176,10 +220,10 @@ fn acquire() -> Option<std::sync::MutexGuard<'static, Team>> {
     let team = TEAM.get_or_init(|| {
         Mutex::new(Team {
             shared: Arc::new(Shared {
-                phase: AtomicU64::new(0),
+                phase: Line(AtomicU64::new(0)),
                 job: AtomicPtr::new(std::ptr::null_mut()),
                 claimed: AtomicU64::new(0),
-                remaining: AtomicUsize::new(0),
+                remaining: Line(AtomicUsize::new(0)),
                 panic: Mutex::new(None),
             }),
             helpers: Vec::new(),
@@ -299,6 +343,25 @@ mod tests {
             for shares in 1..5 {
                 let all: Vec<usize> = (0..shares).flat_map(|k| share(n, shares, k)).collect();
                 assert_eq!(all, (0..n).collect::<Vec<_>>(), "n={n} shares={shares}");
+            }
+        }
+    }
+
+    #[test]
+    fn split_points_are_aligned_and_cut_slices_into_pieces() {
+        for n in [0, 5, 256, 8000] {
+            let points = split_points(n, 8, 1);
+            assert_eq!((points[0], *points.last().unwrap()), (0, n));
+            assert!(points.windows(2).all(|w| w[0] <= w[1] && w[0] % 8 == 0));
+            let mut v: Vec<usize> = (0..n).collect();
+            let pieces = split_at_points(&mut v, &points);
+            assert_eq!(pieces.len(), points.len() - 1);
+            for (k, piece) in pieces.iter().enumerate() {
+                assert_eq!(
+                    piece.first().copied(),
+                    (points[k] < points[k + 1]).then_some(points[k])
+                );
+                assert_eq!(piece.len(), points[k + 1] - points[k]);
             }
         }
     }
