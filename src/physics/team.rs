@@ -11,9 +11,11 @@
 //! the same contiguous run of the work step after step, so each core finds
 //! its particles and pairs in its own cache.
 //!
-//! Results never depend on the team: the work is cut into the same fixed
-//! chunks whatever the team's size, and each caller combines the shares'
-//! results in share order.
+//! Results never depend on the team: a share is a run of items (particles,
+//! pairs) whose results do not depend on where the run starts or ends, and
+//! what is summed over items is summed in fixed chunks, in chunk order
+//! (`par::sum_of_chunks`, the stress partials of the pair kernel), whatever
+//! the team's size.
 //!
 //! The team's size is rayon's thread count where the caller runs
 //! (`RAYON_NUM_THREADS`, or the pool it was installed in). While
@@ -49,7 +51,7 @@ where
         // are read only after every share has finished.
         unsafe { *slots[k].0.get() = Some(r) };
     };
-    match (shares > 1).then(acquire).flatten() {
+    match (shares > 1 && shares <= MAX_SIZE).then(acquire).flatten() {
         Some(mut team) => team.run(shares, &run),
         None => (0..shares).for_each(run),
     }
@@ -241,7 +243,7 @@ impl Team {
     /// Run shares `0..shares` on the caller (share 0) and helpers 1..shares
     /// (share k on helper k, unless the caller got there first).
     fn run(&mut self, shares: usize, f: Job<'_>) {
-        let shares = shares.min(MAX_SIZE);
+        debug_assert!((2..=MAX_SIZE).contains(&shares));
         while self.helpers.len() < shares - 1 {
             self.spawn_helper();
         }
@@ -368,7 +370,7 @@ mod tests {
 
     #[test]
     fn results_come_back_in_share_order() {
-        for shares in [1, 2, 3, 4] {
+        for shares in [1, 2, 3, 4, MAX_SIZE + 1] {
             for _ in 0..200 {
                 let r = map_shares(shares, |k| k * k);
                 assert_eq!(r, (0..shares).map(|k| k * k).collect::<Vec<_>>());
