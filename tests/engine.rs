@@ -216,25 +216,24 @@ fn neighbour_list_finds_every_contact_after_deformation() {
     assert_eq!(sys.contact_count(), brute);
 }
 
-/// The same state gives bit-identical trajectories, forces and stresses on 1
-/// and 2 threads.
+/// The same state gives bit-identical trajectories, forces and stresses on 1,
+/// 2 and 3 threads (shares of the particles and pairs cut at different
+/// points, and uneven).
 #[test]
-fn trajectories_are_bit_identical_on_one_and_two_threads() {
-    let mut sys = glass_packing(300, 2e5, EngineParams::default(), 13);
+fn trajectories_are_bit_identical_on_one_two_and_three_threads() {
+    use shearband::physics::system::{MIN_PAIRS_PER_MEMBER, MIN_PARTICLES_PER_MEMBER};
+    let mut sys = pool(2).install(|| glass_packing(1100, 2e5, EngineParams::default(), 13));
+    // big enough that 3 threads each get particles and pairs of their own
+    assert!(
+        sys.len() >= 3 * MIN_PARTICLES_PER_MEMBER
+            && sys.neighbor_pairs() >= 3 * MIN_PAIRS_PER_MEMBER,
+        "{} particles, {} pairs",
+        sys.len(),
+        sys.neighbor_pairs()
+    );
     sys.set_friction(0.5).unwrap();
     stir(&mut sys, 0.05, 4);
-    let run = |threads| {
-        let mut s = sys.clone();
-        pool(threads).install(|| {
-            for _ in 0..10 {
-                s.run(30).unwrap();
-                s.apply_affine_strain(&(Matrix3::identity() * -1e-6))
-                    .unwrap();
-            }
-        });
-        s
-    };
-    let (a, b) = (run(1), run(2));
+    // the state's bits, and its stress and energies summed on as many threads
     let bits = |s: &System| {
         let p = &s.particles;
         let mut v: Vec<u64> = Vec::new();
@@ -243,10 +242,24 @@ fn trajectories_are_bit_identical_on_one_and_two_threads() {
         }
         v.extend(s.stress().total().iter().map(|c| c.to_bits()));
         v.push(s.kinetic_energy().to_bits());
+        v.push(s.elastic_energy().to_bits());
         v
     };
-    assert!(a.sliding_count() > 0 || a.contact_count() > 0);
-    assert_eq!(bits(&a), bits(&b));
+    let run = |threads| {
+        let mut s = sys.clone();
+        pool(threads).install(|| {
+            for _ in 0..10 {
+                s.run(30).unwrap();
+                s.apply_affine_strain(&(Matrix3::identity() * -1e-6))
+                    .unwrap();
+            }
+            assert!(s.sliding_count() > 0 || s.contact_count() > 0);
+            bits(&s)
+        })
+    };
+    let one = run(1);
+    assert_eq!(one, run(2), "2 threads");
+    assert_eq!(one, run(3), "3 threads");
 }
 
 /// The pair kernel's copies for each instruction set this CPU has give the
@@ -423,9 +436,12 @@ fn a_violent_collision_stops_with_a_located_error() {
 #[test]
 fn the_stress_summed_by_the_kernel_is_the_stress_pass_bit_for_bit() {
     use shearband::physics::relax::{FireParams, PressureServo, RelaxCriteria, fire};
-    let start = pool(2).install(|| glass_packing(400, 2e5, EngineParams::default(), 4));
+    use shearband::physics::system::{MIN_PAIRS_PER_MEMBER, MIN_PARTICLES_PER_MEMBER};
+    let start = pool(2).install(|| glass_packing(800, 2e5, EngineParams::default(), 4));
+    // big enough that the 2 threads each get particles and pairs of their own
     assert!(
-        start.neighbor_pairs() > 1024,
+        start.len() >= 2 * MIN_PARTICLES_PER_MEMBER
+            && start.neighbor_pairs() >= 2 * MIN_PAIRS_PER_MEMBER,
         "{} pairs",
         start.neighbor_pairs()
     );

@@ -34,7 +34,7 @@ pub struct Drift<'a> {
 }
 
 /// Particles moved together, one 3-vector component set per register.
-const GROUP: usize = 8;
+pub(crate) const GROUP: usize = 8;
 
 /// Kick and drift particles `first..first + s.len()` (positions `s`,
 /// velocities `v`, spins `w`); returns the largest squared displacement

@@ -174,9 +174,9 @@ pub struct PhaseTimes {
 
 /// The least work a team member is given in a step's phases (a phase
 /// takes about 0.01-0.05 us per particle; handing out a share costs about
-/// 1 us).
-const MIN_PARTICLES_PER_MEMBER: usize = 256;
-const MIN_PAIRS_PER_MEMBER: usize = 1024;
+/// 1 us): smaller systems step on one thread.
+pub const MIN_PARTICLES_PER_MEMBER: usize = 256;
+pub const MIN_PAIRS_PER_MEMBER: usize = 1024;
 
 impl System {
     /// Set up a system and evaluate its initial forces.
@@ -943,7 +943,7 @@ impl System {
             reference: &self.neighbors.reference,
             frictional: self.friction > 0.0,
         };
-        let points = team::split_points(p.len(), gather::GROUP, MIN_PARTICLES_PER_MEMBER);
+        let points = team::split_points(p.len(), integrate::GROUP, MIN_PARTICLES_PER_MEMBER);
         let pieces: Vec<_> = team::split_at_points(&mut p.position, &points)
             .into_iter()
             .zip(team::split_at_points(&mut p.velocity, &points))

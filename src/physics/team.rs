@@ -7,9 +7,10 @@
 //! idle workers go to sleep between them, and a sleeping worker takes 5-15 us
 //! to wake, or misses the job and leaves it to the caller; a static split over
 //! rayon ran as slowly as one thread. The team's helpers spin for a while
-//! after each phase (so the next one starts at once), then sleep. A share is
-//! the same contiguous run of the work step after step, so each core finds
-//! its particles and pairs in its own cache.
+//! after each phase (so the next one starts at once), then sleep. Member k
+//! takes share k unless it is late (then another member takes it), so a
+//! share is normally run by the same core step after step, which finds its
+//! particles and pairs in its own cache.
 //!
 //! Results never depend on the team: a share is a run of items (particles,
 //! pairs) whose results do not depend on where the run starts or ends, and
@@ -18,10 +19,15 @@
 //! the team's size.
 //!
 //! The team's size is rayon's thread count where the caller runs
-//! (`RAYON_NUM_THREADS`, or the pool it was installed in). While
-//! [`one_thread_each`] runs, as when probes fan out over rayon's threads, or
-//! while another caller holds the team, a caller runs its phases alone:
-//! helpers never compete with busy rayon threads for the cores.
+//! (`RAYON_NUM_THREADS`, or the pool it was installed in). Inside
+//! [`one_thread_each`] on the caller's thread (each probe of a pipeline's
+//! fan-out over rayon's threads), or while another caller holds the team, a
+//! caller runs its phases alone, so helpers do not compete with busy rayon
+//! threads for the cores (they may still spin for up to 50 us after a
+//! phase, beside a rayon region such as a neighbour-list build).
+//!
+//! Shares must not wait for each other (no barrier or channel between
+//! them): on a caller running alone they run one after another.
 
 use std::any::Any;
 use std::cell::UnsafeCell;
@@ -37,8 +43,9 @@ use std::time::{Duration, Instant};
 /// idle helper costs nothing noticeable.
 const SPIN: Duration = Duration::from_micros(50);
 
-/// Run each share `k` of `0..shares` as `f(k)`, on the team where it is free,
-/// and return the results in share order. `shares` is normally [`size`].
+/// Run each share `k` of `0..shares` as `f(k)`, on the team where it is free
+/// and [`size`] is above 1 (else one after another on the caller), and
+/// return the results in share order. `shares` is normally [`size`].
 pub fn map_shares<R, F>(shares: usize, f: F) -> Vec<R>
 where
     R: Send,
@@ -51,7 +58,10 @@ where
         // are read only after every share has finished.
         unsafe { *slots[k].0.get() = Some(r) };
     };
-    match (shares > 1 && shares <= MAX_SIZE).then(acquire).flatten() {
+    match (shares > 1 && shares <= MAX_SIZE && size() > 1)
+        .then(acquire)
+        .flatten()
+    {
         Some(mut team) => team.run(shares, &run),
         None => (0..shares).for_each(run),
     }
@@ -91,11 +101,12 @@ where
 
 /// Where the team's shares of `0..n` start, and `n` at the end: one share
 /// per member, each starting at a multiple of `align` (so that it holds whole
-/// blocks of the work), as equal as that allows, and none under `min_share`
-/// items (fewer members for less work: below that a share costs more to hand
-/// out than it saves).
+/// blocks of the work), as equal as that allows, and no more shares than
+/// `n / min_share` (fewer members for less work: below about `min_share`
+/// items a share costs more to hand out than it saves).
 pub fn split_points(n: usize, align: usize, min_share: usize) -> Vec<usize> {
-    let units = n.div_ceil(align.max(1));
+    let align = align.max(1);
+    let units = n.div_ceil(align);
     let shares = size().min(n / min_share.max(1)).min(units).max(1);
     (0..shares)
         .map(|k| share(units, shares, k).start * align)
@@ -113,6 +124,7 @@ pub fn split_at_points<'a, T>(mut s: &'a mut [T], points: &[usize]) -> Vec<&'a m
     points
         .windows(2)
         .map(|w| {
+            assert!(w[0] <= w[1], "split points must ascend");
             let (piece, rest) = std::mem::take(&mut s).split_at_mut(w[1] - w[0]);
             s = rest;
             piece
@@ -129,30 +141,34 @@ pub fn share(n: usize, shares: usize, k: usize) -> Range<usize> {
 }
 
 /// How many shares a caller here should cut its work into: rayon's thread
-/// count, or 1 inside [`one_thread_each`].
+/// count, or 1 inside [`one_thread_each`] on this thread.
 pub fn size() -> usize {
-    if ALONE.load(Ordering::SeqCst) > 0 {
+    if ALONE.get() > 0 {
         1
     } else {
         rayon::current_num_threads().clamp(1, MAX_SIZE)
     }
 }
 
-/// Run `f` with every caller's phases on its own thread: for work that is
-/// already spread over the threads (independent simulations in parallel).
+/// Run `f` with this thread's phases on this thread alone: for work that is
+/// already spread over the threads (each of independent simulations run in
+/// parallel calls it around its own).
 pub fn one_thread_each<R>(f: impl FnOnce() -> R) -> R {
     struct Guard;
     impl Drop for Guard {
         fn drop(&mut self) {
-            ALONE.fetch_sub(1, Ordering::SeqCst);
+            ALONE.set(ALONE.get() - 1);
         }
     }
-    ALONE.fetch_add(1, Ordering::SeqCst);
+    ALONE.set(ALONE.get() + 1);
     let _guard = Guard;
     f()
 }
 
-static ALONE: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    /// Depth of [`one_thread_each`] calls on this thread.
+    static ALONE: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
 
 struct Slot<R>(UnsafeCell<Option<R>>);
 // SAFETY: each slot is used by one share's thread only (see map_shares and
@@ -325,13 +341,26 @@ fn helper_loop(s: &Shared, sleeping: &AtomicBool, index: usize, mut seen: u64) {
         if index >= shares {
             continue;
         }
+        // the decrement happens however this phase ends for the helper
+        struct Done<'a>(&'a AtomicUsize);
+        impl Drop for Done<'_> {
+            fn drop(&mut self) {
+                self.0.fetch_sub(1, Ordering::SeqCst);
+            }
+        }
+        let _done = Done(&s.remaining);
         // SAFETY: the caller keeps the job alive until `remaining` is 0,
-        // which needs this helper's decrement below.
+        // which needs this helper's decrement (`_done`) after its last use.
         let job: Job<'_> = unsafe { *s.job.load(Ordering::SeqCst) };
         if let Err(payload) = catch_unwind(AssertUnwindSafe(|| s.work(index, shares, job))) {
-            *s.panic.lock().unwrap_or_else(|p| p.into_inner()) = Some(payload);
+            let mut first = s.panic.lock().unwrap_or_else(|p| p.into_inner());
+            if first.is_none() {
+                *first = Some(payload);
+            } else {
+                // the caller gets the first; dropping another may panic too
+                let _ = catch_unwind(AssertUnwindSafe(move || drop(payload)));
+            }
         }
-        s.remaining.fetch_sub(1, Ordering::SeqCst);
     }
 }
 
@@ -392,6 +421,35 @@ mod tests {
             assert!(r.is_err(), "share {bad}'s panic was lost");
         }
         assert_eq!(map_shares(2, |k| k + 1), vec![1, 2]);
+    }
+
+    /// Two helpers' panics in one phase, with payloads whose drop panics
+    /// too: the caller gets one, and the team still runs the next phase.
+    #[test]
+    fn panics_on_several_helpers_leave_the_team_working() {
+        struct Bomb;
+        impl Drop for Bomb {
+            fn drop(&mut self) {
+                panic!("dropped a bomb");
+            }
+        }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let r = catch_unwind(|| {
+                map_shares(3, |k| {
+                    if k > 0 {
+                        std::panic::panic_any(Bomb);
+                    }
+                    k
+                })
+            });
+            // the payload is a Bomb (or a helper's share ran on the caller)
+            std::mem::forget(r.expect_err("the helpers' panics were lost"));
+            assert_eq!(map_shares(3, |k| 2 * k), vec![0, 2, 4]);
+        });
     }
 
     #[test]

@@ -251,16 +251,14 @@ impl Runner {
         let progress = SweepProgress::new(probe_tasks.len());
         // the probes are the parallel work: each steps on one thread
         let probes: Vec<(ProbeResult, TaskRecord)> = pool.install(|| {
-            team::one_thread_each(|| {
-                probe_tasks
-                    .par_iter()
-                    .map(|t| {
-                        let r = self.probe_task(t, &references[&t.inputs[0]]);
-                        progress.tick(done.fetch_add(1, Ordering::Relaxed) + 1);
-                        r
-                    })
-                    .collect::<Result<Vec<_>>>()
-            })
+            probe_tasks
+                .par_iter()
+                .map(|t| {
+                    let r = team::one_thread_each(|| self.probe_task(t, &references[&t.inputs[0]]));
+                    progress.tick(done.fetch_add(1, Ordering::Relaxed) + 1);
+                    r
+                })
+                .collect::<Result<Vec<_>>>()
         })?;
         progress.finish();
         let probe_wall_time_s = probe_start.elapsed().as_secs_f64();
