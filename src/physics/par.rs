@@ -2,9 +2,9 @@
 //! not depend on the thread count, and the partial results are combined in chunk
 //! order, so a sum is bit-identical on 1 or many threads.
 
-/// Chunk length for parallel work over particles or pairs: small enough that
-/// 1000 particles still make several tasks, fixed so sums do not depend on
-/// the thread count.
+/// Chunk length of the parallel sums over particles or pairs (and of the
+/// pair kernel's stress partials): fixed, so that sums do not depend on the
+/// thread count; the team's members take runs of chunks.
 pub const CHUNK: usize = 256;
 
 /// Sum `f(k)` over `0..n` in fixed chunks, combining partials in order.

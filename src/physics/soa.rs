@@ -5,7 +5,6 @@
 
 use super::team::split_at_points;
 use nalgebra::Vector3;
-use rayon::prelude::*;
 
 /// `len` vectors as three arrays of components.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -60,22 +59,6 @@ impl Vec3s {
             .zip(z)
             .map(|((x, y), z)| Vec3sMut::new(x, y, z))
             .collect()
-    }
-
-    /// Consecutive pieces of `size` entries (the last one shorter), for
-    /// parallel tasks.
-    pub fn par_chunks_mut(
-        &mut self,
-        size: usize,
-    ) -> impl IndexedParallelIterator<Item = Vec3sMut<'_>> {
-        let [x, y, z] = &mut self.0;
-        (
-            x.par_chunks_mut(size),
-            y.par_chunks_mut(size),
-            z.par_chunks_mut(size),
-        )
-            .into_par_iter()
-            .map(|(x, y, z)| Vec3sMut::new(x, y, z))
     }
 }
 
@@ -147,7 +130,8 @@ mod tests {
         assert_eq!(s.len(), 10);
         assert!((0..10).all(|p| s.get(p) == v[p]));
         let pieces: Vec<Vec<Vector3<f64>>> = s
-            .par_chunks_mut(4)
+            .split_at_points(&[0, 4, 8, 10])
+            .iter()
             .map(|c| (0..c.len()).map(|k| c.get(k)).collect())
             .collect();
         assert_eq!(
