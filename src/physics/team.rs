@@ -72,8 +72,8 @@ where
 }
 
 /// `f(i, piece)` for every piece, the team's members each taking a
-/// contiguous run of them (the same run phase after phase), and the results
-/// in piece order.
+/// contiguous run of them (normally the same run phase after phase), and the
+/// results in piece order.
 pub fn map_pieces<P, R, F>(pieces: Vec<P>, f: F) -> Vec<R>
 where
     P: Send,
@@ -103,7 +103,8 @@ where
 /// per member, each starting at a multiple of `align` (so that it holds whole
 /// blocks of the work), as equal as that allows, and no more shares than
 /// `n / min_share` (fewer members for less work: below about `min_share`
-/// items a share costs more to hand out than it saves).
+/// items a share costs more to hand out than it saves; the last share may
+/// hold fewer).
 pub fn split_points(n: usize, align: usize, min_share: usize) -> Vec<usize> {
     let align = align.max(1);
     let units = n.div_ceil(align);
