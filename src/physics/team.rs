@@ -289,11 +289,17 @@ impl Team {
         }
         s.job.store(std::ptr::null_mut(), Ordering::SeqCst);
         let theirs = s.panic.lock().unwrap_or_else(|p| p.into_inner()).take();
-        if let Err(payload) = mine {
-            resume_unwind(payload);
-        }
-        if let Some(payload) = theirs {
-            resume_unwind(payload);
+        match (mine, theirs) {
+            (Err(payload), theirs) => {
+                // The caller's panic goes on. A helper's payload must not be
+                // dropped by the unwinding (a payload whose drop panics would
+                // then abort the process): drop it here, where a panic in
+                // its drop is caught.
+                let _ = catch_unwind(AssertUnwindSafe(move || drop(theirs)));
+                resume_unwind(payload);
+            }
+            (Ok(()), Some(payload)) => resume_unwind(payload),
+            (Ok(()), None) => {}
         }
     }
 
@@ -426,6 +432,11 @@ mod tests {
 
     /// Two helpers' panics in one phase, with payloads whose drop panics
     /// too: the caller gets one, and the team still runs the next phase.
+    /// Which member runs which share is a race (the caller takes a late
+    /// helper's share), so the phase is repeated, with the helpers both
+    /// spinning and asleep: the case that once aborted the process, the
+    /// caller unwinding with one payload while a helper had left another,
+    /// came about once in a dozen single tries.
     #[test]
     fn panics_on_several_helpers_leave_the_team_working() {
         struct Bomb;
@@ -439,17 +450,23 @@ mod tests {
             .build()
             .unwrap();
         pool.install(|| {
-            let r = catch_unwind(|| {
-                map_shares(3, |k| {
-                    if k > 0 {
-                        std::panic::panic_any(Bomb);
-                    }
-                    k
-                })
-            });
-            // the payload is a Bomb (or a helper's share ran on the caller)
-            std::mem::forget(r.expect_err("the helpers' panics were lost"));
-            assert_eq!(map_shares(3, |k| 2 * k), vec![0, 2, 4]);
+            for round in 0..300 {
+                if round % 3 == 2 {
+                    // past SPIN: the helpers have gone to sleep
+                    std::thread::sleep(Duration::from_micros(120));
+                }
+                let r = catch_unwind(|| {
+                    map_shares(3, |k| {
+                        if k > 0 {
+                            std::panic::panic_any(Bomb);
+                        }
+                        k
+                    })
+                });
+                // the payload is a Bomb, from the caller or a helper
+                std::mem::forget(r.expect_err("the helpers' panics were lost"));
+                assert_eq!(map_shares(3, |k| 2 * k), vec![0, 2, 4]);
+            }
         });
     }
 
