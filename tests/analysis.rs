@@ -84,7 +84,7 @@ fn isotropic_tensor_has_no_band() {
         assert!(!l.band_possible());
         assert_eq!(l.discriminant, 0.0);
         assert_eq!(l.discriminant_over_gs4, 0.0);
-        assert!(l.psi_deg.is_none() && l.double_root_c2.is_none());
+        assert!(l.psi_deg.is_none() && l.critical_c2.is_none() && l.roots_c2.is_empty());
         // det Q = mu^2 (lambda + 2 mu) > 0 for every normal.
         let expect = mu * mu * (lambda + 2.0 * mu);
         for (psi, d) in scan_det_q(&a, 91) {
@@ -292,4 +292,111 @@ fn plateau_pure_noise_finds_nothing() {
     assert!(r.elastic.is_none(), "{:?}", r.elastic);
     assert!(r.inelastic.is_none(), "{:?}", r.inelastic);
     assert!(r.notes.iter().any(|n| n.contains("no elastic")));
+}
+
+/// The first case: T1 < 0, D > 0 automatically, the vertex inside
+/// [0, 1], and yet P > 0 on all of [0, 1] (P(0) = 3, P(1) = 5): no band.
+/// The vertex reading said band.
+#[test]
+fn negative_t1_without_a_root_in_the_unit_interval_is_stable() {
+    let m = Moduli {
+        a1111: 5.0,
+        a3333: 3.0,
+        a1133: 0.5,
+        a3311: 0.5,
+        a1212: 1.0,
+    };
+    let l = evaluate(&m, &LocalizationParams::default()).unwrap();
+    assert!(
+        (l.coefficients.t1 + 5.75).abs() < 1e-12,
+        "{:?}",
+        l.coefficients
+    );
+    assert!(l.discriminant > 0.0);
+    assert!(l.paper_band, "the vertex reading calls it a band");
+    assert_eq!(l.verdict, Verdict::Stable);
+    assert!(l.roots_c2.is_empty() && l.band_psi_deg.is_empty());
+    // the smallest P on [0, 1] is at c2 = 0 (T3 = 3)
+    assert_eq!(l.critical_c2, Some(0.0));
+    assert!((l.margin - 3.0).abs() < 1e-12);
+    // the full tensor agrees: det Q > 0 at every angle
+    let a = StiffnessTensor::transversely_isotropic_from_moduli(&m, 0.7);
+    assert!(scan_min(&a).1 > 0.0);
+}
+
+/// The second case: T1 > 0, D > 0, the vertex outside [0, 1], one
+/// root inside (post-peak softening, A1111 < 0, so P(1) = A1111 A1212 < 0):
+/// a band, for normals from the axis (psi = 0) to the root's angle.
+#[test]
+fn one_root_inside_with_the_vertex_outside_is_a_band_at_the_roots_angle() {
+    let m = Moduli {
+        a1111: -0.5,
+        a3333: 3.0,
+        a1133: -0.5,
+        a3311: -0.5,
+        a1212: 1.0,
+    };
+    let l = evaluate(&m, &LocalizationParams::default()).unwrap();
+    let c = l.coefficients;
+    let vertex = -c.t2 / (2.0 * c.t1);
+    assert!(c.t1 > 0.0 && l.discriminant > 0.0 && vertex > 1.0, "{c:?}");
+    assert!(!l.paper_band, "the vertex reading misses it");
+    assert_eq!(l.verdict, Verdict::Band);
+    assert_eq!(l.roots_c2.len(), 1);
+    let root = l.roots_c2[0];
+    assert!(c.quadratic(root).abs() < 1e-12);
+    let psi_root = root.sqrt().acos().to_degrees();
+    assert_eq!(l.band_psi_deg.len(), 1);
+    let [lo, hi] = l.band_psi_deg[0];
+    assert_eq!(lo, 0.0);
+    assert!((hi - psi_root).abs() < 1e-12, "{hi} vs {psi_root}");
+    // det Q of the full tensor: zero at the root's angle, < 0 inside the
+    // range, > 0 beyond it
+    let a = StiffnessTensor::transversely_isotropic_from_moduli(&m, 0.7);
+    let s3 = m.scale().powi(3);
+    assert!(det_q(&a, psi_root).abs() < 1e-12 * s3);
+    assert!(det_q(&a, 0.5 * psi_root) < 0.0);
+    assert!(det_q(&a, psi_root + 5.0) > 0.0);
+    assert!(l.margin < 0.0);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(2000))]
+    /// On random transversely isotropic tensors, softening ones included,
+    /// the root-based verdict and a direct scan of det Q agree (where the
+    /// scan's minimum is not within rounding of 0), and every reported band
+    /// range is where det Q <= 0.
+    #[test]
+    fn roots_and_scan_of_det_q_agree(
+        a1111 in -2.0f64..10.0, a3333 in 0.2f64..10.0,
+        a1133 in -2.0f64..5.0, a3311 in -2.0f64..5.0,
+        a1212 in 0.05f64..5.0, a2323 in 0.05f64..5.0,
+        scale in prop::sample::select(vec![1.0, 1e8]),
+    ) {
+        let m = Moduli {
+            a1111: a1111 * scale,
+            a3333: a3333 * scale,
+            a1133: a1133 * scale,
+            a3311: a3311 * scale,
+            a1212: a1212 * scale,
+        };
+        let a = StiffnessTensor::transversely_isotropic_from_moduli(&m, a2323 * scale);
+        let l = evaluate(&m, &LocalizationParams::default()).unwrap();
+        let (psi_min, min) = scan_min(&a);
+        let s3 = a.max_abs().powi(3);
+        if min.abs() > 1e-9 * s3 {
+            prop_assert_eq!(
+                l.band_possible(), min < 0.0,
+                "verdict {:?}, scan min {:e} at {} deg, T {:?}", l.verdict, min, psi_min, l.coefficients
+            );
+        }
+        for [lo, hi] in &l.band_psi_deg {
+            let mid = 0.5 * (lo + hi);
+            prop_assert!(det_q(&a, mid) <= 1e-9 * s3, "det Q({}) = {:e}", mid, det_q(&a, mid));
+        }
+        if l.verdict == Verdict::Stable {
+            prop_assert!(l.margin > 0.0);
+            prop_assert!(det_q(&a, l.psi_deg.unwrap()) > 0.0);
+        }
+    }
 }

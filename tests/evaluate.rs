@@ -197,8 +197,133 @@ fn evaluate_finds_the_onset_and_its_angle_and_the_scan_agrees() {
     assert!((psi - psi_star).abs() < 3.0, "psi {psi} vs {psi_star}");
     assert_eq!(report.onset_before_peak, Some(true));
     assert!(report.unconverged_probes.is_empty());
+    // the bracket: the states on either side of the double root
+    assert_eq!(report.onset_bracket, Some([0.2, 0.3]));
+    // along this path the roots and the paper's sign change of D agree
+    let paper = report
+        .onset_paper_gamma_over_delta0
+        .expect("a sign change of D");
+    assert!((0.2..=0.3).contains(&paper), "paper onset {paper}");
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    // read at each probe amplitude of the window (the sweeps are flat) the
+    // onset is the same
+    let window: Vec<f64> = report
+        .onset_vs_reference_amplitude
+        .iter()
+        .map(|o| o.amplitude)
+        .collect();
+    assert_eq!(window.len(), 2, "{window:?}");
+    for o in &report.onset_vs_reference_amplitude {
+        assert!((2e-5..=2e-4).contains(&o.amplitude));
+        assert_eq!(o.onset_bracket, Some([0.2, 0.3]));
+        assert!((o.onset_gamma_over_delta0.unwrap() - onset).abs() < 1e-9);
+    }
     let text = report.summary();
     assert!(text.contains("onset of localization"), "{text}");
+    assert!(text.contains("in [0.200, 0.300]"), "{text}");
+}
+
+fn input_of<'a>(gammas: &[f64], tensors: &'a [StateTensor]) -> EvaluateInput<'a> {
+    EvaluateInput {
+        pipeline: "synthetic".into(),
+        prepared: PreparedSummary {
+            phi: 0.64,
+            z: 6.0,
+            z_no_rattlers: 6.1,
+            p: 2e5,
+            delta0: 1e-3,
+        },
+        states: gammas
+            .iter()
+            .zip(tensors)
+            .map(|(&g, tensor)| StateInput {
+                target_gamma_over_delta0: g,
+                gamma_over_delta0: g,
+                q_over_p0: g,
+                qn_over_p0: g,
+                qt_over_p0: 0.0,
+                snapshot: "0".repeat(64),
+                tensor,
+            })
+            .collect(),
+        peak_q_over_p0: Some(1.0),
+        peak_gamma_over_delta0: Some(0.8),
+        peak_reached: true,
+        qt_peak_gamma_over_delta0: Some(0.25),
+    }
+}
+
+/// T1 changes sign between two states (so D turns positive, the paper's
+/// onset) while P stays positive on [0, 1]: no band, no onset.
+#[test]
+fn a_sign_change_of_t1_without_a_root_is_no_onset() {
+    let first = Moduli {
+        a1111: 3.0e8,
+        a3333: 3.0e8,
+        a1133: 1.0e8,
+        a3311: 1.0e8,
+        a1212: 1.2e8,
+    };
+    let second = Moduli {
+        a1111: 5.0e8,
+        a3333: 3.0e8,
+        a1133: 0.5e8,
+        a3311: 0.5e8,
+        a1212: 1.0e8,
+    };
+    let (c1, c2) = (
+        Coefficients::from_moduli(&first),
+        Coefficients::from_moduli(&second),
+    );
+    assert!(c1.t1 > 0.0 && c2.t1 < 0.0);
+    assert!(c1.discriminant() < 0.0 && c2.discriminant() > 0.0);
+    let tensors: Vec<StateTensor> = [first, second]
+        .iter()
+        .enumerate()
+        .map(|(k, m)| {
+            let a = StiffnessTensor::transversely_isotropic_from_moduli(m, 0.6e8);
+            tensor_state(&a, &k.to_string())
+        })
+        .collect();
+    let report = evaluate(
+        &input_of(&[0.1, 0.2], &tensors),
+        &LocalizationParams::default(),
+    )
+    .unwrap();
+    assert!(report.onset_paper_gamma_over_delta0.is_some());
+    assert_eq!(report.onset_gamma_over_delta0, None);
+    assert_eq!(report.onset_bracket, None);
+    assert_eq!(report.onset_scan_gamma_over_delta0, None);
+    for s in &report.states {
+        assert_eq!(s.verdict, Some(Verdict::Stable));
+        assert!(s.scan.unwrap().agrees && s.scan.unwrap().closed_form_agrees);
+    }
+    assert_eq!(report.states[1].paper_band, Some(true));
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+}
+
+/// A measured tensor whose 1-3 shear differs from its 1-2 shear enough to
+/// move the verdict: the closed form (A1212) and the scan (A1313) disagree,
+/// and the report lists it as an error, not a note.
+#[test]
+fn a_scan_that_disagrees_with_the_closed_form_is_an_error() {
+    let m = moduli_at(1.5, 50.0); // a band from the closed form's moduli
+    let a = StiffnessTensor::transversely_isotropic_from_moduli(&m, 0.6e8);
+    let mut stiff = a.clone();
+    // A1313 a tenth of A1212: the 1-3 plane is much softer in shear
+    for (x, y, u, w) in [(0, 2, 0, 2), (2, 0, 2, 0), (0, 2, 2, 0), (2, 0, 0, 2)] {
+        stiff.set(x, y, u, w, 0.1 * a.get(0, 1, 0, 1));
+    }
+    let tensors = vec![tensor_state(&stiff, "x")];
+    let report = evaluate(&input_of(&[0.3], &tensors), &LocalizationParams::default()).unwrap();
+    let s = &report.states[0];
+    assert_eq!(s.verdict, Some(Verdict::Band));
+    let scan = s.scan.unwrap();
+    assert!(scan.min_det_q_over_gs3 > 0.0 && !scan.agrees, "{scan:?}");
+    assert!(scan.closed_form_agrees);
+    assert_eq!(s.errors.len(), 1, "{:?}", s.errors);
+    assert!(report.errors[0].contains("A1313"), "{:?}", report.errors);
+    assert!(report.summary().contains("ERROR"));
 }
 
 #[test]

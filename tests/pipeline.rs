@@ -695,3 +695,84 @@ quality = "fast"
         text(&o)
     );
 }
+
+/// A tiny pipeline that only shears (no probes), cut at `snapshots`, with
+/// stretches of at most `segment`, up to `until`.
+fn shear_only(snapshots: &str, segment: f64, until: f64) -> String {
+    let base: String = TINY
+        .lines()
+        .filter(|l| !l.starts_with("snapshots") && !l.starts_with("until"))
+        .collect::<Vec<_>>()
+        .join("\n")
+        .replace(
+            "[states]",
+            &format!("[states]\nsnapshots = {snapshots}\nsegment = {segment}\nuntil = {until}"),
+        );
+    format!("{base}\ndirections = []\n")
+}
+
+/// The state at the end of the stored stretch `name` of the last run, as
+/// the codec's bytes.
+fn stretch_end_state(dir: &Path, name: &str) -> Vec<u8> {
+    use shearband::stages::shear::ShearSegment;
+    let run: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("results/tiny/run.json")).unwrap()).unwrap();
+    let id = run["tasks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["name"] == name)
+        .unwrap_or_else(|| panic!("no task {name}"))["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let store = shearband::store::Store::open(&dir.join(".shearband")).unwrap();
+    let segment: ShearSegment = store
+        .get(id.parse().unwrap())
+        .unwrap()
+        .found()
+        .expect("the stretch is stored")
+        .0;
+    shearband::store::codec::encode(&segment.state).unwrap()
+}
+
+/// A state does not depend on how the shear is cut into stored stretches:
+/// snapshots [0.05, 0.1] or [0.05, 0.075, 0.1], a shorter segment, and the
+/// shear extended past 0.1 by a second run on the same store, all give the
+/// state at 0.1 bit for bit.
+#[test]
+fn states_do_not_depend_on_how_the_shear_is_cut() {
+    let state_at = |pipeline: &str, reruns: &[&str]| {
+        let (dir, _) = setup(pipeline);
+        let d = dir.path();
+        run_ok(d, &["run", "p.toml", "--jobs", "2"]);
+        for extended in reruns {
+            std::fs::write(d.join("p.toml"), extended).unwrap();
+            run_ok(d, &["run", "p.toml", "--jobs", "2"]);
+        }
+        stretch_end_state(d, "shear@0.100")
+    };
+    let plain = state_at(&shear_only("[0.0, 0.05, 0.1]", 0.5, 0.1), &[]);
+    let cases = [
+        (
+            "a snapshot added",
+            shear_only("[0.0, 0.05, 0.075, 0.1]", 0.5, 0.1),
+            vec![],
+        ),
+        (
+            "another segment",
+            shear_only("[0.0, 0.05, 0.1]", 0.03, 0.1),
+            vec![],
+        ),
+        (
+            "until extended",
+            shear_only("[0.0, 0.05]", 0.5, 0.07),
+            vec![shear_only("[0.0, 0.05, 0.1]", 0.5, 0.12)],
+        ),
+    ];
+    for (what, first, reruns) in cases {
+        let reruns: Vec<&str> = reruns.iter().map(String::as_str).collect();
+        let other = state_at(&first, &reruns);
+        assert!(other == plain, "{what}: the state at 0.1 differs");
+    }
+}

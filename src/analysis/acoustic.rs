@@ -9,9 +9,15 @@
 //!
 //! For the transversely isotropic tensor about y1 the SPEC's symbolic result is
 //! det Q = (eta3 + eta6 c^2) (T1 c^4 + T2 c^2 + T3), c = cos psi, with T1..T3
-//! built from five moduli (see [`Coefficients`]). The quadratic in c^2 has a
-//! double root when its discriminant T2^2 - 4 T1 T3 vanishes: that is the onset,
-//! at cos^2 psi = -T2 / (2 T1) if this lies in [0, 1].
+//! built from five moduli (see [`Coefficients`]). With the out-of-plane factor
+//! positive, a band is possible exactly where P(x) = T1 x^2 + T2 x + T3 takes
+//! a value <= 0 for some x = cos^2 psi in [0, 1]: the roots of P in [0, 1]
+//! decide, not the sign of the discriminant D = T2^2 - 4 T1 T3 (with T1 < 0,
+//! D > 0 whatever the roots do) nor the vertex -T2/(2 T1) alone (with T1 > 0
+//! and D > 0 a root can lie in [0, 1] while the vertex does not). The state's
+//! margin is min over [0, 1] of P: positive means no band, and the onset is
+//! where it reaches 0, through a double root (D = 0, the paper's reading) or
+//! through an end (P(0) = A1212 A3333, P(1) = A1111 A1212).
 
 use super::AnalysisError;
 use nalgebra::{Matrix3, Vector3};
@@ -277,46 +283,153 @@ impl Default for LocalizationParams {
     }
 }
 
-/// What the discriminant says about a state.
+/// What the roots of P(cos^2 psi) say about a state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Verdict {
     /// T1 and T2 vanish within tolerance: det Q = (eta3 + eta6 c^2) T3 has no
     /// root in psi, so no band; the discriminant is reported as exactly 0 and
     /// -T2/(2 T1) (0/0) is not evaluated.
     Isotropic,
-    /// D < 0: no real root in c^2, det Q keeps one sign for all psi: no band.
+    /// P > 0 on all of [0, 1]: det Q keeps its sign for every normal in the
+    /// y1-y3 plane, no band.
     Stable,
-    /// D >= 0 (zero within tolerance or positive) with an admissible
-    /// c2 = -T2/(2 T1) in [0, 1]: a band is possible (onset at D = 0).
+    /// min over [0, 1] of P <= 0 (zero within tolerance counts): a band is
+    /// possible, with normals at the angles where P <= 0.
     Band,
-    /// D >= 0 but -T2/(2 T1) lies outside [0, 1] (or T1 = 0): no admissible
-    /// double root, no band (SPEC 7: admissibility matters).
-    Inadmissible,
 }
 
 /// Result of the localization test for one state.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Localization {
     pub moduli: Moduli,
     pub coefficients: Coefficients,
-    /// T2^2 - 4 T1 T3 (Pa^4); exactly 0 in the isotropic case.
+    /// T2^2 - 4 T1 T3 (Pa^4); exactly 0 in the isotropic case. Its sign is
+    /// the paper's reading, not the verdict (see the module doc).
     pub discriminant: f64,
     /// discriminant / Gs^4 (dimensionless).
     pub discriminant_over_gs4: f64,
-    /// c2 = -T2 / (2 T1) when it lies in [0, 1], else None (and None when
-    /// isotropic). It is the vertex of the quadratic in c^2, equal to the double
-    /// root at D = 0, so it is reported also before onset to follow the angle.
-    pub double_root_c2: Option<f64>,
-    /// psi = acos(sqrt(c2)) in degrees, when `double_root_c2` is Some.
+    /// min over c2 in [0, 1] of P(c2) (Pa^2): the state's distance from a
+    /// band, <= 0 where one is possible; exactly T3 in the isotropic case.
+    pub margin: f64,
+    /// margin / Gs^2 (dimensionless).
+    pub margin_over_gs2: f64,
+    /// The c2 = cos^2 psi where P is smallest on [0, 1] (the critical
+    /// normal; at onset the double root), None when isotropic.
+    pub critical_c2: Option<f64>,
+    /// psi = acos(sqrt(critical_c2)) in degrees.
     pub psi_deg: Option<f64>,
+    /// The real roots of P in [0, 1], ascending (a double root once).
+    pub roots_c2: Vec<f64>,
+    /// The band normals: the ranges of psi (degrees, ascending) where
+    /// P <= 0; empty without a band.
+    pub band_psi_deg: Vec<[f64; 2]>,
+    /// The paper's reading: D >= 0 with the vertex -T2/(2 T1) in [0, 1].
+    /// Right at a double root only; kept for comparison.
+    pub paper_band: bool,
     pub verdict: Verdict,
 }
 
 impl Localization {
-    /// Whether this state admits a band (D >= 0 with an admissible root).
+    /// Whether this state admits a band (P <= 0 somewhere on [0, 1]).
     pub fn band_possible(&self) -> bool {
         self.verdict == Verdict::Band
     }
+}
+
+/// psi (degrees) of the normal with cos^2 psi = c2.
+pub fn psi_of_c2(c2: f64) -> f64 {
+    c2.clamp(0.0, 1.0).sqrt().acos().to_degrees()
+}
+
+/// The real roots of T1 x^2 + T2 x + T3 that lie in [0, 1], ascending, with
+/// the numerically stable form of the quadratic formula (no cancellation),
+/// and a double root (|D| within `double_root_tol`) once.
+pub fn roots_in_unit(c: &Coefficients, double_root_tol: f64) -> Vec<f64> {
+    let Coefficients { t1, t2, t3 } = *c;
+    let mut roots = Vec::new();
+    if t1 == 0.0 {
+        if t2 != 0.0 {
+            roots.push(-t3 / t2);
+        }
+    } else {
+        let d = c.discriminant();
+        if d.abs() <= double_root_tol {
+            roots.push(-t2 / (2.0 * t1));
+        } else if d > 0.0 {
+            let q = -0.5 * (t2 + t2.signum() * d.sqrt());
+            if q != 0.0 {
+                roots.push(q / t1);
+                roots.push(t3 / q);
+            } else {
+                // t2 = 0 and d = -4 t1 t3 > 0
+                let r = (-t3 / t1).sqrt();
+                roots.extend([-r, r]);
+            }
+        }
+    }
+    roots.retain(|x| (0.0..=1.0).contains(x));
+    roots.sort_by(f64::total_cmp);
+    roots
+}
+
+/// (c2, P(c2)) where P is smallest on [0, 1]: an end, or the vertex when
+/// T1 > 0 and it lies inside.
+pub fn min_on_unit(c: &Coefficients) -> (f64, f64) {
+    let mut best = (0.0, c.quadratic(0.0));
+    let mut consider = |x: f64| {
+        let v = c.quadratic(x);
+        if v < best.1 {
+            best = (x, v);
+        }
+    };
+    consider(1.0);
+    if c.t1 > 0.0 {
+        let vertex = -c.t2 / (2.0 * c.t1);
+        if vertex > 0.0 && vertex < 1.0 {
+            consider(vertex);
+        }
+    }
+    best
+}
+
+/// The ranges of c2 in [0, 1] where P <= `tol` (tol >= 0 a rounding
+/// allowance), from its roots; as psi ranges in degrees, ascending.
+fn band_ranges(c: &Coefficients, roots: &[f64], tol: f64) -> Vec<[f64; 2]> {
+    let mut cuts = vec![0.0];
+    cuts.extend_from_slice(roots);
+    cuts.push(1.0);
+    let mut ranges: Vec<[f64; 2]> = Vec::new();
+    for w in cuts.windows(2) {
+        let (lo, hi) = (w[0], w[1]);
+        let mid = 0.5 * (lo + hi);
+        let inside = if hi > lo {
+            c.quadratic(mid) <= tol
+        } else {
+            c.quadratic(lo) <= tol
+        };
+        if !inside {
+            continue;
+        }
+        match ranges.last_mut() {
+            Some(last) if last[1] == lo => last[1] = hi,
+            _ => ranges.push([lo, hi]),
+        }
+    }
+    // an isolated root (a double root, or P touching 0 at an end) is a
+    // range of one angle
+    for &r in roots {
+        if !ranges.iter().any(|g| g[0] <= r && r <= g[1]) {
+            ranges.push([r, r]);
+        }
+    }
+    ranges.sort_by(|a, b| a[0].total_cmp(&b[0]));
+    // psi decreases as c2 grows: [c2 lo, hi] -> [psi(hi), psi(lo)]
+    let mut psi: Vec<[f64; 2]> = ranges
+        .iter()
+        .map(|g| [psi_of_c2(g[1]), psi_of_c2(g[0])])
+        .collect();
+    psi.sort_by(|a, b| a[0].total_cmp(&b[0]));
+    psi
 }
 
 fn check_param(
@@ -365,7 +478,8 @@ pub fn evaluate(m: &Moduli, params: &LocalizationParams) -> Result<Localization,
     let coefficients = Coefficients::from_moduli(m);
     let Coefficients { t1, t2, t3 } = coefficients;
     let s2 = m.scale() * m.scale();
-    let gs4 = params.shear_modulus_gs.powi(4);
+    let gs2 = params.shear_modulus_gs.powi(2);
+    let gs4 = gs2 * gs2;
     let tol_iso = params.isotropy_rel_tol * s2;
     if t1.abs() <= tol_iso && t2.abs() <= tol_iso {
         return Ok(Localization {
@@ -373,36 +487,62 @@ pub fn evaluate(m: &Moduli, params: &LocalizationParams) -> Result<Localization,
             coefficients,
             discriminant: 0.0,
             discriminant_over_gs4: 0.0,
-            double_root_c2: None,
+            margin: t3,
+            margin_over_gs2: t3 / gs2,
+            critical_c2: None,
             psi_deg: None,
-            verdict: Verdict::Isotropic,
+            roots_c2: Vec::new(),
+            // T3 <= 0 (A1212 or A3333 <= 0): det Q <= 0 for every normal
+            band_psi_deg: if t3 > 0.0 {
+                Vec::new()
+            } else {
+                vec![[0.0, 90.0]]
+            },
+            paper_band: false,
+            verdict: if t3 > 0.0 {
+                Verdict::Isotropic
+            } else {
+                Verdict::Band
+            },
         });
     }
     let mut d = coefficients.discriminant();
-    if d.abs() <= params.double_root_rel_tol * (t2 * t2 + 4.0 * (t1 * t3).abs()) {
+    let d_tol = params.double_root_rel_tol * (t2 * t2 + 4.0 * (t1 * t3).abs());
+    if d.abs() <= d_tol {
         d = 0.0;
     }
-    let double_root_c2 = if t1 != 0.0 {
-        let c2 = -t2 / (2.0 * t1);
-        (0.0..=1.0).contains(&c2).then_some(c2)
-    } else {
-        None
-    };
-    let psi_deg = double_root_c2.map(|c2| c2.sqrt().acos().to_degrees());
-    let verdict = if d < 0.0 {
-        Verdict::Stable
-    } else if double_root_c2.is_some() {
+    let roots_c2 = roots_in_unit(&coefficients, d_tol);
+    let (critical_c2, mut margin) = min_on_unit(&coefficients);
+    // P's rounding: a few ulp of its largest term; a margin within a
+    // relative 1e-9 of it (the double-root tolerance's scale) is a root
+    let p_tol = params.double_root_rel_tol * (t1.abs() + t2.abs() + t3.abs());
+    if margin.abs() <= p_tol || (d == 0.0 && !roots_c2.is_empty()) {
+        margin = 0.0;
+    }
+    let verdict = if margin <= 0.0 {
         Verdict::Band
     } else {
-        Verdict::Inadmissible
+        Verdict::Stable
     };
+    let band_psi_deg = if verdict == Verdict::Band {
+        band_ranges(&coefficients, &roots_c2, p_tol)
+    } else {
+        Vec::new()
+    };
+    let vertex = (t1 != 0.0).then(|| -t2 / (2.0 * t1));
+    let paper_band = d >= 0.0 && vertex.is_some_and(|c2| (0.0..=1.0).contains(&c2));
     Ok(Localization {
         moduli: *m,
         coefficients,
         discriminant: d,
         discriminant_over_gs4: d / gs4,
-        double_root_c2,
-        psi_deg,
+        margin,
+        margin_over_gs2: margin / gs2,
+        critical_c2: Some(critical_c2),
+        psi_deg: Some(psi_of_c2(critical_c2)),
+        roots_c2,
+        band_psi_deg,
+        paper_band,
         verdict,
     })
 }
@@ -537,9 +677,10 @@ mod tests {
     }
 
     #[test]
-    fn inadmissible_and_stable_verdicts() {
+    fn verdicts_follow_the_roots() {
         let p = LocalizationParams::default();
-        // Perturbed isotropic moduli: T1 = 1.6, T2 = -1.6, T3 = 3.6, D < 0.
+        // Perturbed isotropic moduli: T1 = 1.6, T2 = -1.6, T3 = 3.6, D < 0,
+        // the vertex at c2 = 0.5 is the critical normal.
         let m = Moduli {
             a1111: 3.0,
             a3333: 3.0,
@@ -549,9 +690,11 @@ mod tests {
         };
         let l = evaluate(&m, &p).unwrap();
         assert_eq!(l.verdict, Verdict::Stable);
-        assert!(l.discriminant < 0.0);
+        assert!(l.discriminant < 0.0 && l.roots_c2.is_empty() && !l.paper_band);
         assert!((l.psi_deg.unwrap() - 45.0).abs() < 1e-12);
-        // T1 = 0.01, T2 = 8.99, D > 0 but c2 = -T2/(2 T1) < 0: no band.
+        assert!((l.margin - (3.6 - 1.6 * 1.6 / (4.0 * 1.6))).abs() < 1e-12);
+        // T1 = 0.01, T2 = 8.99, D > 0, vertex < 0: P grows on [0, 1] from
+        // T3 = 1, no band; the critical normal is psi = 90 deg.
         let m = Moduli {
             a1111: 10.0,
             a3333: 1.0,
@@ -561,13 +704,46 @@ mod tests {
         };
         let l = evaluate(&m, &p).unwrap();
         assert!(l.discriminant > 0.0);
-        assert_eq!(l.verdict, Verdict::Inadmissible);
-        assert!(l.psi_deg.is_none() && l.double_root_c2.is_none());
+        assert_eq!(l.verdict, Verdict::Stable);
+        assert!(l.roots_c2.is_empty() && l.band_psi_deg.is_empty());
+        assert_eq!(l.critical_c2, Some(0.0));
+        assert_eq!(l.psi_deg, Some(90.0));
         let bad = LocalizationParams {
             shear_modulus_gs: 0.0,
             ..p
         };
         assert!(evaluate(&m, &bad).is_err());
+    }
+
+    #[test]
+    fn roots_are_found_without_cancellation() {
+        // (x - 0.25)(x - 0.75) and 1e8 times it
+        for k in [1.0, 1e8] {
+            let c = Coefficients {
+                t1: k,
+                t2: -k,
+                t3: 0.1875 * k,
+            };
+            let r = roots_in_unit(&c, 0.0);
+            assert_eq!(r.len(), 2);
+            assert!((r[0] - 0.25).abs() < 1e-15 && (r[1] - 0.75).abs() < 1e-15);
+        }
+        // a tiny root beside a huge one: 1e-12 and 1e12, T2 ~ -1e12
+        let c = Coefficients {
+            t1: 1.0,
+            t2: -(1e12 + 1e-12),
+            t3: 1.0,
+        };
+        let r = roots_in_unit(&c, 0.0);
+        assert_eq!(r.len(), 1);
+        assert!((r[0] - 1e-12).abs() < 1e-24, "{r:?}");
+        // linear: T1 = 0
+        let c = Coefficients {
+            t1: 0.0,
+            t2: -2.0,
+            t3: 1.0,
+        };
+        assert_eq!(roots_in_unit(&c, 0.0), vec![0.5]);
     }
 
     #[test]

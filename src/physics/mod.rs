@@ -32,4 +32,4 @@ pub use system::{EngineParams, System};
 
 /// Version of the physics: bump whenever a change alters results, so that
 /// content-addressed checkpoints computed before it are not reused.
-pub const PHYSICS_VERSION: u32 = 3;
+pub const PHYSICS_VERSION: u32 = 4;

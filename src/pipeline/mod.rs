@@ -448,7 +448,7 @@ impl Runner {
         let result = prepare(&self.spec.prepare, &mut monitor);
         let prepared = close_log(task, monitor, result)?;
         let r = &prepared.report;
-        let converged = r.stage2.converged;
+        let converged = r.converged();
         let mut notes = vec![format!(
             "phi = {:.4}, Z = {:.3}, Z* = {:.3}, p = {:.4e} Pa, Delta0 = {:.3e} / {:.3e} / {:.3e} (stage 2 / overlap / decompression)",
             r.phi,
@@ -462,8 +462,11 @@ impl Runner {
         if !r.stage1.converged {
             notes.push(format!("stage 1 relaxation hit its cap: {:?}", r.stage1));
         }
-        if !converged {
+        if !r.stage2.converged {
             notes.push(format!("stage 2 relaxation hit its cap: {:?}", r.stage2));
+        }
+        if !r.decompression_converged {
+            notes.push("a relaxation of the decompression (Delta0 estimate c) hit its cap".into());
         }
         let outcome = Outcome::new(started, log, converged, notes);
         let rec = self.commit(task, &self.spec.prepare, &prepared, outcome)?;

@@ -64,13 +64,19 @@ pub struct ModulusReport {
 /// The numerical cross-check of one state.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ScanReport {
-    /// min over psi in [0, 90] of det Q(psi) / Gs^3, full measured tensor.
+    /// min over psi in [0, 90] of det Q(psi) / Gs^3, full measured tensor
+    /// (in the y1-y3 plane it reads A1313 where the closed form reads A1212).
     pub min_det_q_over_gs3: f64,
     /// The psi (degrees) of that minimum.
     pub psi_deg_at_min: f64,
-    /// Whether the scan and the closed form agree that a band is possible
-    /// (det Q reaches 0 exactly when the verdict is a band).
+    /// Whether the scan of the full tensor and the closed form agree that a
+    /// band is possible (a zero within rounding agrees with either).
     pub agrees: bool,
+    /// min over psi of det Q / Gs^3 of the transversely isotropic tensor of
+    /// the closed form's five moduli (and A2323): the algebra's check, which
+    /// must agree with the closed form at every state.
+    pub closed_form_min_det_q_over_gs3: f64,
+    pub closed_form_agrees: bool,
 }
 
 /// One state of the report.
@@ -94,14 +100,28 @@ pub struct StateReport {
     pub t2: Option<f64>,
     #[serde(rename = "T3")]
     pub t3: Option<f64>,
+    /// D / Gs^4, D = T2^2 - 4 T1 T3 (its sign is the paper's reading).
     pub discriminant_over_gs4: Option<f64>,
-    /// -T2/(2 T1) where it lies in [0, 1] (None where not admissible).
+    /// min over cos^2 psi in [0, 1] of P = T1 c^4 + T2 c^2 + T3, over Gs^2:
+    /// the distance from a band (<= 0: a band is possible).
+    pub margin_over_gs2: Option<f64>,
+    /// cos^2 psi of the critical normal (where P is smallest on [0, 1]).
     pub cos2_psi: Option<f64>,
+    /// psi (degrees) of the critical normal.
     pub psi_deg: Option<f64>,
+    /// The real roots of P in [0, 1] (cos^2 psi).
+    pub roots_cos2: Vec<f64>,
+    /// Ranges of psi (degrees) where det Q <= 0: the possible band normals.
+    pub band_psi_deg: Vec<[f64; 2]>,
+    /// The verdict from the roots of P.
     pub verdict: Option<Verdict>,
+    /// The paper's reading: D >= 0 with -T2/(2 T1) in [0, 1].
+    pub paper_band: Option<bool>,
     pub scan: Option<ScanReport>,
     pub unconverged_probes: Vec<String>,
     pub notes: Vec<String>,
+    /// Disagreements that make this state's test untrustworthy.
+    pub errors: Vec<String>,
 }
 
 /// |a - b| / max(|a|, |b|) of an axisymmetric pair.
@@ -120,14 +140,24 @@ pub struct Report {
     /// Particle shear modulus Gs (Pa) the discriminant is normalized by.
     pub shear_modulus_gs: f64,
     pub states: Vec<StateReport>,
-    /// gamma/Delta0 where D/Gs^4 changes sign to an admissible band
-    /// (linear interpolation between the two states around it).
+    /// The onset of localization: where the margin (min of P on [0, 1])
+    /// reaches 0 between the last state without a band and the first with
+    /// one, linearly interpolated.
     pub onset_gamma_over_delta0: Option<f64>,
-    /// The same from the numerical scan (min det Q crossing 0).
-    pub onset_scan_gamma_over_delta0: Option<f64>,
+    /// The states around it: [last without a band, first with one].
+    pub onset_bracket: Option<[f64; 2]>,
     /// Band angle at onset (degrees between band normal and compression
-    /// axis), interpolated like the onset.
+    /// axis), the critical normal interpolated like the onset.
     pub psi_deg: Option<f64>,
+    /// The paper's reading: the first sign change of D/Gs^4 from < 0 to
+    /// >= 0, whatever the roots (interpolated).
+    pub onset_paper_gamma_over_delta0: Option<f64>,
+    /// The same from the numerical scan of the full tensor (min det Q
+    /// crossing 0).
+    pub onset_scan_gamma_over_delta0: Option<f64>,
+    /// The onset read from the sweeps at each probe amplitude in
+    /// [2e-5, 2e-4] instead of the used plateaus.
+    pub onset_vs_reference_amplitude: Vec<OnsetAtAmplitude>,
     pub peak_q_over_p0: Option<f64>,
     pub peak_gamma_over_delta0: Option<f64>,
     pub peak_reached: bool,
@@ -136,7 +166,26 @@ pub struct Report {
     pub onset_before_peak: Option<bool>,
     pub unconverged_probes: Vec<String>,
     pub notes: Vec<String>,
+    /// Every state's errors, prefixed by its gamma/Delta0: a non-empty list
+    /// means the onset above cannot be trusted as it stands.
+    pub errors: Vec<String>,
 }
+
+/// The onset with the tensor read at one probe amplitude.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OnsetAtAmplitude {
+    pub amplitude: f64,
+    pub onset_gamma_over_delta0: Option<f64>,
+    pub onset_bracket: Option<[f64; 2]>,
+    pub psi_deg: Option<f64>,
+    /// States at which a closed-form component had no probe at this
+    /// amplitude (left out).
+    pub states_left_out: usize,
+}
+
+/// The probe amplitudes the onset is read at besides the used plateaus:
+/// the window around the paper's "about 5e-5".
+pub const ONSET_AMPLITUDE_WINDOW: [f64; 2] = [2e-5, 2e-4];
 
 /// The five components the closed form reads.
 pub const CLOSED_FORM_COMPONENTS: [&str; 5] = ["A1111", "A3333", "A1133", "A3311", "A1212"];
@@ -174,16 +223,18 @@ pub fn measured_tensor(tensor: &StateTensor) -> Option<StiffnessTensor> {
     Some(a)
 }
 
-fn closed_form_moduli(tensor: &StateTensor) -> Result<Moduli, Vec<String>> {
+/// The closed form's five moduli, each read by `read`; Err with the missing
+/// components.
+fn closed_form_moduli(read: impl Fn(&str) -> Option<f64>) -> Result<Moduli, Vec<String>> {
     let missing: Vec<String> = CLOSED_FORM_COMPONENTS
         .iter()
-        .filter(|c| tensor.used(c).is_none())
+        .filter(|c| read(c).is_none())
         .map(|c| c.to_string())
         .collect();
     if !missing.is_empty() {
         return Err(missing);
     }
-    let v = |c: &str| tensor.used(c).expect("checked above");
+    let v = |c: &str| read(c).expect("checked above");
     Ok(Moduli {
         a1111: v("A1111"),
         a3333: v("A3333"),
@@ -214,17 +265,51 @@ fn moduli_of(tensor: &StateTensor, sign: super::probe::Sign) -> BTreeMap<String,
         .collect()
 }
 
-/// First change of sign from `< 0` to `>= 0` between consecutive points
-/// `(gamma, value, admissible)` whose second point is admissible, linearly
-/// interpolated; with the index of the pair.
-fn first_crossing(points: &[(f64, f64, bool)]) -> Option<(usize, f64)> {
-    points.windows(2).enumerate().find_map(|(k, w)| {
-        let ((g0, d0, _), (g1, d1, ok)) = (w[0], w[1]);
-        if !ok {
+/// One tested state on the way to the onset.
+#[derive(Debug, Clone, Copy)]
+struct Tested {
+    gamma: f64,
+    margin: f64,
+    band: bool,
+    psi_deg: Option<f64>,
+}
+
+/// The onset along tested states in loading order: the first state with a
+/// band after one without, the margin interpolated linearly to 0 between
+/// them, and the critical angle likewise; (onset, bracket, psi).
+fn onset_of(states: &[Tested]) -> Option<(f64, [f64; 2], Option<f64>)> {
+    states.windows(2).find_map(|w| {
+        let (a, b) = (w[0], w[1]);
+        if a.band || !b.band {
             return None;
         }
-        acoustic::onset(&[(g0, d0), (g1, d1)]).map(|g| (k, g))
+        // margin a > 0 >= margin b
+        let t = if a.margin > b.margin {
+            a.margin / (a.margin - b.margin)
+        } else {
+            1.0
+        };
+        let g = a.gamma + t * (b.gamma - a.gamma);
+        let psi = match (a.psi_deg, b.psi_deg) {
+            (Some(pa), Some(pb)) => Some(pa + t * (pb - pa)),
+            (_, pb) => pb,
+        };
+        Some((g, [a.gamma, b.gamma], psi))
     })
+}
+
+/// First change of sign from `< 0` to `>= 0` between consecutive points
+/// `(gamma, value)`, linearly interpolated.
+fn first_crossing(points: &[(f64, f64)]) -> Option<f64> {
+    points
+        .windows(2)
+        .find_map(|w| acoustic::onset(&[w[0], w[1]]))
+}
+
+/// Whether det Q reaches 0 over psi, from its minimum `min` (Pa^3) against
+/// the tensor's scale `s` (Pa): None when |min| is within rounding of 0.
+fn scan_says_band(min: f64, s: f64) -> Option<bool> {
+    (min.abs() > 1e-9 * s.powi(3)).then_some(min < 0.0)
 }
 
 /// The localization test at every state and the study's conclusions.
@@ -232,9 +317,11 @@ pub fn evaluate(input: &EvaluateInput, params: &LocalizationParams) -> Result<Re
     let gs = params.shear_modulus_gs;
     let mut states = Vec::new();
     let mut unconverged = Vec::new();
+    let mut errors = Vec::new();
     for s in &input.states {
         let t = s.tensor;
         let mut notes = Vec::new();
+        let mut state_errors = Vec::new();
         let mut report = StateReport {
             target_gamma_over_delta0: s.target_gamma_over_delta0,
             gamma_over_delta0: s.gamma_over_delta0,
@@ -261,12 +348,17 @@ pub fn evaluate(input: &EvaluateInput, params: &LocalizationParams) -> Result<Re
             t2: None,
             t3: None,
             discriminant_over_gs4: None,
+            margin_over_gs2: None,
             cos2_psi: None,
             psi_deg: None,
+            roots_cos2: Vec::new(),
+            band_psi_deg: Vec::new(),
             verdict: None,
+            paper_band: None,
             scan: None,
             unconverged_probes: t.unconverged.clone(),
             notes: Vec::new(),
+            errors: Vec::new(),
         };
         unconverged.extend(t.unconverged.iter().cloned());
         for sweep in &t.sweeps {
@@ -274,7 +366,7 @@ pub fn evaluate(input: &EvaluateInput, params: &LocalizationParams) -> Result<Re
                 notes.push(format!("{} {:?}: {n}", sweep.component, sweep.sign));
             }
         }
-        match closed_form_moduli(t) {
+        match closed_form_moduli(|c| t.used(c)) {
             Err(missing) => notes.push(format!(
                 "no localization test: no {:?} plateau for {}",
                 t.plateau_used,
@@ -289,24 +381,56 @@ pub fn evaluate(input: &EvaluateInput, params: &LocalizationParams) -> Result<Re
                 report.t2 = Some(l.coefficients.t2);
                 report.t3 = Some(l.coefficients.t3);
                 report.discriminant_over_gs4 = Some(l.discriminant_over_gs4);
-                report.cos2_psi = l.double_root_c2;
+                report.margin_over_gs2 = Some(l.margin_over_gs2);
+                report.cos2_psi = l.critical_c2;
                 report.psi_deg = l.psi_deg;
+                report.roots_cos2 = l.roots_c2.clone();
+                report.band_psi_deg = l.band_psi_deg.clone();
                 report.verdict = Some(l.verdict);
+                report.paper_band = Some(l.paper_band);
+                if l.paper_band != l.band_possible() {
+                    notes.push(format!(
+                        "the paper's reading (D >= 0 with the vertex in [0, 1]) says {}, the roots say {:?}",
+                        if l.paper_band { "band" } else { "no band" },
+                        l.verdict
+                    ));
+                }
                 if let Some(full) = measured_tensor(t) {
+                    let scale = full.max_abs();
                     let (psi, min) = scan_min(&full);
-                    let band_scan = min <= 0.0;
-                    // at D = 0 within tolerance, either answer is right
-                    let agrees = band_scan == l.band_possible() || l.discriminant == 0.0;
+                    let agrees = scan_says_band(min, scale)
+                        .is_none_or(|b| b == l.band_possible() || l.margin == 0.0);
+                    // the closed form's own tensor: the algebra's check
+                    let a2323 = full.get(1, 2, 1, 2);
+                    let ti = StiffnessTensor::transversely_isotropic_from_moduli(&m, a2323);
+                    let (_, ti_min) = scan_min(&ti);
+                    let ti_agrees = scan_says_band(ti_min, ti.max_abs())
+                        .is_none_or(|b| b == l.band_possible() || l.margin == 0.0);
                     report.scan = Some(ScanReport {
                         min_det_q_over_gs3: min / gs.powi(3),
                         psi_deg_at_min: psi,
                         agrees,
+                        closed_form_min_det_q_over_gs3: ti_min / gs.powi(3),
+                        closed_form_agrees: ti_agrees,
                     });
                     if !agrees {
-                        notes.push(format!(
-                            "closed form ({:?}) and scan of det Q (min {:.3e} Gs^3 at {psi:.1} deg) disagree",
+                        let axi = t
+                            .axisymmetry
+                            .iter()
+                            .find(|c| c.pair == "A1212/A1313")
+                            .and_then(|c| c.used);
+                        state_errors.push(format!(
+                            "the closed form ({:?}, from A1212) and the scan of the full tensor (min det Q {:.3e} Gs^3 at {psi:.1} deg, from A1313 in the 1-3 plane) disagree; A1212 and A1313 differ by {}",
                             l.verdict,
-                            min / gs.powi(3)
+                            min / gs.powi(3),
+                            axi.map_or("an unmeasured amount".to_string(), |d| format!("{:.1}%", 100.0 * d))
+                        ));
+                    }
+                    if !ti_agrees {
+                        state_errors.push(format!(
+                            "the closed form ({:?}) and det Q of its own transversely isotropic tensor (min {:.3e} Gs^3) disagree",
+                            l.verdict,
+                            ti_min / gs.powi(3)
                         ));
                     }
                 } else {
@@ -317,60 +441,59 @@ pub fn evaluate(input: &EvaluateInput, params: &LocalizationParams) -> Result<Re
                 }
             }
         }
+        errors.extend(
+            state_errors
+                .iter()
+                .map(|e| format!("gamma/Delta0 = {:.3}: {e}", s.gamma_over_delta0)),
+        );
         report.notes = notes;
+        report.errors = state_errors;
         states.push(report);
     }
 
-    let closed: Vec<(f64, f64, bool)> = states
+    let tested: Vec<Tested> = states
         .iter()
         .filter_map(|s| {
-            s.discriminant_over_gs4
-                .map(|d| (s.gamma_over_delta0, d, s.verdict == Some(Verdict::Band)))
-        })
-        .collect();
-    let scan: Vec<(f64, f64, bool)> = states
-        .iter()
-        .filter_map(|s| {
-            s.scan
-                .map(|c| (s.gamma_over_delta0, -c.min_det_q_over_gs3, true))
+            Some(Tested {
+                gamma: s.gamma_over_delta0,
+                margin: s.margin_over_gs2?,
+                band: s.verdict? == Verdict::Band,
+                psi_deg: s.psi_deg,
+            })
         })
         .collect();
     let mut notes = Vec::new();
-    let crossing = first_crossing(&closed);
-    let onset = crossing.map(|(_, g)| g);
-    let psi_deg = crossing.and_then(|(k, g)| {
-        let (g0, g1) = (closed[k].0, closed[k + 1].0);
-        let psi = |g: f64| {
-            states
-                .iter()
-                .find(|s| s.gamma_over_delta0 == g)
-                .and_then(|s| s.psi_deg)
-        };
-        match (psi(g0), psi(g1)) {
-            (Some(a), Some(b)) => Some(a + (b - a) * (g - g0) / (g1 - g0)),
-            (_, b) => b,
-        }
-    });
-    match onset {
-        Some(g) => notes.push(format!(
-            "the discriminant changes sign at gamma/Delta0 = {g:.3} (interpolated)"
+    let found = onset_of(&tested);
+    match found {
+        Some((g, [lo, hi], _)) => notes.push(format!(
+            "a band first becomes possible between gamma/Delta0 = {lo:.3} and {hi:.3} (interpolated {g:.3})"
         )),
-        None => {
-            if closed.iter().any(|&(_, d, band)| d >= 0.0 && band)
-                && !closed.iter().any(|&(_, d, _)| d < 0.0)
-            {
-                notes.push(
-                    "a band is possible at every sheared state: the sign change lies before the first"
-                        .to_string(),
-                );
-            } else {
-                notes.push("no sign change of the discriminant in the states probed".to_string());
-            }
-        }
+        None if !tested.is_empty() && tested.iter().all(|t| t.band) => notes.push(
+            "a band is possible at every tested state: the onset lies before the first".to_string(),
+        ),
+        None => notes.push("no band becomes possible in the states probed".to_string()),
     }
-    let onset_scan = first_crossing(&scan).map(|(_, g)| g);
-    if onset.is_some() != onset_scan.is_some() {
+    if let Some(k) = tested.iter().position(|t| t.band)
+        && let Some(back) = tested[k..].iter().find(|t| !t.band)
+    {
         notes.push(format!(
+            "after the first band state the verdict returns to stable at gamma/Delta0 = {:.3}",
+            back.gamma
+        ));
+    }
+    let paper: Vec<(f64, f64)> = states
+        .iter()
+        .filter_map(|s| Some((s.gamma_over_delta0, s.discriminant_over_gs4?)))
+        .collect();
+    let onset_paper = first_crossing(&paper);
+    let scan: Vec<(f64, f64)> = states
+        .iter()
+        .filter_map(|s| Some((s.gamma_over_delta0, -s.scan?.min_det_q_over_gs3)))
+        .collect();
+    let onset_scan = first_crossing(&scan);
+    let onset = found.map(|(g, _, _)| g);
+    if onset.is_some() != onset_scan.is_some() {
+        errors.push(format!(
             "closed-form onset {onset:?} and scan onset {onset_scan:?} disagree"
         ));
     }
@@ -396,8 +519,11 @@ pub fn evaluate(input: &EvaluateInput, params: &LocalizationParams) -> Result<Re
         shear_modulus_gs: gs,
         states,
         onset_gamma_over_delta0: onset,
+        onset_bracket: found.map(|(_, b, _)| b),
+        psi_deg: found.and_then(|(_, _, psi)| psi),
+        onset_paper_gamma_over_delta0: onset_paper,
         onset_scan_gamma_over_delta0: onset_scan,
-        psi_deg,
+        onset_vs_reference_amplitude: onset_vs_amplitude(input, params)?,
         peak_q_over_p0: input.peak_q_over_p0,
         peak_gamma_over_delta0: input.peak_gamma_over_delta0,
         peak_reached: input.peak_reached,
@@ -405,7 +531,69 @@ pub fn evaluate(input: &EvaluateInput, params: &LocalizationParams) -> Result<Re
         onset_before_peak,
         unconverged_probes: unconverged,
         notes,
+        errors,
     })
+}
+
+/// The onset with every state's tensor read at each forward-probe amplitude
+/// in [`ONSET_AMPLITUDE_WINDOW`] (no new probe: the sweeps' own points).
+fn onset_vs_amplitude(
+    input: &EvaluateInput,
+    params: &LocalizationParams,
+) -> Result<Vec<OnsetAtAmplitude>, StageError> {
+    let [lo, hi] = ONSET_AMPLITUDE_WINDOW;
+    let mut amplitudes: Vec<f64> = input
+        .states
+        .iter()
+        .flat_map(|s| s.tensor.sweeps.iter())
+        .filter(|w| w.sign == super::probe::Sign::Forward)
+        .flat_map(|w| w.points.iter().map(|p| p.amplitude))
+        .filter(|a| (lo * (1.0 - 1e-9)..=hi * (1.0 + 1e-9)).contains(a))
+        .collect();
+    amplitudes.sort_by(f64::total_cmp);
+    amplitudes.dedup();
+    amplitudes
+        .into_iter()
+        .map(|amplitude| {
+            let mut tested = Vec::new();
+            let mut left_out = 0;
+            for s in &input.states {
+                let read = |c: &str| {
+                    s.tensor
+                        .forward(c)?
+                        .points
+                        .iter()
+                        .find(|p| p.amplitude == amplitude)
+                        .map(|p| p.value)
+                };
+                let Ok(m) = closed_form_moduli(read) else {
+                    left_out += 1;
+                    continue;
+                };
+                let l = acoustic::evaluate(&m, params).map_err(|e| StageError::Failed {
+                    stage: "evaluate",
+                    message: format!(
+                        "state gamma/Delta0 = {} at amplitude {amplitude:e}: {e}",
+                        s.gamma_over_delta0
+                    ),
+                })?;
+                tested.push(Tested {
+                    gamma: s.gamma_over_delta0,
+                    margin: l.margin_over_gs2,
+                    band: l.band_possible(),
+                    psi_deg: l.psi_deg,
+                });
+            }
+            let found = onset_of(&tested);
+            Ok(OnsetAtAmplitude {
+                amplitude,
+                onset_gamma_over_delta0: found.map(|(g, _, _)| g),
+                onset_bracket: found.map(|(_, b, _)| b),
+                psi_deg: found.and_then(|(_, _, p)| p),
+                states_left_out: left_out,
+            })
+        })
+        .collect()
 }
 
 impl Report {
@@ -414,8 +602,18 @@ impl Report {
         let mut s = String::new();
         let opt = |v: Option<f64>, f: &dyn Fn(f64) -> String| v.map_or("-".to_string(), f);
         s.push_str(&format!(
-            "{:>8} {:>7} {:>7} {:>11} {:>11} {:>11} {:>11} {:>11} {:>12} {:>7}  verdict\n",
-            "g/D0", "q/p0", "qT/p0", "A1111", "A3333", "A1133", "A3311", "A1212", "D/Gs^4", "psi"
+            "{:>8} {:>7} {:>7} {:>11} {:>11} {:>11} {:>11} {:>11} {:>12} {:>12} {:>7}  verdict\n",
+            "g/D0",
+            "q/p0",
+            "qT/p0",
+            "A1111",
+            "A3333",
+            "A1133",
+            "A3311",
+            "A1212",
+            "D/Gs^4",
+            "Pmin/Gs^2",
+            "psi"
         ));
         for st in &self.states {
             let m = |c: &str| {
@@ -424,7 +622,7 @@ impl Report {
                 })
             };
             s.push_str(&format!(
-                "{:>8.3} {:>7.4} {:>7.4} {:>11} {:>11} {:>11} {:>11} {:>11} {:>12} {:>7}  {}\n",
+                "{:>8.3} {:>7.4} {:>7.4} {:>11} {:>11} {:>11} {:>11} {:>11} {:>12} {:>12} {:>7}  {}\n",
                 st.gamma_over_delta0,
                 st.q_over_p0,
                 st.qt_over_p0,
@@ -434,19 +632,26 @@ impl Report {
                 m("A3311"),
                 m("A1212"),
                 opt(st.discriminant_over_gs4, &|v| format!("{v:.3e}")),
+                opt(st.margin_over_gs2, &|v| format!("{v:.3e}")),
                 opt(st.psi_deg, &|v| format!("{v:.1}")),
                 st.verdict.map_or("-".to_string(), |v| format!("{v:?}")),
             ));
         }
         s.push_str(&format!(
-            "onset of localization: gamma/Delta0 = {} (scan of det Q: {}), psi = {} deg; peak q/p0 = {} at gamma/Delta0 = {}{}\n",
+            "onset of localization: gamma/Delta0 = {}{} (scan of det Q: {}; the paper's sign change of D: {}), psi = {} deg; peak q/p0 = {} at gamma/Delta0 = {}{}\n",
             opt(self.onset_gamma_over_delta0, &|v| format!("{v:.3}")),
+            self.onset_bracket
+                .map_or(String::new(), |[a, b]| format!(" in [{a:.3}, {b:.3}]")),
             opt(self.onset_scan_gamma_over_delta0, &|v| format!("{v:.3}")),
+            opt(self.onset_paper_gamma_over_delta0, &|v| format!("{v:.3}")),
             opt(self.psi_deg, &|v| format!("{v:.1}")),
             opt(self.peak_q_over_p0, &|v| format!("{v:.4}")),
             opt(self.peak_gamma_over_delta0, &|v| format!("{v:.3}")),
             if self.peak_reached { "" } else { " (not reached: q still rising)" },
         ));
+        for e in &self.errors {
+            s.push_str(&format!("ERROR: {e}\n"));
+        }
         if !self.unconverged_probes.is_empty() {
             s.push_str(&format!(
                 "NOT CONVERGED, left out: {}\n",

@@ -123,6 +123,17 @@ pub struct PrepareReport {
     pub stage1: RelaxReport,
     pub stage1_pressure: f64,
     pub stage2: RelaxReport,
+    /// Whether every relaxation of the decompression that estimates Delta0
+    /// (c) met its tolerances within its cap.
+    pub decompression_converged: bool,
+}
+
+impl PrepareReport {
+    /// Whether every relaxation of the preparation (stage 1, stage 2 and
+    /// the decompression) met its tolerances within its cap.
+    pub fn converged(&self) -> bool {
+        self.stage1.converged && self.stage2.converged && self.decompression_converged
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -347,10 +358,17 @@ pub fn prepare(params: &PrepareParams, monitor: &mut dyn Monitor) -> Result<Prep
 
     let obs = Observables::of(&system);
     let (z_no_rattlers, rattlers) = coordination_without_rattlers(&system, p.rattler_min_contacts);
+    let (decompression, decompression_converged) = decompression_delta0(&system, p)?;
+    if !decompression_converged {
+        monitor.event(
+            Level::Warning,
+            "a relaxation of the decompression (Delta0 estimate c) did not converge within its cap",
+        );
+    }
     let delta0 = Delta0 {
         stage2_volumetric: (v1 / v2).ln(),
         overlap: 1.5 * system.mean_overlap() / p.radius,
-        decompression: decompression_delta0(&system, p)?,
+        decompression,
     };
     monitor.progress(1.0);
     monitor.event(
@@ -372,6 +390,7 @@ pub fn prepare(params: &PrepareParams, monitor: &mut dyn Monitor) -> Result<Prep
             stage1,
             stage1_pressure,
             stage2,
+            decompression_converged,
         },
         state: PackingState {
             system,
@@ -384,16 +403,19 @@ pub fn prepare(params: &PrepareParams, monitor: &mut dyn Monitor) -> Result<Prep
 /// Delta0 from an isotropic decompression of a copy of the relaxed packing:
 /// Hertz gives p^(2/3) linear in the volumetric strain near p0, so a
 /// least-squares line through (eps_v, p^(2/3)) crosses zero at eps_v = Delta0.
-fn decompression_delta0(system: &System, p: &PrepareParams) -> Result<f64, StageError> {
+/// Also whether every relaxation of it converged.
+fn decompression_delta0(system: &System, p: &PrepareParams) -> Result<(f64, bool), StageError> {
     let mut s = system.clone();
     let mut points = vec![(0.0, s.stress().pressure().powf(2.0 / 3.0))];
+    let mut converged = true;
     let criteria = RelaxCriteria {
         max_iterations: p.relax.max_iterations / 4,
         ..p.relax
     };
     for k in 1..=p.decompression_steps {
         s.apply_affine_strain(&(Matrix3::identity() * (p.decompression_strain / 3.0)))?;
-        relax_in_rounds(&mut s, &criteria, &p.fire, &mut FixedCell, |_, _| {})?;
+        converged &=
+            relax_in_rounds(&mut s, &criteria, &p.fire, &mut FixedCell, |_, _| {})?.converged;
         let pressure = s.stress().pressure().max(0.0);
         points.push((k as f64 * p.decompression_strain, pressure.powf(2.0 / 3.0)));
     }
@@ -406,9 +428,10 @@ fn decompression_delta0(system: &System, p: &PrepareParams) -> Result<f64, Stage
         (a + (x - mx) * (y - my), b + (x - mx).powi(2))
     });
     let slope = sxy / sxx;
-    Ok(if slope < 0.0 {
+    let delta0 = if slope < 0.0 {
         mx - my / slope
     } else {
         f64::NAN
-    })
+    };
+    Ok((delta0, converged))
 }

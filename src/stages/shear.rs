@@ -148,8 +148,9 @@ pub fn shear(
         });
     }
     let mut state = start.clone();
-    let mut servo =
-        TriaxialServo::new(params.servo, p0, params.servo_gain, params.servo_max_strain)?;
+    let new_servo =
+        || TriaxialServo::new(params.servo, p0, params.servo_gain, params.servo_max_strain);
+    new_servo()?;
     let mut rows = Vec::new();
     let mut unconverged = 0;
     let g0 = state.gamma() / delta0;
@@ -157,11 +158,15 @@ pub fn shear(
     axial[(0, 0)] = params.strain_step;
     while state.gamma() / delta0 < until - 1e-12 {
         state.system.apply_affine_strain(&axial)?;
+        // A servo of its own for each step: what it remembers (its cached
+        // stiffness) then depends on the step alone, not on where the
+        // stretch it belongs to began, so a state does not depend on how
+        // the shear is cut into stored stretches.
         let r = relax_in_rounds(
             &mut state.system,
             &params.relax,
             &params.fire,
-            &mut servo,
+            &mut new_servo()?,
             |_, _| {},
         )?;
         state.steps += 1;
