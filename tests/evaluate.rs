@@ -254,3 +254,53 @@ fn at_reference_reads_the_sweep_at_5e5_whatever_its_spacing() {
         assert!(!s.plateau_points(PlateauChoice::AtReference).is_empty());
     }
 }
+
+#[test]
+fn plateaus_carry_their_contact_changes_and_sliding_is_not_elastic() {
+    let a = StiffnessTensor::isotropic(2e8, 1.2e8);
+    let mut probes = probes_of(&a, "0.0");
+    // E12 probes: a contact opens and one stops sliding in each
+    for p in probes
+        .iter_mut()
+        .filter(|p| p.result.direction == Direction::E12)
+    {
+        p.result.changes.opened = 1;
+        p.result.changes.stopped_sliding = 1;
+    }
+    // E11 probes: contacts start sliding at the third amplitude
+    let e11: Vec<usize> = (0..probes.len())
+        .filter(|&k| probes[k].result.direction == Direction::E11)
+        .collect();
+    probes[e11[2]].result.changes.started_sliding = 3;
+    let t = assemble(&probes, &PlateauParams::default(), PlateauChoice::Elastic).unwrap();
+    let s = t.forward("A1212").unwrap();
+    assert!(s.plateaus.elastic.is_some());
+    let c = s.plateau_changes.elastic.expect("elastic changes");
+    assert_eq!(
+        c,
+        ContactChanges {
+            opened: 7,
+            closed: 0,
+            started_sliding: 0,
+            stopped_sliding: 7
+        }
+    );
+    assert_eq!(s.plateau_changes.elastic_max_started_sliding, Some(0));
+    assert_eq!(s.plateau_changes.inelastic, None);
+    // every component of the E11 probes loses its elastic plateau
+    for name in ["A1111", "A2211", "A3311"] {
+        let s = t.forward(name).unwrap();
+        assert!(
+            s.plateaus.elastic.is_none(),
+            "{name}: {:?}",
+            s.plateaus.elastic
+        );
+        assert_eq!(s.plateau_changes.elastic, None);
+        assert_eq!(s.plateaus.withheld.len(), 1, "{name}");
+        assert_eq!(s.plateaus.withheld[0].level, "elastic");
+        assert!(s.plateaus.withheld[0].reason.contains("sliding"));
+        assert_eq!(t.used(name), None);
+    }
+    // the others keep theirs
+    assert!(t.used("A2222").is_some());
+}

@@ -3,12 +3,37 @@
 //! A(amplitude) shows an elastic plateau at small amplitude (no contact changes
 //! sliding), a transition, a second inelastic yet linear plateau around 5e-5,
 //! then breakdown. The paper builds the acoustic tensor from the second one.
-//! A plateau here is a maximal run of consecutive sweep points (amplitudes
+//!
+//! A *run* here is a maximal stretch of consecutive sweep points (amplitudes
 //! increasing, log-spaced) whose values all lie within a relative tolerance of
 //! the run's median, with at least `min_points` points. Runs are grown greedily
 //! from the left: from a start point the run is extended while the criterion
-//! holds, and the next search starts after it. When a plateau is not there the
-//! report says so; it never invents one.
+//! holds, and the next search starts after it. A run becomes a plateau only if
+//! it passes these rules; a run that fails one is *withheld* (listed in
+//! [`PlateauReport::withheld`] with its reason), never relabelled:
+//!
+//! - Elastic plateau: the first run at the elastic tolerance, and only if it
+//!   starts at the smallest amplitude of the sweep (index 0): a sweep that
+//!   softens from its first point has no elastic plateau in range, and the
+//!   first flat run found later is not one.
+//! - Elastic plateau: no contact starts sliding in any of its probes (SPEC 6:
+//!   "no contact changes sliding"). The finder takes the per-point counts of
+//!   contacts that started sliding ([`find_plateaus_with_sliding`]); without
+//!   them ([`find_plateaus`]) this rule cannot be applied and a note says so.
+//! - Both plateaus: not a slope. Three points within 3% of their median span
+//!   2/3 of a decade and can lie on a steady trend of up to ~0.04 in
+//!   d ln|A| / d ln a. The least-squares slope of ln|A| against ln a over the
+//!   run must not exceed `max_log_slope` in magnitude. (At the default
+//!   tolerances it can only bite on inelastic runs: three points within 1%
+//!   of their median over 2/3 of a decade have a slope of at most 0.013.)
+//! - Inelastic plateau: a run at the inelastic tolerance after the elastic
+//!   plateau, not a slope, whose level differs from the elastic one by more
+//!   than `inelastic_rel_tol`; the one containing (else nearest)
+//!   `reference_amplitude` when there are several. Without an elastic plateau
+//!   (absent or withheld) no inelastic one is reported: it is the second
+//!   level, and a flat stretch of noise is not a plateau by itself.
+//!
+//! When a plateau is not there the report says so; it never invents one.
 
 use super::AnalysisError;
 use serde::{Deserialize, Serialize};
@@ -31,6 +56,23 @@ pub struct PlateauParams {
     /// runs the one containing it, else the nearest in log amplitude, is chosen.
     /// Default 5e-5 (the paper's probes).
     pub reference_amplitude: f64,
+    /// Largest |d ln|A| / d ln a| (least-squares slope of ln|value| against
+    /// ln amplitude over the run) of a plateau; a steeper run is withheld as a
+    /// slope. Must lie in (0, 1). Default 0.02.
+    ///
+    /// Why 0.02: the tolerance alone lets three points within 3% of their
+    /// median, spanning 2/3 of a decade (ln span 1.535), rise steadily by
+    /// ln(1.03/0.97) = 0.060, a slope of 0.039; any steeper trend already
+    /// fails the tolerance, so the bound only matters below that. At 0.02 a
+    /// trend accounts for at most half of the allowed spread over the
+    /// shortest run (0.02 x 1.535 / 2 = 1.5% either side of the median, half
+    /// of 3%): a run whose values move more by trend than by scatter is a
+    /// slope, not a level. For the paper's question the trend is the point:
+    /// a slope of 0.02 is a modulus changing by 4.7% per decade of amplitude,
+    /// not an amplitude-independent (linear) response. A flat level with
+    /// scatter of +-0.5% (the tests' 1e-3 and probes' relaxation noise are
+    /// well below that) fits a slope of at most 0.007 over 2/3 decade.
+    pub max_log_slope: f64,
 }
 
 impl Default for PlateauParams {
@@ -40,6 +82,7 @@ impl Default for PlateauParams {
             inelastic_rel_tol: 0.03,
             min_points: 3,
             reference_amplitude: 5e-5,
+            max_log_slope: 0.02,
         }
     }
 }
@@ -57,6 +100,37 @@ pub struct Plateau {
     pub spread: f64,
     /// Indices of the run's points in the sweep (consecutive, increasing).
     pub indices: Vec<usize>,
+    /// Least-squares slope of ln|value| against ln amplitude over the run
+    /// (dimensionless; 0 on a level, compare `PlateauParams::max_log_slope`).
+    pub log_slope: f64,
+}
+
+/// A run of points flat within its tolerance that a rule keeps from being
+/// a plateau (see the module doc): what it would have been, and why not.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Withheld {
+    /// "elastic" or "inelastic": the plateau it was withheld as.
+    pub level: String,
+    /// Amplitude of the first point of the run.
+    pub first_amplitude: f64,
+    /// Amplitude of the last point of the run.
+    pub last_amplitude: f64,
+    /// Median value of the run (same unit as the sweep values).
+    pub value: f64,
+    /// Every rule it fails, in plain language ("; " between them).
+    pub reason: String,
+}
+
+impl Withheld {
+    fn of(level: &str, run: &Plateau, reason: String) -> Self {
+        Self {
+            level: level.to_string(),
+            first_amplitude: run.first_amplitude,
+            last_amplitude: run.last_amplitude,
+            value: run.value,
+            reason,
+        }
+    }
 }
 
 /// What [`find_plateaus`] found.
@@ -66,9 +140,15 @@ pub struct PlateauReport {
     pub elastic: Option<Plateau>,
     /// The second, inelastic plateau, if there is one.
     pub inelastic: Option<Plateau>,
-    /// All runs found after the elastic one (inelastic tolerance), including
-    /// those rejected as the same level as the elastic plateau.
+    /// All runs found after the elastic plateau (inelastic tolerance; from
+    /// the first point when there is no elastic plateau) that are not slopes,
+    /// including those rejected as the same level as the elastic plateau.
     pub candidates: Vec<Plateau>,
+    /// Runs that a rule kept from being the elastic or inelastic plateau
+    /// (an elastic run not starting at the first point, or with contacts
+    /// starting to slide in its probes; a run of either level that is a
+    /// slope), each with its reason.
+    pub withheld: Vec<Withheld>,
     /// Plain-language notes: what was not found and why, choices made.
     pub notes: Vec<String>,
 }
@@ -82,6 +162,26 @@ fn median(values: &[f64]) -> f64 {
     } else {
         0.5 * (v[n / 2 - 1] + v[n / 2])
     }
+}
+
+/// Least-squares slope of ln|value| against ln amplitude over `indices`
+/// (0 for fewer than two points).
+fn log_slope(sweep: &[(f64, f64)], indices: &[usize]) -> f64 {
+    let n = indices.len() as f64;
+    if indices.len() < 2 {
+        return 0.0;
+    }
+    let xy: Vec<(f64, f64)> = indices
+        .iter()
+        .map(|&k| (sweep[k].0.ln(), sweep[k].1.abs().ln()))
+        .collect();
+    let (mx, my) = xy
+        .iter()
+        .fold((0.0, 0.0), |(a, b), &(x, y)| (a + x / n, b + y / n));
+    let (sxy, sxx) = xy.iter().fold((0.0, 0.0), |(a, b), &(x, y)| {
+        (a + (x - mx) * (y - my), b + (x - mx) * (x - mx))
+    });
+    sxy / sxx
 }
 
 /// (median, spread) of a window if all its values lie within rel_tol of the
@@ -128,12 +228,14 @@ pub fn find_runs(
         }
         match fit {
             Some((value, spread)) if end + 1 - i >= min_points.max(1) => {
+                let indices: Vec<usize> = (i..=end).collect();
                 runs.push(Plateau {
                     first_amplitude: sweep[i].0,
                     last_amplitude: sweep[end].0,
                     value,
                     spread,
-                    indices: (i..=end).collect(),
+                    log_slope: log_slope(sweep, &indices),
+                    indices,
                 });
                 i = end + 1;
             }
@@ -202,6 +304,16 @@ fn validate_params(params: &PlateauParams) -> Result<(), AnalysisError> {
             reason: "must be a finite amplitude > 0",
         });
     }
+    if !(params.max_log_slope.is_finite()
+        && params.max_log_slope > 0.0
+        && params.max_log_slope < 1.0)
+    {
+        return Err(AnalysisError::InvalidParameter {
+            name: "max_log_slope",
+            value: params.max_log_slope,
+            reason: "must lie in (0, 1)",
+        });
+    }
     Ok(())
 }
 
@@ -223,40 +335,138 @@ fn validate_sweep(sweep: &[(f64, f64)]) -> Result<(), AnalysisError> {
 }
 
 /// Elastic and inelastic plateaus of an amplitude sweep `(amplitude, value)`
-/// (amplitudes > 0, strictly increasing). The elastic plateau is the first run
-/// (elastic tolerance); the inelastic one is chosen among the later runs
-/// (inelastic tolerance) whose value differs from the elastic value by more
-/// than `inelastic_rel_tol`, preferring the run containing, else nearest to,
-/// `reference_amplitude`. Without an elastic plateau no inelastic one is
-/// reported (it is defined as the second level), but the runs are listed in
-/// `candidates`. Non-finite values break runs.
+/// (amplitudes > 0, strictly increasing), for callers without contact data:
+/// [`find_plateaus_with_sliding`] without its sliding rule (a note says it
+/// was not applied).
 pub fn find_plateaus(
     sweep: &[(f64, f64)],
     params: &PlateauParams,
 ) -> Result<PlateauReport, AnalysisError> {
+    find_plateaus_with_sliding(sweep, None, params)
+}
+
+/// Why `run` is not a plateau of `level` by the slope rule, if it is not.
+fn slope_reason(run: &Plateau, params: &PlateauParams) -> Option<String> {
+    (run.log_slope.abs() > params.max_log_slope).then(|| {
+        format!(
+            "a slope, not a level: d ln|A| / d ln a = {:.3} over the run, beyond max_log_slope {}",
+            run.log_slope, params.max_log_slope
+        )
+    })
+}
+
+/// Elastic and inelastic plateaus of an amplitude sweep `(amplitude, value)`
+/// (amplitudes > 0, strictly increasing), by the rules of the module doc.
+/// `started_sliding`, when given, holds for each sweep point the number of
+/// contacts that started sliding between the reference and the relaxed
+/// probe (same length as `sweep`); an elastic run with any is withheld.
+/// The elastic plateau is the first run (elastic tolerance) if it starts at
+/// index 0, is not a slope and has no contact starting to slide; the
+/// inelastic one is chosen among the later runs (inelastic tolerance) that
+/// are not slopes and whose value differs from the elastic value by more
+/// than `inelastic_rel_tol`, preferring the run containing, else nearest to,
+/// `reference_amplitude`. Without an elastic plateau no inelastic one is
+/// reported (it is defined as the second level), but the runs are listed in
+/// `candidates`. Runs failing a rule are listed in `withheld` with the
+/// reason. Non-finite values break runs.
+pub fn find_plateaus_with_sliding(
+    sweep: &[(f64, f64)],
+    started_sliding: Option<&[usize]>,
+    params: &PlateauParams,
+) -> Result<PlateauReport, AnalysisError> {
     validate(sweep, params)?;
+    if let Some(s) = started_sliding
+        && s.len() != sweep.len()
+    {
+        return Err(AnalysisError::InvalidInput(format!(
+            "{} started-sliding counts for a sweep of {} points",
+            s.len(),
+            sweep.len()
+        )));
+    }
     let mut notes = Vec::new();
+    let mut withheld = Vec::new();
     if sweep.iter().any(|&(_, v)| !v.is_finite()) {
         notes.push("non-finite values in the sweep break plateau runs".to_string());
     }
-    let elastic = find_runs(sweep, params.elastic_rel_tol, params.min_points, 0)
+    if started_sliding.is_none() {
+        notes.push(
+            "no contact data: the elastic plateau was not checked for contacts starting to slide"
+                .to_string(),
+        );
+    }
+    let first = find_runs(sweep, params.elastic_rel_tol, params.min_points, 0)
         .into_iter()
         .next();
+    let elastic = match first {
+        None => {
+            notes.push(format!(
+                "no elastic plateau: no run of >= {} points within {}% of its median",
+                params.min_points,
+                100.0 * params.elastic_rel_tol
+            ));
+            None
+        }
+        Some(run) => {
+            let mut reasons = Vec::new();
+            if run.indices[0] != 0 {
+                reasons.push(format!(
+                    "starts at amplitude {:e} (index {}), not at the smallest amplitude {:e} \
+                     of the sweep, which is not flat from its first point",
+                    run.first_amplitude, run.indices[0], sweep[0].0
+                ));
+            }
+            if let Some(r) = slope_reason(&run, params) {
+                reasons.push(r);
+            }
+            if let Some(s) = started_sliding {
+                let sliding: Vec<usize> = run.indices.iter().map(|&k| s[k]).collect();
+                let probes = sliding.iter().filter(|&&n| n > 0).count();
+                if probes > 0 {
+                    reasons.push(format!(
+                        "contacts started sliding in {probes} of its {} probes (up to {} in one): \
+                         not elastic",
+                        sliding.len(),
+                        sliding.iter().max().copied().unwrap_or(0)
+                    ));
+                }
+            }
+            if reasons.is_empty() {
+                Some(run)
+            } else {
+                let reason = reasons.join("; ");
+                notes.push(format!(
+                    "no elastic plateau: the first flat run [{:e}, {:e}] ({:e}) is withheld: {reason}",
+                    run.first_amplitude, run.last_amplitude, run.value
+                ));
+                withheld.push(Withheld::of("elastic", &run, reason));
+                None
+            }
+        }
+    };
     let search_from = elastic
         .as_ref()
         .map_or(0, |e| e.indices[e.indices.len() - 1] + 1);
-    let candidates = find_runs(
+    let mut candidates = Vec::new();
+    for run in find_runs(
         sweep,
         params.inelastic_rel_tol,
         params.min_points,
         search_from,
-    );
-    let Some(el) = elastic.as_ref() else {
+    ) {
+        match slope_reason(&run, params) {
+            Some(reason) => withheld.push(Withheld::of("inelastic", &run, reason)),
+            None => candidates.push(run),
+        }
+    }
+    let slopes = withheld.iter().filter(|w| w.level == "inelastic").count();
+    if slopes > 0 {
         notes.push(format!(
-            "no elastic plateau: no run of >= {} points within {}% of its median",
-            params.min_points,
-            100.0 * params.elastic_rel_tol
+            "{slopes} later run(s) withheld as slopes (|d ln|A| / d ln a| > {})",
+            params.max_log_slope
         ));
+    }
+    let Some(el) = elastic.as_ref() else {
         notes.push(
             "no inelastic plateau reported: it is the second level and there is no first"
                 .to_string(),
@@ -265,15 +475,10 @@ pub fn find_plateaus(
             elastic,
             inelastic: None,
             candidates,
+            withheld,
             notes,
         });
     };
-    if el.indices[0] != 0 {
-        notes.push(format!(
-            "elastic plateau starts at amplitude {:e} (index {}), not at the first point",
-            el.first_amplitude, el.indices[0]
-        ));
-    }
     let distinct: Vec<&Plateau> = candidates
         .iter()
         .filter(|c| (c.value - el.value).abs() > params.inelastic_rel_tol * el.value.abs())
@@ -294,7 +499,7 @@ pub fn find_plateaus(
     match &inelastic {
         None => notes.push(format!(
             "no second (inelastic) plateau: no later run of >= {} points within {}% of its \
-             median and distinct from the elastic value {:e}",
+             median, not a slope and distinct from the elastic value {:e}",
             params.min_points,
             100.0 * params.inelastic_rel_tol,
             el.value
@@ -319,6 +524,7 @@ pub fn find_plateaus(
         elastic,
         inelastic,
         candidates,
+        withheld,
         notes,
     })
 }
@@ -370,5 +576,134 @@ mod tests {
         assert_eq!(r.elastic.unwrap().indices, vec![0, 1, 2, 3]);
         assert_eq!(r.candidates.len(), 1);
         assert!(r.inelastic.is_none());
+    }
+
+    /// 3 per decade from 1e-8.
+    fn sweep_of(values: &[f64]) -> Vec<(f64, f64)> {
+        values
+            .iter()
+            .enumerate()
+            .map(|(k, &v)| (10f64.powf(-8.0 + k as f64 / 3.0), v))
+            .collect()
+    }
+
+    #[test]
+    fn flat_sweep_without_sliding_keeps_its_plateau() {
+        let sweep = sweep_of(&[5.0; 10]);
+        let r =
+            find_plateaus_with_sliding(&sweep, Some(&[0; 10]), &PlateauParams::default()).unwrap();
+        assert_eq!(r.elastic.unwrap().indices, (0..10).collect::<Vec<_>>());
+        assert!(r.withheld.is_empty(), "{:?}", r.withheld);
+        assert!(!r.notes.iter().any(|n| n.contains("no contact data")));
+    }
+
+    #[test]
+    fn flat_first_run_with_sliding_contacts_is_not_elastic() {
+        // flat at 400 over 1e-8 .. 1e-6, then a drop: the flat run would be
+        // the elastic plateau, but contacts start sliding in its probes
+        let mut v = [400e6; 12];
+        for (k, x) in v.iter_mut().enumerate().skip(7) {
+            *x = 400e6 * 10f64.powf(-0.3 * (k - 6) as f64 / 3.0);
+        }
+        let sweep = sweep_of(&v);
+        let p = PlateauParams::default();
+        // without contact data it is the elastic plateau
+        let r = find_plateaus(&sweep, &p).unwrap();
+        assert_eq!(
+            r.elastic.as_ref().unwrap().indices,
+            (0..7).collect::<Vec<_>>()
+        );
+        // one probe of the run has a contact starting to slide: withheld
+        let mut sliding = [0usize; 12];
+        sliding[3] = 2;
+        let r = find_plateaus_with_sliding(&sweep, Some(&sliding), &p).unwrap();
+        assert!(r.elastic.is_none(), "{:?}", r.elastic);
+        assert!(r.inelastic.is_none());
+        assert_eq!(r.withheld.len(), 1, "{:?}", r.withheld);
+        let w = &r.withheld[0];
+        assert_eq!(w.level, "elastic");
+        assert_eq!((w.first_amplitude, w.value), (1e-8, 400e6));
+        assert!(w.reason.contains("sliding"), "{}", w.reason);
+        assert!(
+            r.notes.iter().any(|n| n.contains("withheld")),
+            "{:?}",
+            r.notes
+        );
+        // sliding after the run does not matter
+        let mut sliding = [0usize; 12];
+        sliding[7..].fill(5);
+        let r = find_plateaus_with_sliding(&sweep, Some(&sliding), &p).unwrap();
+        assert_eq!(r.elastic.unwrap().indices, (0..7).collect::<Vec<_>>());
+        assert!(r.withheld.is_empty());
+        // a count per point, no more no less
+        assert!(find_plateaus_with_sliding(&sweep, Some(&[0; 11]), &p).is_err());
+    }
+
+    #[test]
+    fn run_starting_after_the_first_point_is_not_elastic() {
+        // softening from the first point, then flat from index 4 on
+        let v = [500.0, 470.0, 440.0, 410.0, 400.0, 400.0, 400.0, 400.0];
+        let r = find_plateaus(&sweep_of(&v), &PlateauParams::default()).unwrap();
+        assert!(r.elastic.is_none(), "{:?}", r.elastic);
+        assert!(r.inelastic.is_none(), "{:?}", r.inelastic);
+        assert_eq!(r.withheld.len(), 1, "{:?}", r.withheld);
+        let w = &r.withheld[0];
+        assert_eq!(w.level, "elastic");
+        assert_eq!(w.value, 400.0);
+        assert!((w.first_amplitude / 10f64.powf(-8.0 + 4.0 / 3.0) - 1.0).abs() < 1e-12);
+        assert!(w.reason.contains("index 4"), "{}", w.reason);
+    }
+
+    #[test]
+    fn slope_within_tolerance_is_withheld() {
+        // elastic level, a drop, then three points within 3% of their median
+        // over 2/3 of a decade on a steady slope: d ln A / d ln a = -0.035
+        let s = -0.035;
+        let mut v = vec![400.0, 400.0, 400.0, 300.0];
+        let a0 = 10f64.powf(-8.0 + 4.0 / 3.0);
+        for k in 4..7 {
+            let a = 10f64.powf(-8.0 + k as f64 / 3.0);
+            v.push(200.0 * (a / a0).powf(s));
+        }
+        v.push(100.0);
+        let sweep = sweep_of(&v);
+        let p = PlateauParams::default();
+        let r = find_plateaus(&sweep, &p).unwrap();
+        assert_eq!(r.elastic.as_ref().unwrap().indices, vec![0, 1, 2]);
+        assert!(r.inelastic.is_none(), "{:?}", r.inelastic);
+        assert!(r.candidates.is_empty(), "{:?}", r.candidates);
+        let w: Vec<&Withheld> = r.withheld.iter().collect();
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert_eq!(w[0].level, "inelastic");
+        assert!(w[0].reason.contains("slope"), "{}", w[0].reason);
+        // the same points levelled are the inelastic plateau
+        let mut flat = v.clone();
+        flat[4..7].fill(200.0);
+        let r = find_plateaus(&sweep_of(&flat), &p).unwrap();
+        let i = r.inelastic.expect("inelastic plateau");
+        assert_eq!(i.indices, vec![4, 5, 6]);
+        assert_eq!(i.log_slope, 0.0);
+        assert!(r.withheld.is_empty());
+        // a looser bound accepts the slope
+        let loose = PlateauParams {
+            max_log_slope: 0.05,
+            ..p
+        };
+        let r = find_plateaus(&sweep, &loose).unwrap();
+        let i = r.inelastic.expect("within a 0.05 bound");
+        assert!((i.log_slope - s).abs() < 1e-12, "{}", i.log_slope);
+    }
+
+    #[test]
+    fn max_log_slope_is_validated() {
+        for bad in [0.0, -0.1, 1.0, f64::NAN] {
+            let p = PlateauParams {
+                max_log_slope: bad,
+                ..Default::default()
+            };
+            assert!(p.validate().is_err(), "{bad}");
+        }
+        let p: PlateauParams = toml::from_str("min_points = 4").unwrap();
+        assert_eq!(p.max_log_slope, 0.02);
     }
 }

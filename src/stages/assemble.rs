@@ -5,10 +5,13 @@
 //! A normal probe along pp gives A_11pp, A_22pp and A_33pp; a shear probe
 //! along pq gives A_pqpq = dSigma_pq / (2 dEps_pq). Probes that did not
 //! converge are left out of the sweeps (and listed), never averaged in.
+//! Each probe's contact changes go with it: the plateau finder withholds an
+//! elastic run in whose probes contacts start sliding, and each sweep sums
+//! the changes across its plateaus' probes ([`PlateauChanges`]).
 
 use super::StageError;
-use super::probe::{Direction, ProbeResult, Sign};
-use crate::analysis::plateau::{PlateauParams, PlateauReport, find_plateaus};
+use super::probe::{ContactChanges, Direction, ProbeResult, Sign};
+use crate::analysis::plateau::{Plateau, PlateauParams, PlateauReport, find_plateaus_with_sliding};
 use serde::{Deserialize, Serialize};
 
 /// Which value of a sweep feeds the acoustic tensor.
@@ -60,6 +63,58 @@ pub struct ComponentSweep {
     /// amplitude between the two converged probes around it (so it does not
     /// depend on the sweep's spacing); None outside the sweep.
     pub at_reference: Option<AtReference>,
+    /// Contacts that changed across each plateau's probes.
+    #[serde(default)]
+    pub plateau_changes: PlateauChanges,
+}
+
+/// Contact changes across the probes of a sweep's plateaus: each probe's
+/// [`ContactChanges`] (between the reference and the relaxed probe) summed
+/// over the plateau's probes, and the most contacts that started sliding in
+/// any one of them. None where that plateau was not found.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PlateauChanges {
+    /// Sums over the elastic plateau's probes.
+    pub elastic: Option<ContactChanges>,
+    /// Sums over the inelastic plateau's probes.
+    pub inelastic: Option<ContactChanges>,
+    /// Max over the elastic plateau's probes of `started_sliding` (0 for a
+    /// plateau found with contact data: the finder withholds one with any).
+    pub elastic_max_started_sliding: Option<usize>,
+    /// Max over the inelastic plateau's probes of `started_sliding`.
+    pub inelastic_max_started_sliding: Option<usize>,
+}
+
+impl PlateauChanges {
+    /// The changes across the plateaus of `report`, whose indices refer to
+    /// `changes` (one per sweep point).
+    pub fn of(report: &PlateauReport, changes: &[ContactChanges]) -> Self {
+        let sum = |p: &Plateau| {
+            p.indices
+                .iter()
+                .fold(ContactChanges::default(), |mut s, &k| {
+                    let c = changes[k];
+                    s.opened += c.opened;
+                    s.closed += c.closed;
+                    s.started_sliding += c.started_sliding;
+                    s.stopped_sliding += c.stopped_sliding;
+                    s
+                })
+        };
+        let max = |p: &Plateau| {
+            p.indices
+                .iter()
+                .map(|&k| changes[k].started_sliding)
+                .max()
+                .unwrap_or(0)
+        };
+        Self {
+            elastic: report.elastic.as_ref().map(sum),
+            inelastic: report.inelastic.as_ref().map(sum),
+            elastic_max_started_sliding: report.elastic.as_ref().map(max),
+            inelastic_max_started_sliding: report.inelastic.as_ref().map(max),
+        }
+    }
 }
 
 /// A sweep read at the reference amplitude.
@@ -220,6 +275,7 @@ pub fn assemble(
         for (i, j) in measured(direction) {
             let (p, q) = direction.indices();
             let (mut points, mut excluded) = (Vec::new(), Vec::new());
+            let mut changes = Vec::new();
             for probe in &group {
                 let point = SweepPoint {
                     amplitude: probe.result.amplitude,
@@ -228,13 +284,16 @@ pub fn assemble(
                 };
                 if probe.result.converged() {
                     points.push(point);
+                    changes.push(probe.result.changes);
                 } else {
                     excluded.push(point);
                 }
             }
             let sweep: Vec<(f64, f64)> = points.iter().map(|p| (p.amplitude, p.value)).collect();
-            let mut plateaus = find_plateaus(&sweep, params)
+            let sliding: Vec<usize> = changes.iter().map(|c| c.started_sliding).collect();
+            let mut plateaus = find_plateaus_with_sliding(&sweep, Some(&sliding), params)
                 .map_err(|e| fail(format!("{}: {e}", component_name(i, j, p, q))))?;
+            let plateau_changes = PlateauChanges::of(&plateaus, &changes);
             if !excluded.is_empty() {
                 plateaus.notes.push(format!(
                     "{} unconverged probe(s) left out of the sweep",
@@ -250,6 +309,7 @@ pub fn assemble(
                 excluded,
                 plateaus,
                 at_reference,
+                plateau_changes,
             });
         }
     }
