@@ -459,7 +459,10 @@ fn an_unconverged_relaxation_is_flagged() {
 fn explain_traces_a_modulus_to_its_simulations() {
     // snapshots to 0.05 only: at 0.1 (q/p0 ~ 0.5) the sweeps of a
     // 60-sphere packing may soften from 1e-7 on without any plateau (physics
-    // version 3's sample does), and the test needs an elastic modulus
+    // version 3's sample does). The modulus traced is the sweep read at the
+    // reference amplitude, which every sweep through 5e-5 has: the sample's
+    // A1111 at 0.05 is flat only from 1e-6 on, which is no elastic plateau
+    // (it must start at the smallest amplitude, analysis version 3)
     let pipeline = TINY
         .replace(
             "snapshots = [0.0, 0.05, 0.1]",
@@ -467,7 +470,7 @@ fn explain_traces_a_modulus_to_its_simulations() {
         )
         .replace("until = 0.1", "until = 0.05");
     let (dir, _) = setup(&format!(
-        "{pipeline}\n[analysis]\nplateau_used = \"elastic\"\n"
+        "{pipeline}\n[analysis]\nplateau_used = \"at_reference\"\n"
     ));
     let d = dir.path();
     let o = shearband(d, &["explain", "p.toml", "A1111@0.05"]);
@@ -481,7 +484,7 @@ fn explain_traces_a_modulus_to_its_simulations() {
             .unwrap();
     let used = report["states"][2]["moduli"]["A1111"]["used"]
         .as_f64()
-        .expect("an elastic A1111 at 0.05");
+        .expect("an A1111 at the reference amplitude at 0.05");
     assert!(out.contains(&format!("{used:.5e} Pa")), "{out}");
     for needle in [
         "probe@0.050/11+/",
