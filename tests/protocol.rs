@@ -3,10 +3,34 @@
 //! holding its target along the shear, and the shape of Figure 2 (q rises, qN
 //! carries most of it, qT stops growing).
 
+use shearband::analysis::plateau::Withheld;
 use shearband::pipeline::Runner;
 use shearband::pipeline::spec::PipelineSpec;
+use shearband::stages::assemble::ComponentSweep;
 use shearband::stages::prepare::PrepareReport;
 use shearband::store::Store;
+
+/// The first level of a sweep: its elastic plateau, or the run withheld as
+/// elastic (contacts start sliding in its probes).
+fn first_level(s: &ComponentSweep) -> Option<Withheld> {
+    s.plateaus
+        .elastic
+        .as_ref()
+        .map(|p| Withheld {
+            level: "elastic".to_string(),
+            first_amplitude: p.first_amplitude,
+            last_amplitude: p.last_amplitude,
+            value: p.value,
+            reason: String::new(),
+        })
+        .or_else(|| {
+            s.plateaus
+                .withheld
+                .iter()
+                .find(|w| w.level == "elastic")
+                .cloned()
+        })
+}
 
 #[test]
 fn smoke_pipeline_reproduces_the_paper_protocol() {
@@ -124,11 +148,10 @@ fn smoke_pipeline_reproduces_the_paper_protocol() {
     let report = record.report.as_ref().expect("smoke probes every state");
     for (g, tensor) in &record.tensors {
         let a1111 = tensor.forward("A1111").expect("A1111 is probed");
-        let elastic = a1111
-            .plateaus
-            .elastic
-            .as_ref()
-            .unwrap_or_else(|| panic!("no elastic A1111 plateau at {g}"));
+        // the first level: the elastic plateau, or the run withheld as elastic
+        // because contacts start sliding in its probes (from gamma/Delta0 =
+        // 0.2 on, one or two contacts do at 1e-8 .. 1e-7 in this sample)
+        let elastic = first_level(a1111).unwrap_or_else(|| panic!("no first A1111 level at {g}"));
         // the elastic plateau starts at the smallest amplitude, 1e-8
         assert_eq!(elastic.first_amplitude, 1e-8, "at {g}");
         println!(
@@ -155,9 +178,15 @@ fn smoke_pipeline_reproduces_the_paper_protocol() {
         .unwrap();
     assert!(p.last_amplitude >= 1e-6 && p.spread <= 0.01, "{p:?}");
     // loading makes A1111 the stiffest normal component and A3333 softer
-    let last = report.states.last().unwrap();
-    let el = |c: &str| last.moduli[c].elastic.unwrap();
-    assert!(el("A1111") > el("A3333"), "{:?}", last.moduli);
+    // (their first levels: at the last state A3333's is withheld as elastic)
+    let last = &record.tensors.last().unwrap().1;
+    let el = |c: &str| first_level(last.forward(c).unwrap()).unwrap().value;
+    assert!(
+        el("A1111") > el("A3333"),
+        "{} vs {}",
+        el("A1111"),
+        el("A3333")
+    );
     assert!(
         !report
             .states

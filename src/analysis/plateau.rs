@@ -29,9 +29,13 @@
 //! - Inelastic plateau: a run at the inelastic tolerance after the elastic
 //!   plateau, not a slope, whose level differs from the elastic one by more
 //!   than `inelastic_rel_tol`; the one containing (else nearest)
-//!   `reference_amplitude` when there are several. Without an elastic plateau
-//!   (absent or withheld) no inelastic one is reported: it is the second
-//!   level, and a flat stretch of noise is not a plateau by itself.
+//!   `reference_amplitude` when there are several. The first run at the
+//!   elastic tolerance is the sweep's *first level* whether it is labelled
+//!   elastic or withheld as elastic: the inelastic plateau is sought after it
+//!   and must differ from its value, so the elastic labelling rules never
+//!   move the inelastic plateau. Without a first level no inelastic plateau
+//!   is reported: it is the second level, and a flat stretch of noise is not
+//!   a plateau by itself.
 //!
 //! When a plateau is not there the report says so; it never invents one.
 
@@ -140,8 +144,9 @@ pub struct PlateauReport {
     pub elastic: Option<Plateau>,
     /// The second, inelastic plateau, if there is one.
     pub inelastic: Option<Plateau>,
-    /// All runs found after the elastic plateau (inelastic tolerance; from
-    /// the first point when there is no elastic plateau) that are not slopes,
+    /// All runs found after the first level (the elastic plateau, or the run
+    /// withheld as elastic; from the first point when there is neither) at
+    /// the inelastic tolerance that are not slopes,
     /// including those rejected as the same level as the elastic plateau.
     pub candidates: Vec<Plateau>,
     /// Runs that a rule kept from being the elastic or inelastic plateau
@@ -360,12 +365,13 @@ fn slope_reason(run: &Plateau, params: &PlateauParams) -> Option<String> {
 /// `started_sliding`, when given, holds for each sweep point the number of
 /// contacts that started sliding between the reference and the relaxed
 /// probe (same length as `sweep`); an elastic run with any is withheld.
-/// The elastic plateau is the first run (elastic tolerance) if it starts at
-/// index 0, is not a slope and has no contact starting to slide; the
-/// inelastic one is chosen among the later runs (inelastic tolerance) that
-/// are not slopes and whose value differs from the elastic value by more
+/// The first run (elastic tolerance) is the first level; it is the elastic
+/// plateau if it starts at index 0, is not a slope and has no contact
+/// starting to slide, else it is withheld as elastic. The inelastic plateau
+/// is chosen among the runs after the first level (inelastic tolerance) that
+/// are not slopes and whose value differs from the first level's by more
 /// than `inelastic_rel_tol`, preferring the run containing, else nearest to,
-/// `reference_amplitude`. Without an elastic plateau no inelastic one is
+/// `reference_amplitude`. Without a first level no inelastic plateau is
 /// reported (it is defined as the second level), but the runs are listed in
 /// `candidates`. Runs failing a rule are listed in `withheld` with the
 /// reason. Non-finite values break runs.
@@ -398,7 +404,7 @@ pub fn find_plateaus_with_sliding(
     let first = find_runs(sweep, params.elastic_rel_tol, params.min_points, 0)
         .into_iter()
         .next();
-    let elastic = match first {
+    let elastic = match first.clone() {
         None => {
             notes.push(format!(
                 "no elastic plateau: no run of >= {} points within {}% of its median",
@@ -444,7 +450,11 @@ pub fn find_plateaus_with_sliding(
             }
         }
     };
-    let search_from = elastic
+    // The first level anchors the second whether it is labelled elastic or
+    // withheld as elastic: the inelastic plateau is sought after it and must
+    // differ from its value (the labelling rules do not move the inelastic
+    // plateau; only the slope rule does).
+    let search_from = first
         .as_ref()
         .map_or(0, |e| e.indices[e.indices.len() - 1] + 1);
     let mut candidates = Vec::new();
@@ -466,7 +476,7 @@ pub fn find_plateaus_with_sliding(
             params.max_log_slope
         ));
     }
-    let Some(el) = elastic.as_ref() else {
+    let Some(el) = first.as_ref() else {
         notes.push(
             "no inelastic plateau reported: it is the second level and there is no first"
                 .to_string(),
@@ -484,6 +494,13 @@ pub fn find_plateaus_with_sliding(
         .filter(|c| (c.value - el.value).abs() > params.inelastic_rel_tol * el.value.abs())
         .collect();
     let same_level = candidates.len() - distinct.len();
+    if elastic.is_none() {
+        notes.push(format!(
+            "the inelastic plateau is sought after the first level [{:e}, {:e}] although that \
+             is withheld as elastic",
+            el.first_amplitude, el.last_amplitude
+        ));
+    }
     if same_level > 0 {
         notes.push(format!(
             "{same_level} later run(s) at the elastic level (within {}%) are not a second plateau",
@@ -705,5 +722,21 @@ mod tests {
         }
         let p: PlateauParams = toml::from_str("min_points = 4").unwrap();
         assert_eq!(p.max_log_slope, 0.02);
+    }
+
+    #[test]
+    fn withheld_first_level_still_anchors_the_inelastic_plateau() {
+        let mut v = [400.0; 13];
+        v[7] = 300.0;
+        v[8] = 200.0;
+        v[9..].fill(150.0);
+        let sweep = sweep_of(&v);
+        let sliding = [1usize; 13];
+        let r =
+            find_plateaus_with_sliding(&sweep, Some(&sliding), &PlateauParams::default()).unwrap();
+        assert!(r.elastic.is_none());
+        assert_eq!(r.withheld.len(), 1, "{:?}", r.withheld);
+        assert_eq!(r.withheld[0].value, 400.0);
+        assert_eq!(r.inelastic.unwrap().indices, vec![9, 10, 11, 12]);
     }
 }
