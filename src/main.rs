@@ -285,7 +285,12 @@ fn main() -> Result<()> {
                             vec![PipelineSpec::load(p)?]
                         };
                         for spec in &specs {
-                            keep.extend(plan(spec)?.into_iter().map(|t| t.id));
+                            keep.extend(
+                                plan::plan_in_store(spec, &store)?
+                                    .0
+                                    .into_iter()
+                                    .map(|t| t.id),
+                            );
                         }
                     }
                     println!("{:#?}", store.gc(&keep)?);

@@ -3,6 +3,7 @@
 //! holding its target along the shear, and the shape of Figure 2 (q rises, qN
 //! carries most of it, qT stops growing).
 
+use shearband::analysis::acoustic::Verdict;
 use shearband::analysis::plateau::Withheld;
 use shearband::pipeline::Runner;
 use shearband::pipeline::spec::PipelineSpec;
@@ -119,10 +120,15 @@ fn smoke_pipeline_reproduces_the_paper_protocol() {
         .iter()
         .enumerate()
         .fold((0, f64::MIN), |a, (k, &v)| if v > a.1 { (k, v) } else { a });
-    let n = rows.len() - 1;
+    // up to the peak of q (the smoke shear goes past it)
+    let n = q
+        .iter()
+        .enumerate()
+        .fold((0, f64::MIN), |a, (k, &v)| if v > a.1 { (k, v) } else { a })
+        .0;
     println!(
-        "qT/p0 peaks at {qt_max:.3} at gamma/Delta0 = {:.3}; at the end qT/p0 = {:.3}, q/p0 = {:.3}",
-        g[k_max], qt[n], q[n]
+        "qT/p0 peaks at {qt_max:.3} at gamma/Delta0 = {:.3}; at the peak of q (gamma/Delta0 = {:.3}) qT/p0 = {:.3}, q/p0 = {:.3}",
+        g[k_max], g[n], qt[n], q[n]
     );
     assert!(
         g[k_max] < 0.35,
@@ -137,12 +143,20 @@ fn smoke_pipeline_reproduces_the_paper_protocol() {
         "qT grows again after gamma/Delta0 = 0.3"
     );
     let (dqn, dqt) = (qn[n] - qn[late], qt[n] - qt[late]);
-    println!("from gamma/Delta0 = 0.3 to the end: dqN/p0 = {dqn:.3}, dqT/p0 = {dqt:.3}");
+    println!("from gamma/Delta0 = 0.3 to the peak: dqN/p0 = {dqn:.3}, dqT/p0 = {dqt:.3}");
     assert!(
         dqn > 0.0 && dqt.abs() < dqn,
         "increments should be carried by qN"
     );
-    assert_eq!(record.record.snapshots.len(), 4);
+    // six snapshots and the states the onset's bisection added
+    let targets: Vec<f64> = record
+        .record
+        .snapshots
+        .iter()
+        .map(|s| s.target_gamma_over_delta0)
+        .collect();
+    println!("states: {targets:?}");
+    assert!(targets.len() > 6, "no state was added: {targets:?}");
 
     // the probe sweeps of the frozen states (SPEC 6)
     let report = record.report.as_ref().expect("smoke probes every state");
@@ -178,8 +192,9 @@ fn smoke_pipeline_reproduces_the_paper_protocol() {
         .unwrap();
     assert!(p.last_amplitude >= 1e-6 && p.spread <= 0.01, "{p:?}");
     // loading makes A1111 the stiffest normal component and A3333 softer
-    // (their first levels: at the last state A3333's is withheld as elastic)
-    let last = &record.tensors.last().unwrap().1;
+    // (their first levels at gamma/Delta0 = 0.3: A3333's is withheld as
+    // elastic there)
+    let last = &record.tensors.iter().find(|(g, _)| *g == 0.3).unwrap().1;
     let el = |c: &str| first_level(last.forward(c).unwrap()).unwrap().value;
     assert!(
         el("A1111") > el("A3333"),
@@ -193,4 +208,70 @@ fn smoke_pipeline_reproduces_the_paper_protocol() {
             .iter()
             .any(|s| s.discriminant_over_gs4.is_some_and(f64::is_nan))
     );
+
+    // the onset: found, bracketed by states at most states.onset_bracket
+    // apart, before the peak of q, the closed form and the scan agreeing
+    print!("{}", report.summary());
+    let onset = report
+        .onset_gamma_over_delta0
+        .expect("the smoke shear passes its onset");
+    let [lo, hi] = report.onset_bracket.expect("a bracket");
+    assert!(lo <= onset && onset <= hi, "{onset} outside [{lo}, {hi}]");
+    let target = |g: f64| {
+        report
+            .states
+            .iter()
+            .find(|s| s.gamma_over_delta0 == g)
+            .unwrap()
+            .target_gamma_over_delta0
+    };
+    let width = target(hi) - target(lo);
+    assert!(
+        width <= runner.spec.states.onset_bracket * (1.0 + 1e-9),
+        "bracket of targets {width}"
+    );
+    let below = report
+        .states
+        .iter()
+        .find(|s| s.gamma_over_delta0 == lo)
+        .unwrap();
+    let above = report
+        .states
+        .iter()
+        .find(|s| s.gamma_over_delta0 == hi)
+        .unwrap();
+    assert_eq!(below.verdict, Some(Verdict::Stable));
+    assert_eq!(above.verdict, Some(Verdict::Band));
+    assert!(
+        record.record.peak_reached,
+        "the smoke shear passes the peak of q"
+    );
+    let peak = record.record.peak_gamma_over_delta0.unwrap();
+    assert!(onset < peak, "onset {onset} after the peak of q at {peak}");
+    assert_eq!(report.onset_before_peak, Some(true));
+    let psi = report.psi_deg.expect("an angle at onset");
+    assert!((30.0..70.0).contains(&psi), "psi {psi}");
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    // what the refinement wrote (branch stretches, added states) matches
+    // the schemas a user reads it by
+    for (file, schema) in [
+        ("run.json", include_str!("../data-schema/run.schema.json")),
+        (
+            "report.json",
+            include_str!("../data-schema/report.schema.json"),
+        ),
+    ] {
+        let schema: serde_json::Value = serde_json::from_str(schema).unwrap();
+        let validator = jsonschema::validator_for(&schema).expect("schema compiles");
+        let value: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(results.join(file)).unwrap()).unwrap();
+        let errors: Vec<String> = validator
+            .iter_errors(&value)
+            .map(|e| e.to_string())
+            .collect();
+        assert!(
+            errors.is_empty(),
+            "{file} does not match its schema: {errors:?}"
+        );
+    }
 }

@@ -3,7 +3,7 @@
 //! amplitude, hash, relaxation figures), their reference, the snapshot, the
 //! shear stretches and the preparation, with parameters and the MCAP logs.
 
-use super::{Runner, Task, plan};
+use super::{Runner, Task};
 use crate::stages::assemble::{PlateauChoice, StateTensor};
 use crate::stages::probe::ProbeResult;
 use crate::store::{Lookup, ObjectId};
@@ -45,7 +45,7 @@ impl std::str::FromStr for ModulusQuery {
 
 /// The provenance report, as text.
 pub fn explain(runner: &Runner, query: &ModulusQuery) -> Result<String> {
-    let tasks = plan(&runner.spec)?;
+    let tasks = runner.plan()?;
     let by_id: BTreeMap<ObjectId, &Task> = tasks.iter().map(|t| (t.id, t)).collect();
     let by_name: BTreeMap<&str, &Task> = tasks.iter().map(|t| (t.name.as_str(), t)).collect();
     let states: Vec<f64> = tasks

@@ -113,7 +113,7 @@ impl Runner {
     /// For each task: cached, or why it must be computed (which parameter or
     /// input changed since the last run recorded in `results/<name>/run.json`).
     pub fn status(&self) -> Result<Vec<(Task, TaskState)>> {
-        let tasks = plan(&self.spec)?;
+        let tasks = self.plan()?;
         let previous: Option<RunRecord> = std::fs::read(self.results.join("run.json"))
             .ok()
             .and_then(|b| serde_json::from_slice(&b).ok());
@@ -155,10 +155,68 @@ impl Runner {
         Ok(out)
     }
 
-    /// Compute what is missing and write the results.
+    /// The plan with the states the onset's refinement has added, as far
+    /// as the store tells (see [`plan::plan_in_store`]).
+    pub fn plan(&self) -> Result<Vec<Task>> {
+        Ok(plan::plan_in_store(&self.spec, &self.store)?.0)
+    }
+
+    /// Compute what is missing and write the results. With
+    /// `states.refine_onset`, each pass's evaluation may add a state in the
+    /// onset's bracket, and the next pass computes only its stretch, its
+    /// probes and the evaluation.
     pub fn run(&self) -> Result<RunOutput> {
         let t0 = Instant::now();
-        let tasks = plan(&self.spec)?;
+        let mut refined: Vec<f64> = Vec::new();
+        let mut computed: BTreeMap<ObjectId, TaskRecord> = BTreeMap::new();
+        let mut out = loop {
+            let out = self.run_pass(&refined)?;
+            for rec in out.record.tasks.iter().filter(|r| r.computed) {
+                computed.insert(rec.task.id, rec.clone());
+            }
+            let next = out
+                .report
+                .as_ref()
+                .and_then(|r| plan::next_onset_state(&self.spec, r));
+            match next {
+                Some(g) if refined.len() < plan::MAX_REFINED_STATES => {
+                    let [lo, hi] = out
+                        .report
+                        .as_ref()
+                        .and_then(|r| r.onset_bracket)
+                        .unwrap_or_default();
+                    eprintln!(
+                        "refining the onset (bracket [{lo:.4}, {hi:.4}] wider than {}): a state at gamma/Delta0 = {}",
+                        self.spec.states.onset_bracket,
+                        plan::state_label(g)
+                    );
+                    refined.push(g);
+                }
+                _ => break out,
+            }
+        };
+        // a task computed in an earlier pass is reused by the last one
+        for rec in &mut out.record.tasks {
+            if let Some(c) = computed.get(&rec.task.id) {
+                *rec = c.clone();
+            }
+        }
+        out.record.probe_wall_time_s = out
+            .record
+            .tasks
+            .iter()
+            .filter(|r| r.computed && r.task.kind == "probe")
+            .map(|r| r.wall_time_s)
+            .sum();
+        out.record.wall_time_s = t0.elapsed().as_secs_f64();
+        results::write(self, &out)?;
+        Ok(out)
+    }
+
+    /// One pass over the plan with the states `refined` added: compute what
+    /// the store lacks, in dependency order.
+    fn run_pass(&self, refined: &[f64]) -> Result<RunOutput> {
+        let tasks = plan::plan_with(&self.spec, refined)?;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(self.threads)
             .build()?;
@@ -167,7 +225,7 @@ impl Runner {
 
         // prepare
         let (prepared, rec) = pool.install(|| self.prepare_task(&tasks[0]))?;
-        report_task(&rec);
+        report_task(&rec, refined.is_empty());
         records.push(rec);
         let delta0 = match self.spec.shear.delta0 {
             Delta0Choice::Overlap => prepared.report.delta0.overlap,
@@ -176,21 +234,27 @@ impl Runner {
         };
         let p0 = self.spec.prepare.pressure;
 
-        // the chain of shear stretches; their ends are the frozen states
+        // the chain of shear stretches, and the branches to refined states;
+        // their ends are the frozen states, each with the rows that led to it
         let mut rows: Vec<TrajectoryRow> = Vec::new();
-        let mut ends: BTreeMap<ObjectId, (PackingState, usize)> = BTreeMap::new();
-        let mut state: Option<PackingState> = Some(prepared.state.clone());
+        let mut ends: BTreeMap<ObjectId, (PackingState, Vec<TrajectoryRow>)> = BTreeMap::new();
         for t in by_kind("shear") {
-            let (segment, rec) = pool.install(|| self.shear_task(t, &mut state, delta0))?;
-            report_task(&rec);
-            rows.extend(segment.rows.iter().copied());
-            ends.insert(t.id, (segment.state.clone(), rows.len()));
-            state = Some(segment.state);
+            let (start, mut path) = match ends.get(&t.inputs[0]) {
+                Some((state, path)) => (state, path.clone()),
+                None => (&prepared.state, Vec::new()),
+            };
+            let (segment, rec) = pool.install(|| self.shear_task(t, start, delta0))?;
+            report_task(&rec, refined.is_empty());
+            path.extend(segment.rows.iter().copied());
+            if !t.branch {
+                rows.clone_from(&path);
+            }
+            ends.insert(t.id, (segment.state, path));
             records.push(rec);
         }
         let iso = Observables::of(&prepared.state.system);
         let mut snapshots = Vec::new();
-        for g in plan::snapshot_targets(&self.spec) {
+        for g in plan::state_targets(&self.spec, refined) {
             if g == 0.0 {
                 snapshots.push(Snapshot {
                     target_gamma_over_delta0: 0.0,
@@ -203,8 +267,7 @@ impl Runner {
             } else if let Some(t) =
                 by_kind("shear").find(|t| t.end.is_some_and(|e| (e - g).abs() < 1e-9))
             {
-                let (_, n) = ends[&t.id];
-                let last = rows[n - 1];
+                let last = *ends[&t.id].1.last().context("a stretch without steps")?;
                 snapshots.push(Snapshot {
                     target_gamma_over_delta0: g,
                     gamma_over_delta0: last.gamma_over_delta0,
@@ -234,15 +297,13 @@ impl Runner {
             let (frozen, forward) = if snapshot == tasks[0].id {
                 (&prepared.state, ForwardSigns::ISOTROPIC)
             } else {
-                let (s, n) = &ends[&snapshot];
-                let strains: Vec<[f64; 3]> = rows[..*n]
-                    .iter()
-                    .map(|r| [r.eps11, r.eps22, r.eps33])
-                    .collect();
+                let (s, path) = &ends[&snapshot];
+                let strains: Vec<[f64; 3]> =
+                    path.iter().map(|r| [r.eps11, r.eps22, r.eps33]).collect();
                 (s, ForwardSigns::from_strains(&strains))
             };
             let (reference, rec) = pool.install(|| self.reference_task(t, frozen, forward))?;
-            report_task(&rec);
+            report_task(&rec, refined.is_empty());
             references.insert(t.id, reference);
             records.push(rec);
         }
@@ -266,10 +327,10 @@ impl Runner {
         for (t, (r, rec)) in probe_tasks.iter().zip(&probes) {
             results_by_id.insert(t.id, (t, r));
             if rec.status != Status::Ok {
-                report_task(rec);
+                report_task(rec, true);
             }
         }
-        report_sweep(&probes);
+        report_sweep(&probes, refined.is_empty());
         records.extend(probes.iter().map(|(_, rec)| rec.clone()));
 
         // assemble each state, then evaluate
@@ -287,7 +348,7 @@ impl Runner {
                 })
                 .collect();
             let (tensor, rec) = self.assemble_task(t, &labelled)?;
-            report_task(&rec);
+            report_task(&rec, refined.is_empty());
             tensors.push((t.end.unwrap_or(0.0), tensor));
             records.push(rec);
         }
@@ -326,7 +387,7 @@ impl Runner {
                 qt_peak_gamma_over_delta0: qt_peak,
             };
             let (rep, rec) = self.evaluate_task(t, &input)?;
-            report_task(&rec);
+            report_task(&rec, refined.is_empty());
             report = Some(rep);
             records.push(rec);
         }
@@ -345,16 +406,13 @@ impl Runner {
             wall_time_s: 0.0,
             threads: self.threads,
         };
-        let mut out = RunOutput {
+        Ok(RunOutput {
             record,
             prepared,
             rows,
             tensors,
             report,
-        };
-        out.record.wall_time_s = t0.elapsed().as_secs_f64();
-        results::write(self, &out)?;
-        Ok(out)
+        })
     }
 
     fn log_name(task: &Task) -> String {
@@ -476,18 +534,17 @@ impl Runner {
     fn shear_task(
         &self,
         task: &Task,
-        state: &mut Option<PackingState>,
+        start: &PackingState,
         delta0: f64,
     ) -> Result<(ShearSegment, TaskRecord)> {
         if let Some((s, m)) = self.lookup::<ShearSegment>(task)? {
             return Ok((s, reused(task, &m)));
         }
-        let start = state.take().context("shear: no start state")?;
         let started = Instant::now();
         let (mut monitor, log) = self.open_log(task, false)?;
         let end = task.end.context("shear task without an end")?;
         let result = shear(
-            &start,
+            start,
             &self.spec.shear,
             self.spec.prepare.pressure,
             delta0,
@@ -767,7 +824,12 @@ fn reused(task: &Task, m: &Manifest) -> TaskRecord {
     }
 }
 
-fn report_task(rec: &TaskRecord) {
+/// One line for a task; a reused one only where `show_reused` (a
+/// refinement pass names only what it computes).
+fn report_task(rec: &TaskRecord, show_reused: bool) {
+    if !rec.computed && !show_reused {
+        return;
+    }
     let what = if rec.computed { "computed" } else { "reused  " };
     let flag = if rec.status == Status::Ok {
         ""
@@ -783,13 +845,12 @@ fn report_task(rec: &TaskRecord) {
 }
 
 /// One line per state for the probe sweep (hundreds of tasks).
-fn report_sweep(probes: &[(ProbeResult, TaskRecord)]) {
+fn report_sweep(probes: &[(ProbeResult, TaskRecord)], show_reused: bool) {
     let mut by_state: BTreeMap<String, (usize, usize, f64)> = BTreeMap::new();
     for (_, rec) in probes {
-        let state = rec
-            .task
-            .end
-            .map_or("?".to_string(), |g| format!("probes@{g:.3}"));
+        let state = rec.task.end.map_or("?".to_string(), |g| {
+            format!("probes@{}", plan::state_label(g))
+        });
         let e = by_state.entry(state).or_default();
         if rec.computed {
             e.0 += 1;
@@ -799,6 +860,9 @@ fn report_sweep(probes: &[(ProbeResult, TaskRecord)]) {
         }
     }
     for (state, (computed, reused, seconds)) in by_state {
+        if computed == 0 && !show_reused {
+            continue;
+        }
         eprintln!("{state:<23} {computed} computed ({seconds:.2} s of work), {reused} reused");
     }
 }

@@ -9,9 +9,10 @@ use crate::analysis::acoustic::LocalizationParams;
 use crate::analysis::plateau::PlateauParams;
 use crate::physics::PHYSICS_VERSION;
 use crate::stages::assemble::PlateauChoice;
+use crate::stages::evaluate::Report;
 use crate::stages::probe::{Direction, ProbeParams, Sign};
 use crate::stages::shear::ShearParams;
-use crate::store::{Manifest, ObjectId};
+use crate::store::{Lookup, Manifest, ObjectId, Store};
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
 
@@ -80,6 +81,10 @@ pub struct Task {
     pub end: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub probe: Option<ProbeJob>,
+    /// A stretch of shear that branches off the chain to a state added by
+    /// the onset's refinement: its rows are not the trajectory's.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub branch: bool,
 }
 
 impl Task {
@@ -99,6 +104,7 @@ impl Task {
             params: m.params,
             end,
             probe: None,
+            branch: false,
         })
     }
 }
@@ -114,10 +120,72 @@ pub fn localization_params(spec: &PipelineSpec) -> LocalizationParams {
 
 /// The frozen states: sorted, distinct snapshot targets.
 pub fn snapshot_targets(spec: &PipelineSpec) -> Vec<f64> {
+    state_targets(spec, &[])
+}
+
+/// The frozen states with those the onset's refinement added: sorted,
+/// distinct targets.
+pub fn state_targets(spec: &PipelineSpec, refined: &[f64]) -> Vec<f64> {
     let mut g = spec.states.snapshots.clone();
+    g.extend_from_slice(refined);
     g.sort_by(f64::total_cmp);
     g.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
     g
+}
+
+/// A state's gamma/Delta0 in task names: three decimals, more where the
+/// onset's bisection needs them (0.3125).
+pub fn state_label(g: f64) -> String {
+    (3..=6)
+        .map(|d| format!("{g:.d$}"))
+        .find(|s| s.parse::<f64>().is_ok_and(|x| (x - g).abs() < 1e-9))
+        .unwrap_or_else(|| format!("{g:.6}"))
+}
+
+/// The next state the onset's refinement adds (SPEC 7; `states.refine_onset`):
+/// the midpoint of the bracket of the report's onset while the bracket's
+/// targets are more than `states.onset_bracket` apart; None once it is
+/// narrow enough, without an onset, or when refinement is off.
+pub fn next_onset_state(spec: &PipelineSpec, report: &Report) -> Option<f64> {
+    let st = &spec.states;
+    if !st.refine_onset {
+        return None;
+    }
+    let [lo, hi] = report.onset_bracket?;
+    let target = |g: f64| {
+        report
+            .states
+            .iter()
+            .find(|s| s.gamma_over_delta0 == g)
+            .map(|s| s.target_gamma_over_delta0)
+    };
+    let (lo, hi) = (target(lo)?, target(hi)?);
+    (hi - lo > st.onset_bracket * (1.0 + 1e-9)).then_some(0.5 * (lo + hi))
+}
+
+/// Most states the refinement adds (a bracket of 20 gamma/Delta0 halved to
+/// 1e-5 takes 21).
+pub const MAX_REFINED_STATES: usize = 24;
+
+/// The plan with the states the onset's refinement has added so far, as
+/// far as the store's evaluations tell (each pass's evaluation decides the
+/// next state): what `status`, `explain` and `store gc` see.
+pub fn plan_in_store(spec: &PipelineSpec, store: &Store) -> Result<(Vec<Task>, Vec<f64>)> {
+    let mut refined = Vec::new();
+    loop {
+        let tasks = plan_with(spec, &refined)?;
+        let next = match tasks.iter().find(|t| t.kind == "evaluate") {
+            Some(t) => match store.get::<Report>(t.id)? {
+                Lookup::Found(report, _) => next_onset_state(spec, &report),
+                _ => None,
+            },
+            None => None,
+        };
+        match next {
+            Some(g) if refined.len() < MAX_REFINED_STATES => refined.push(g),
+            _ => return Ok((tasks, refined)),
+        }
+    }
 }
 
 /// `+` for forward, `-` for reverse, in task names.
@@ -130,6 +198,14 @@ pub fn sign_mark(sign: Sign) -> char {
 
 /// Every task of a pipeline, in dependency order.
 pub fn plan(spec: &PipelineSpec) -> Result<Vec<Task>> {
+    plan_with(spec, &[])
+}
+
+/// Every task of a pipeline with the states `refined` added (each reached
+/// by a stretch that branches off the stored state just below it, so the
+/// chain's stretches and their probes keep their keys), in dependency
+/// order.
+pub fn plan_with(spec: &PipelineSpec, refined: &[f64]) -> Result<Vec<Task>> {
     let prepare = Task::new("prepare".into(), "prepare", &spec.prepare, vec![], None)?;
     let prepare_id = prepare.id;
     let mut tasks = vec![prepare];
@@ -141,7 +217,7 @@ pub fn plan(spec: &PipelineSpec) -> Result<Vec<Task>> {
             end_gamma_over_delta0: end,
         };
         let t = Task::new(
-            format!("shear@{end:.3}"),
+            format!("shear@{}", state_label(end)),
             "shear",
             &key,
             vec![previous],
@@ -151,12 +227,39 @@ pub fn plan(spec: &PipelineSpec) -> Result<Vec<Task>> {
         segments.push((end, t.id));
         tasks.push(t);
     }
+    let mut branches: Vec<f64> = refined.to_vec();
+    branches.sort_by(f64::total_cmp);
+    for g in branches {
+        if g <= 0.0 || segments.iter().any(|(end, _)| (end - g).abs() < 1e-9) {
+            continue;
+        }
+        // from the highest stored state below it, chain or branch
+        let start = segments
+            .iter()
+            .filter(|(end, _)| *end < g)
+            .max_by(|a, b| a.0.total_cmp(&b.0))
+            .map_or(prepare_id, |&(_, id)| id);
+        let key = SegmentKey {
+            protocol: &spec.shear,
+            end_gamma_over_delta0: g,
+        };
+        let mut t = Task::new(
+            format!("shear@{}", state_label(g)),
+            "shear",
+            &key,
+            vec![start],
+            Some(g),
+        )?;
+        t.branch = true;
+        segments.push((g, t.id));
+        tasks.push(t);
+    }
     let probe = &spec.probe;
     if probe.directions.is_empty() {
         return Ok(tasks);
     }
     let amplitudes = probe.amplitudes();
-    let targets = snapshot_targets(spec);
+    let targets = state_targets(spec, refined);
     let mut assembled = Vec::new();
     for &g in &targets {
         let snapshot = if g == 0.0 {
@@ -169,7 +272,7 @@ pub fn plan(spec: &PipelineSpec) -> Result<Vec<Task>> {
                 .expect("every snapshot ends a stretch")
         };
         let reference = Task::new(
-            format!("reference@{g:.3}"),
+            format!("reference@{}", state_label(g)),
             "reference",
             &ReferenceKey {
                 relax: &probe.relax,
@@ -192,7 +295,8 @@ pub fn plan(spec: &PipelineSpec) -> Result<Vec<Task>> {
                     };
                     let mut t = Task::new(
                         format!(
-                            "probe@{g:.3}/{}{}/{amplitude:.2e}",
+                            "probe@{}/{}{}/{amplitude:.2e}",
+                            state_label(g),
                             direction.label(),
                             sign_mark(sign)
                         ),
@@ -212,7 +316,7 @@ pub fn plan(spec: &PipelineSpec) -> Result<Vec<Task>> {
             }
         }
         let a = Task::new(
-            format!("assemble@{g:.3}"),
+            format!("assemble@{}", state_label(g)),
             "assemble",
             &AssembleKey {
                 analysis_version: crate::analysis::ANALYSIS_VERSION,

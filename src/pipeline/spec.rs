@@ -215,6 +215,12 @@ pub struct StatesSpec {
     /// Longest stretch of shear stored as one checkpoint (gamma/Delta0):
     /// extending `until` reuses every stored stretch.
     pub segment: f64,
+    /// After the states above are evaluated, add states by bisection between
+    /// the last one without a band and the first with one, until they are
+    /// at most `onset_bracket` apart.
+    pub refine_onset: bool,
+    /// Widest bracket of the onset the refinement leaves (gamma/Delta0).
+    pub onset_bracket: f64,
 }
 
 impl Default for StatesSpec {
@@ -223,6 +229,8 @@ impl Default for StatesSpec {
             snapshots: vec![0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6],
             until: 2.0,
             segment: 0.5,
+            refine_onset: false,
+            onset_bracket: 0.02,
         }
     }
 }
@@ -418,6 +426,13 @@ impl PipelineSpec {
                 "states.segment",
                 st.segment.to_string(),
                 "must be > 0 (gamma/Delta0)",
+            ));
+        }
+        if !(st.onset_bracket.is_finite() && st.onset_bracket >= 1e-4 && st.onset_bracket <= 1.0) {
+            return Err(invalid(
+                "states.onset_bracket",
+                st.onset_bracket.to_string(),
+                "must lie in [1e-4, 1] (gamma/Delta0)",
             ));
         }
         let pr = &self.probe;

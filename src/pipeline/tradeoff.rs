@@ -8,8 +8,8 @@
 //! tradeoff.csv, tradeoff.md and Pareto figures (errors of A1111 and of the
 //! onset against cost).
 
+use super::Runner;
 use super::spec::{PipelineSpec, SpecError};
-use super::{Runner, plan};
 use crate::report::{LineFigure, Series};
 use crate::store::Store;
 use anyhow::{Context, Result, bail};
@@ -159,7 +159,7 @@ pub fn run_study(
         let store = Store::open(store_root)?;
         let runner = Runner::new(spec, store, &out_dir.join("variants"), threads);
         let out = runner.run()?;
-        let tasks = plan(&runner.spec)?;
+        let tasks = runner.plan()?;
         let mut cost = 0.0;
         // particle-iterations by stage: prepare, shear, probes and references
         let mut by_stage = [0u64; 3];

@@ -9,9 +9,11 @@
 
 use super::StageError;
 use super::assemble::{PlateauChoice, StateTensor};
+use super::probe::ContactChanges;
 use crate::analysis::acoustic::{
     self, LocalizationParams, Moduli, StiffnessTensor, Verdict, scan_min,
 };
+use crate::analysis::plateau::Withheld;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -53,12 +55,20 @@ pub struct EvaluateInput<'a> {
     pub qt_peak_gamma_over_delta0: Option<f64>,
 }
 
-/// A modulus at one state (Pa): each plateau, and the one used.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// A modulus at one state (Pa): each plateau, and the one used; what the
+/// contacts did across each plateau's probes, and the runs that were not
+/// taken as plateaus, with the reason.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModulusReport {
     pub elastic: Option<f64>,
     pub inelastic: Option<f64>,
     pub used: Option<f64>,
+    /// Contacts opened, closed, started and stopped sliding, summed over
+    /// the elastic plateau's probes.
+    pub elastic_changes: Option<ContactChanges>,
+    /// The same over the inelastic plateau's probes.
+    pub inelastic_changes: Option<ContactChanges>,
+    pub withheld: Vec<Withheld>,
 }
 
 /// The numerical cross-check of one state.
@@ -259,6 +269,9 @@ fn moduli_of(tensor: &StateTensor, sign: super::probe::Sign) -> BTreeMap<String,
                     elastic,
                     inelastic,
                     used,
+                    elastic_changes: s.plateau_changes.elastic,
+                    inelastic_changes: s.plateau_changes.inelastic,
+                    withheld: s.plateaus.withheld.clone(),
                 },
             )
         })
