@@ -15,6 +15,7 @@ use std::path::Path;
 const BLACK: RGBColor = RGBColor(0, 0, 0);
 const MAGENTA: RGBColor = RGBColor(200, 0, 200);
 const BLUE: RGBColor = RGBColor(0, 0, 220);
+const RED: RGBColor = RGBColor(200, 30, 30);
 const GREY: RGBColor = RGBColor(128, 128, 128);
 const GREEN: RGBColor = RGBColor(0, 150, 0);
 const ORANGE: RGBColor = RGBColor(230, 120, 0);
@@ -50,9 +51,16 @@ pub fn write(runner: &Runner, out: &RunOutput) -> Result<()> {
         if let Some(log) = &t.log {
             let from = runner.store.log_path(log);
             let to = dir.join("logs").join(log);
-            // logs are immutable once named by their task's hash
+            // logs are immutable once named by their task's hash; a copy
+            // goes to a temporary name first and is renamed into place, so a
+            // killed copy never leaves a partial log under the real name
             if from.exists() && !to.exists() {
-                std::fs::copy(&from, &to).with_context(|| format!("copying {}", from.display()))?;
+                let tmp = dir
+                    .join("logs")
+                    .join(format!(".{log}.{}.partial", std::process::id()));
+                std::fs::copy(&from, &tmp)
+                    .and_then(|_| std::fs::rename(&tmp, &to))
+                    .with_context(|| format!("copying {} to {}", from.display(), to.display()))?;
             }
         }
     }
@@ -71,6 +79,7 @@ pub fn write(runner: &Runner, out: &RunOutput) -> Result<()> {
         }
         figure4(report, &dir.join("figure4"))?;
         figure_psi(report, &dir.join("figure_psi"))?;
+        figure_onset_amplitude(report, &dir.join("figure_onset_amplitude"))?;
     }
     Ok(())
 }
@@ -195,20 +204,18 @@ fn figure4(report: &Report, stem: &Path) -> Result<()> {
         .iter()
         .filter_map(|s| s.discriminant_over_gs4.map(|d| (s.gamma_over_delta0, d)))
         .collect();
-    let mut bands = Vec::new();
-    if let Some(onset) = report.onset_gamma_over_delta0 {
-        // the strip between the last state before and the first after
-        let before = pts.iter().rev().find(|p| p.0 < onset && p.1 < 0.0);
-        let after = pts.iter().find(|p| p.0 >= onset && p.1 >= 0.0);
-        if let (Some(a), Some(b)) = (before, after) {
-            bands.push(Band {
-                name: "sign change",
-                color: GREY,
-                x0: a.0,
-                x1: b.0,
-            });
-        }
-    }
+    // the onset's bracket: the last state without a band and the first
+    // with one (from the roots of P, not the sign of D)
+    let bands = report
+        .onset_bracket
+        .map(|[x0, x1]| Band {
+            name: "onset (a band first possible)",
+            color: GREY,
+            x0,
+            x1,
+        })
+        .into_iter()
+        .collect();
     LineFigure {
         title: "Discriminant of the acoustic tensor",
         x_label: "gamma / Delta0",
@@ -233,8 +240,8 @@ fn figure4(report: &Report, stem: &Path) -> Result<()> {
     .write(stem)
 }
 
-/// The band angle psi (vertex of the quadratic in cos^2 psi) against
-/// gamma/Delta0, where admissible.
+/// The critical normal's angle psi (where P(cos^2 psi) is smallest; at
+/// onset the double root) against gamma/Delta0.
 fn figure_psi(report: &Report, stem: &Path) -> Result<()> {
     let pts = report
         .states
@@ -246,13 +253,58 @@ fn figure_psi(report: &Report, stem: &Path) -> Result<()> {
         x_label: "gamma / Delta0",
         y_label: "psi (degrees)",
         series: vec![Series {
-            name: "psi = acos sqrt(-T2 / (2 T1))",
+            name: "psi of the critical normal",
             color: BLUE,
             points: pts,
             markers: true,
         }],
         bands: vec![],
         legend: SeriesLabelPosition::LowerRight,
+    }
+    .write(stem)
+}
+
+/// The onset read with every state's tensor at one probe amplitude,
+/// against that amplitude (the window around the paper's 5e-5), with the
+/// states that bracket it.
+fn figure_onset_amplitude(report: &Report, stem: &Path) -> Result<()> {
+    let found: Vec<_> = report
+        .onset_vs_reference_amplitude
+        .iter()
+        .filter_map(|o| {
+            Some((
+                o.amplitude.log10(),
+                o.onset_gamma_over_delta0?,
+                o.onset_bracket?,
+            ))
+        })
+        .collect();
+    LineFigure {
+        title: "Onset of localization against the probe amplitude read",
+        x_label: "log10 of the probe amplitude",
+        y_label: "gamma / Delta0 at onset",
+        series: vec![
+            Series {
+                name: "onset (interpolated)",
+                color: BLACK,
+                points: found.iter().map(|&(a, g, _)| (a, g)).collect(),
+                markers: true,
+            },
+            Series {
+                name: "last state without a band",
+                color: BLUE,
+                points: found.iter().map(|&(a, _, b)| (a, b[0])).collect(),
+                markers: true,
+            },
+            Series {
+                name: "first state with a band",
+                color: RED,
+                points: found.iter().map(|&(a, _, b)| (a, b[1])).collect(),
+                markers: true,
+            },
+        ],
+        bands: vec![],
+        legend: SeriesLabelPosition::UpperRight,
     }
     .write(stem)
 }
