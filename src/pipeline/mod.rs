@@ -309,14 +309,21 @@ impl Runner {
         }
         let probe_tasks: Vec<&Task> = by_kind("probe").collect();
         let done = AtomicUsize::new(0);
-        let progress = SweepProgress::new(probe_tasks.len());
+        // the bar counts the probes to compute (a refinement pass reuses most)
+        let to_compute = probe_tasks
+            .iter()
+            .filter(|t| !self.store.contains(t.id))
+            .count();
+        let progress = SweepProgress::new(to_compute);
         // the probes are the parallel work: each steps on one thread
         let probes: Vec<(ProbeResult, TaskRecord)> = pool.install(|| {
             probe_tasks
                 .par_iter()
                 .map(|t| {
                     let r = team::one_thread_each(|| self.probe_task(t, &references[&t.inputs[0]]));
-                    progress.tick(done.fetch_add(1, Ordering::Relaxed) + 1);
+                    if r.as_ref().is_ok_and(|(_, rec)| rec.computed) {
+                        progress.tick(done.fetch_add(1, Ordering::Relaxed) + 1);
+                    }
                     r
                 })
                 .collect::<Result<Vec<_>>>()

@@ -160,7 +160,9 @@ pub fn next_onset_state(spec: &PipelineSpec, report: &Report) -> Option<f64> {
             .map(|s| s.target_gamma_over_delta0)
     };
     let (lo, hi) = (target(lo)?, target(hi)?);
-    (hi - lo > st.onset_bracket * (1.0 + 1e-9)).then_some(0.5 * (lo + hi))
+    // the midpoint to 1e-6, so that a target reads as written (0.425)
+    let mid = (0.5 * (lo + hi) * 1e6).round() / 1e6;
+    (hi - lo > st.onset_bracket * (1.0 + 1e-9)).then_some(mid)
 }
 
 /// Most states the refinement adds (a bracket of 20 gamma/Delta0 halved to
