@@ -4,7 +4,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use shearband::pipeline::explain::{ModulusQuery, explain, probe_snapshot};
 use shearband::pipeline::spec::PipelineSpec;
-use shearband::pipeline::{Runner, TaskState, plan, tradeoff};
+use shearband::pipeline::{Runner, TaskState, ensemble, plan, tradeoff};
 use shearband::store::Store;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -49,6 +49,9 @@ enum Command {
         pipeline: PathBuf,
         /// COMPONENT@STATE: a stiffness component and a snapshot gamma/Delta0.
         modulus: ModulusQuery,
+        /// The seed of an ensemble (`prepare.seeds`) whose modulus to trace.
+        #[arg(long)]
+        seed: Option<u64>,
         #[arg(long, default_value = "results")]
         results: PathBuf,
     },
@@ -130,6 +133,20 @@ fn main() -> Result<()> {
             let store = open_store(cli.store.as_deref())?;
             let threads =
                 jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            if spec.is_ensemble() {
+                let root = Store::resolve_root(cli.store.as_deref());
+                if dry_run {
+                    for (seed, runner) in ensemble::seed_runners(&spec, &root, &results, threads)? {
+                        println!("== seed {seed}");
+                        print_status(&runner)?;
+                    }
+                    return Ok(());
+                }
+                let (report, _) = ensemble::run_ensemble(&spec, &root, &results, threads)?;
+                print!("{}", report.summary());
+                println!("results in {}", results.join(&spec.name).display());
+                return Ok(());
+            }
             let runner = Runner::new(spec, store, &results, threads);
             if dry_run {
                 print_status(&runner)?;
@@ -182,17 +199,42 @@ fn main() -> Result<()> {
         Command::Explain {
             pipeline,
             modulus,
+            seed,
             results,
         } => {
             let spec = PipelineSpec::load(&pipeline)?;
             let store = open_store(cli.store.as_deref())?;
+            let seeds = spec.seed_list();
+            let (spec, results) = match (spec.is_ensemble(), seed) {
+                (true, Some(s)) if seeds.contains(&s) => {
+                    (spec.for_seed(s), results.join(&spec.name).join("seeds"))
+                }
+                (false, Some(s)) if s == spec.prepare.seed => (spec, results),
+                (_, Some(s)) => anyhow::bail!(
+                    "{}: no seed {s} in this pipeline (its seeds: {seeds:?})",
+                    pipeline.display()
+                ),
+                (true, None) => anyhow::bail!(
+                    "{}: an ensemble of seeds {seeds:?}: name one with --seed",
+                    pipeline.display()
+                ),
+                (false, None) => (spec, results),
+            };
             let runner = Runner::new(spec, store, &results, 1);
             print!("{}", explain(&runner, &modulus)?);
         }
         Command::Status { pipeline, results } => {
             let spec = PipelineSpec::load(&pipeline)?;
-            let store = open_store(cli.store.as_deref())?;
-            print_status(&Runner::new(spec, store, &results, 1))?;
+            if spec.is_ensemble() {
+                let root = Store::resolve_root(cli.store.as_deref());
+                for (seed, runner) in ensemble::seed_runners(&spec, &root, &results, 1)? {
+                    println!("== seed {seed}");
+                    print_status(&runner)?;
+                }
+            } else {
+                let store = open_store(cli.store.as_deref())?;
+                print_status(&Runner::new(spec, store, &results, 1))?;
+            }
         }
         Command::Tradeoff {
             study,
@@ -284,7 +326,20 @@ fn main() -> Result<()> {
                         } else {
                             vec![PipelineSpec::load(p)?]
                         };
-                        for spec in &specs {
+                        let seeded: Vec<PipelineSpec> = specs
+                            .iter()
+                            .flat_map(|spec| {
+                                if spec.is_ensemble() {
+                                    spec.seed_list()
+                                        .into_iter()
+                                        .map(|s| spec.for_seed(s))
+                                        .collect()
+                                } else {
+                                    vec![spec.clone()]
+                                }
+                            })
+                            .collect();
+                        for spec in &seeded {
                             keep.extend(
                                 plan::plan_in_store(spec, &store)?
                                     .0

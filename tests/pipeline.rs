@@ -779,3 +779,161 @@ fn states_do_not_depend_on_how_the_shear_is_cut() {
         assert!(other == plain, "{what}: the state at 0.1 differs");
     }
 }
+
+/// tiny.toml as an ensemble of `seeds`, its tensors read at 5e-5 (the tiny
+/// sweeps have few plateaus).
+fn tiny_ensemble(seeds: &str) -> String {
+    let text = TINY.replace("seed = 7", &format!("seeds = {seeds}"));
+    format!("{text}\n[analysis]\nplateau_used = \"at_reference\"\n")
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_slice(
+        &std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
+    )
+    .unwrap()
+}
+
+/// Mean and sample standard deviation.
+fn mean_sd(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (
+        m,
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt(),
+    )
+}
+
+/// A seed ensemble: each seed's chain runs on one store, a seed added later
+/// reuses the others' objects, and ensemble.json's statistics are those of
+/// the seeds' own reports (and match its schema).
+#[test]
+fn a_seed_ensemble_aggregates_its_seeds_and_reuses_them() {
+    let (dir, _) = setup(&tiny_ensemble("[7, 8]"));
+    let d = dir.path();
+    run_ok(d, &["run", "p.toml", "--jobs", "2"]);
+    std::fs::write(d.join("p.toml"), tiny_ensemble("[7, 8, 9]")).unwrap();
+    let out = run_ok(d, &["run", "p.toml", "--jobs", "2"]);
+    assert!(out.contains("ensemble tiny: seeds [7, 8, 9]"), "{out}");
+    let seed_dir = |s: u64| d.join(format!("results/tiny/seeds/tiny-seed{s}"));
+    let computed = |s: u64| {
+        json(&seed_dir(s).join("run.json"))["tasks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|t| t["computed"].as_bool().unwrap())
+            .count()
+    };
+    assert_eq!(computed(7), 0, "seed 7 was recomputed");
+    assert_eq!(computed(8), 0, "seed 8 was recomputed");
+    assert!(computed(9) > 0);
+    // seeds differ: their prepared states are distinct packings
+    let phi = |s: u64| {
+        json(&seed_dir(s).join("prepared.json"))["phi"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!(phi(7) != phi(8) && phi(8) != phi(9));
+
+    let ens = json(&d.join("results/tiny/ensemble.json"));
+    let schema: serde_json::Value =
+        serde_json::from_str(include_str!("../data-schema/ensemble.schema.json")).unwrap();
+    let validator = jsonschema::validator_for(&schema).unwrap();
+    let errors: Vec<String> = validator.iter_errors(&ens).map(|e| e.to_string()).collect();
+    assert!(errors.is_empty(), "ensemble.json: {errors:?}");
+    assert_eq!(ens["seeds"], serde_json::json!([7, 8, 9]));
+    let reports: Vec<serde_json::Value> = [7, 8, 9]
+        .map(|s| json(&seed_dir(s).join("report.json")))
+        .to_vec();
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1e-300);
+    let states = ens["states"].as_array().unwrap();
+    assert_eq!(states.len(), 3);
+    let mut checked_moduli = 0;
+    for (k, st) in states.iter().enumerate() {
+        let q: Vec<f64> = reports
+            .iter()
+            .map(|r| r["states"][k]["q_over_p0"].as_f64().unwrap())
+            .collect();
+        let (m, sd) = mean_sd(&q);
+        assert_eq!(st["q_over_p0"]["n"], 3);
+        assert!(
+            close(st["q_over_p0"]["mean"].as_f64().unwrap(), m),
+            "state {k}"
+        );
+        assert!(
+            close(st["q_over_p0"]["sd"].as_f64().unwrap(), sd),
+            "state {k}"
+        );
+        assert!(close(
+            st["q_over_p0"]["sem"].as_f64().unwrap(),
+            sd / 3f64.sqrt()
+        ));
+        for c in ["A1111", "A3333", "A1212"] {
+            let v: Vec<f64> = reports
+                .iter()
+                .filter_map(|r| r["states"][k]["moduli"][c]["used"].as_f64())
+                .collect();
+            if v.len() == 3 {
+                let (m, sd) = mean_sd(&v);
+                assert!(
+                    close(st["moduli"][c]["mean"].as_f64().unwrap(), m),
+                    "{c}@{k}"
+                );
+                assert!(
+                    close(st["moduli"][c]["sd"].as_f64().unwrap(), sd),
+                    "{c}@{k}"
+                );
+                checked_moduli += 1;
+            }
+        }
+    }
+    assert!(checked_moduli > 0, "no modulus was read at every seed");
+    let z: Vec<f64> = [7, 8, 9]
+        .map(|s| {
+            json(&seed_dir(s).join("prepared.json"))["z_no_rattlers"]
+                .as_f64()
+                .unwrap()
+        })
+        .to_vec();
+    assert!(close(
+        ens["z_no_rattlers"]["mean"].as_f64().unwrap(),
+        mean_sd(&z).0
+    ));
+    for f in ["figure2.svg", "figure2.png", "figure4.svg", "figure4.png"] {
+        assert!(d.join("results/tiny").join(f).is_file(), "missing {f}");
+    }
+    // explain names a seed
+    let e = run_ok(d, &["explain", "p.toml", "A1111@0.1", "--seed", "8"]);
+    assert!(e.contains("tiny-seed8"), "{e}");
+    let o = shearband(d, &["explain", "p.toml", "A1111@0.1"]);
+    assert!(
+        !o.status.success() && text(&o).contains("--seed"),
+        "{}",
+        text(&o)
+    );
+    let o = shearband(d, &["explain", "p.toml", "A1111@0.1", "--seed", "4"]);
+    assert!(
+        !o.status.success() && text(&o).contains("no seed 4"),
+        "{}",
+        text(&o)
+    );
+    // bad seed lists are refused, naming the key
+    for (bad, why) in [
+        (tiny_ensemble("[7, 7]"), "distinct"),
+        (tiny_ensemble("[]"), "distinct"),
+        (tiny_ensemble("[-1]"), "integers >= 0"),
+        (
+            tiny_ensemble("[7]").replace("[prepare]", "[prepare]\nseed = 3"),
+            "not both",
+        ),
+    ] {
+        std::fs::write(d.join("bad.toml"), bad).unwrap();
+        let o = shearband(d, &["run", "bad.toml"]);
+        let t = text(&o);
+        assert!(!o.status.success(), "{t}");
+        assert!(
+            t.contains("bad.toml") && t.contains("prepare.seeds") && t.contains(why),
+            "{t}"
+        );
+    }
+}

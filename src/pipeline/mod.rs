@@ -3,6 +3,7 @@
 //! states in parallel), the results a user reads ([`results`]) and the
 //! provenance of a modulus ([`explain`]).
 
+pub mod ensemble;
 pub mod explain;
 pub mod monitor;
 pub mod plan;

@@ -22,7 +22,7 @@ const ORANGE: RGBColor = RGBColor(230, 120, 0);
 
 /// Write a file atomically (unique temporary name: two runs of one pipeline
 /// may finish together).
-fn write_file(dir: &Path, name: &str, bytes: &[u8]) -> Result<()> {
+pub(crate) fn write_file(dir: &Path, name: &str, bytes: &[u8]) -> Result<()> {
     let path = dir.join(name);
     let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
     std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
@@ -151,6 +151,7 @@ fn figure2(rows: &[TrajectoryRow], stem: &Path) -> Result<()> {
             line("qT/p0", BLUE, pts(|r| r.qt_over_p0)),
         ],
         bands: vec![],
+        areas: vec![],
         legend: SeriesLabelPosition::LowerRight,
     }
     .write(stem)
@@ -192,6 +193,7 @@ fn figure3(tensor: &StateTensor, g: f64, stem: &Path) -> Result<()> {
             markers: true,
         }],
         bands,
+        areas: vec![],
         legend: SeriesLabelPosition::UpperRight,
     }
     .write(stem)
@@ -235,6 +237,7 @@ fn figure4(report: &Report, stem: &Path) -> Result<()> {
             },
         ],
         bands,
+        areas: vec![],
         legend: SeriesLabelPosition::LowerRight,
     }
     .write(stem)
@@ -259,6 +262,7 @@ fn figure_psi(report: &Report, stem: &Path) -> Result<()> {
             markers: true,
         }],
         bands: vec![],
+        areas: vec![],
         legend: SeriesLabelPosition::LowerRight,
     }
     .write(stem)
@@ -304,6 +308,7 @@ fn figure_onset_amplitude(report: &Report, stem: &Path) -> Result<()> {
             },
         ],
         bands: vec![],
+        areas: vec![],
         legend: SeriesLabelPosition::UpperRight,
     }
     .write(stem)

@@ -30,6 +30,12 @@ pub struct PipelineSpec {
     pub analysis: AnalysisSpec,
     #[serde(default)]
     pub log: LogSpec,
+    /// `prepare.seeds`: the seeds of an ensemble, each running the whole
+    /// chain with `prepare.seed` set to it (empty: the one `prepare.seed`).
+    /// Read from the file, not part of any task's key: each seed's
+    /// pipeline has its own `prepare.seed`.
+    #[serde(skip)]
+    pub seeds: Vec<u64>,
 }
 
 /// The probe sweep run at every frozen state (SPEC 6).
@@ -287,6 +293,7 @@ impl PipelineSpec {
         };
         let mut table: toml::Table = text.parse().map_err(|e| parse_error(&e))?;
         overlay(&mut table, overrides);
+        let seeds = take_seeds(&mut table, &shown)?;
         let quality = match table.get("quality") {
             None => Quality::Default,
             Some(q) => Quality::deserialize(q.clone()).map_err(|_| SpecError::Invalid {
@@ -303,9 +310,35 @@ impl PipelineSpec {
         // that owns it (shear.relax.kinetic is 1e-6, not RelaxCriteria's own
         // default), so fill from the stages' defaults before deserializing.
         fill_missing(&mut table, &stage_defaults());
-        let spec = PipelineSpec::deserialize(table).map_err(|e| parse_error(&e))?;
+        let mut spec = PipelineSpec::deserialize(table).map_err(|e| parse_error(&e))?;
+        spec.seeds = seeds;
         spec.validate(&shown)?;
         Ok(spec)
+    }
+
+    /// The seeds this pipeline runs: `prepare.seeds`, or the one
+    /// `prepare.seed`.
+    pub fn seed_list(&self) -> Vec<u64> {
+        if self.seeds.is_empty() {
+            vec![self.prepare.seed]
+        } else {
+            self.seeds.clone()
+        }
+    }
+
+    /// Whether this is an ensemble (`prepare.seeds` given).
+    pub fn is_ensemble(&self) -> bool {
+        !self.seeds.is_empty()
+    }
+
+    /// The pipeline of one seed of an ensemble: `prepare.seed` set, named
+    /// `<name>-seed<seed>`; every other key as in this one.
+    pub fn for_seed(&self, seed: u64) -> PipelineSpec {
+        let mut spec = self.clone();
+        spec.prepare.seed = seed;
+        spec.seeds = Vec::new();
+        spec.name = format!("{}-seed{seed}", self.name);
+        spec
     }
 
     /// Checks that name the key, the value and what is allowed.
@@ -552,4 +585,42 @@ impl PipelineSpec {
         ends.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
         ends
     }
+}
+
+/// Most seeds an ensemble runs.
+pub const MAX_SEEDS: usize = 64;
+
+/// Take `prepare.seeds` out of the table (it is not a stage parameter):
+/// a list of distinct non-negative integers, not beside `prepare.seed`.
+fn take_seeds(table: &mut toml::Table, path: &str) -> Result<Vec<u64>, SpecError> {
+    let Some(toml::Value::Table(prepare)) = table.get_mut("prepare") else {
+        return Ok(Vec::new());
+    };
+    let Some(value) = prepare.remove("seeds") else {
+        return Ok(Vec::new());
+    };
+    let invalid = |allowed: &str| SpecError::Invalid {
+        path: path.to_string(),
+        key: "prepare.seeds".into(),
+        value: value.to_string(),
+        allowed: allowed.into(),
+    };
+    if prepare.contains_key("seed") {
+        return Err(invalid("give prepare.seeds or prepare.seed, not both"));
+    }
+    let allowed = "a list of 1 to 64 distinct integers >= 0, e.g. [1, 2, 3]";
+    let seeds: Vec<u64> = value
+        .as_array()
+        .ok_or_else(|| invalid(allowed))?
+        .iter()
+        .map(|v| v.as_integer().and_then(|i| u64::try_from(i).ok()))
+        .collect::<Option<_>>()
+        .ok_or_else(|| invalid(allowed))?;
+    let mut sorted = seeds.clone();
+    sorted.sort_unstable();
+    sorted.dedup();
+    if seeds.is_empty() || seeds.len() > MAX_SEEDS || sorted.len() != seeds.len() {
+        return Err(invalid(allowed));
+    }
+    Ok(seeds)
 }

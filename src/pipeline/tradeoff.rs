@@ -409,6 +409,7 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
         y_label: "|A1111 - reference| / reference (%)",
         series: scatter(&|r| Some(100.0 * r.err_a1111_used.or(r.err_a1111_elastic)?)),
         bands: vec![],
+        areas: vec![],
         legend: SeriesLabelPosition::UpperRight,
     }
     .write(&dir.join("pareto"))?;
@@ -418,6 +419,7 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
         y_label: "|onset - reference| (gamma/Delta0)",
         series: scatter(&|r| r.err_onset),
         bands: vec![],
+        areas: vec![],
         legend: SeriesLabelPosition::UpperRight,
     }
     .write(&dir.join("pareto_onset"))?;

@@ -26,6 +26,15 @@ pub struct Band<'a> {
     pub x1: f64,
 }
 
+/// A shaded area between two curves sampled at the same x, e.g. the mean
+/// of an ensemble plus and minus one standard deviation.
+pub struct Area<'a> {
+    pub name: &'a str,
+    pub color: RGBColor,
+    /// (x, lower, upper), x ascending.
+    pub points: Vec<(f64, f64, f64)>,
+}
+
 /// A line figure: title, axis labels, curves and shaded strips.
 pub struct LineFigure<'a> {
     pub title: &'a str,
@@ -33,6 +42,7 @@ pub struct LineFigure<'a> {
     pub y_label: &'a str,
     pub series: Vec<Series<'a>>,
     pub bands: Vec<Band<'a>>,
+    pub areas: Vec<Area<'a>>,
     /// Where the legend goes (clear of the data).
     pub legend: SeriesLabelPosition,
 }
@@ -64,14 +74,21 @@ impl LineFigure<'_> {
             f64::INFINITY,
             f64::NEG_INFINITY,
         );
-        for s in &self.series {
-            for &(x, y) in &s.points {
-                if x.is_finite() && y.is_finite() {
-                    x0 = x0.min(x);
-                    x1 = x1.max(x);
-                    y0 = y0.min(y);
-                    y1 = y1.max(y);
-                }
+        let area_points = self
+            .areas
+            .iter()
+            .flat_map(|a| a.points.iter().flat_map(|&(x, lo, hi)| [(x, lo), (x, hi)]));
+        for (x, y) in self
+            .series
+            .iter()
+            .flat_map(|s| s.points.iter().copied())
+            .chain(area_points)
+        {
+            if x.is_finite() && y.is_finite() {
+                x0 = x0.min(x);
+                x1 = x1.max(x);
+                y0 = y0.min(y);
+                y1 = y1.max(y);
             }
         }
         if !x0.is_finite() {
@@ -94,13 +111,15 @@ impl LineFigure<'_> {
             } else if scientific {
                 format!("{v:.1e}")
             } else {
-                format!("{v}")
+                tick_label(*v, y1 - y0)
             }
         };
+        let x_format = |v: &f64| tick_label(*v, x1 - x0);
         chart
             .configure_mesh()
             .x_desc(self.x_label)
             .y_desc(self.y_label)
+            .x_label_formatter(&x_format)
             .y_label_formatter(&y_format)
             .label_style(("sans-serif", 16))
             .draw()?;
@@ -115,6 +134,25 @@ impl LineFigure<'_> {
                 .label(b.name)
                 .legend(move |(x, y)| {
                     Rectangle::new([(x, y - 6), (x + 20, y + 6)], color.mix(0.25).filled())
+                });
+        }
+        for a in &self.areas {
+            let color = a.color;
+            let outline: Vec<(f64, f64)> = a
+                .points
+                .iter()
+                .map(|&(x, lo, _)| (x, lo))
+                .chain(a.points.iter().rev().map(|&(x, _, hi)| (x, hi)))
+                .filter(|(x, y)| x.is_finite() && y.is_finite())
+                .collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    outline,
+                    color.mix(0.2).filled(),
+                )))?
+                .label(a.name)
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 6), (x + 20, y + 6)], color.mix(0.2).filled())
                 });
         }
         for s in &self.series {
@@ -143,5 +181,40 @@ impl LineFigure<'_> {
             .draw()?;
         root.present()?;
         Ok(())
+    }
+}
+
+/// A tick's label as a person writes it: as many decimals as the axis's
+/// span needs (about a fifth of it per tick), trailing zeros dropped, so
+/// 0.30000000000000004 reads 0.3 and 0.9999999999 reads 1.
+pub fn tick_label(v: f64, span: f64) -> String {
+    let step = if span > 0.0 && span.is_finite() {
+        span / 5.0
+    } else {
+        1.0
+    };
+    let decimals = (1.0 - step.log10().floor()).clamp(0.0, 10.0) as usize;
+    let s = format!("{v:.decimals$}");
+    let s = if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    };
+    if s == "-0" { "0".to_string() } else { s }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tick_label;
+
+    #[test]
+    fn ticks_read_as_written() {
+        assert_eq!(tick_label(0.30000000000000004, 1.2), "0.3");
+        assert_eq!(tick_label(0.9999999999, 1.2), "1");
+        assert_eq!(tick_label(1.0000000000000004, 0.05), "1");
+        assert_eq!(tick_label(0.25, 1.0), "0.25");
+        assert_eq!(tick_label(450.0, 300.0), "450");
+        assert_eq!(tick_label(-0.00001, 1.0), "0");
+        assert_eq!(tick_label(-7.5, 20.0), "-7.5");
     }
 }

@@ -1,0 +1,526 @@
+//! Seed ensembles (`prepare.seeds = [1, 2, 3]`): the whole chain once per
+//! seed, each seed's pipeline named `<name>-seed<seed>` with its own tasks
+//! and results (`results/<name>/seeds/<name>-seed<seed>/`), all in one store,
+//! so a seed added later reuses the others' objects; then the scatter over
+//! seeds of every number the study reports (`results/<name>/ensemble.json`,
+//! schema `data-schema/ensemble.schema.json`) and Figures 2 and 4 with the
+//! mean, a band of one standard deviation and each seed as a thin line.
+//!
+//! Statistics over n seeds: the mean, the sample standard deviation (n - 1
+//! in the denominator; none for n = 1) and the standard error of the mean
+//! sd / sqrt(n). A state's figures are over the seeds that have it (the
+//! snapshots every seed shares; the states the onset's refinement added
+//! differ from seed to seed and are left to each seed's report).
+
+use super::spec::PipelineSpec;
+use super::{RunOutput, Runner};
+use crate::analysis::acoustic::Verdict;
+use crate::report::{Area, LineFigure, Series};
+use crate::stages::shear::TrajectoryRow;
+use crate::store::Store;
+use anyhow::{Context, Result};
+use plotters::chart::SeriesLabelPosition;
+use plotters::style::RGBColor;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Mean and scatter of one quantity over the seeds that have it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Stats {
+    /// Seeds with a value.
+    pub n: usize,
+    pub mean: f64,
+    /// Sample standard deviation (n - 1); None for one seed.
+    pub sd: Option<f64>,
+    /// Standard error of the mean, sd / sqrt(n).
+    pub sem: Option<f64>,
+}
+
+impl Stats {
+    /// The statistics of the finite values, None without any.
+    pub fn of(values: impl IntoIterator<Item = f64>) -> Option<Stats> {
+        let v: Vec<f64> = values.into_iter().filter(|x| x.is_finite()).collect();
+        let n = v.len();
+        if n == 0 {
+            return None;
+        }
+        let mean = v.iter().sum::<f64>() / n as f64;
+        let sd = (n > 1)
+            .then(|| (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt());
+        Some(Stats {
+            n,
+            mean,
+            sd,
+            sem: sd.map(|s| s / (n as f64).sqrt()),
+        })
+    }
+}
+
+/// What one seed found.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SeedSummary {
+    pub seed: u64,
+    /// That seed's results folder (its report.json, figures, logs).
+    pub results: PathBuf,
+    pub phi: f64,
+    pub z: f64,
+    pub z_no_rattlers: f64,
+    pub delta0_stage2_volumetric: f64,
+    pub delta0_overlap: f64,
+    pub delta0_decompression: f64,
+    /// Whether every relaxation of the preparation converged.
+    pub prepare_converged: bool,
+    pub onset_gamma_over_delta0: Option<f64>,
+    pub onset_bracket: Option<[f64; 2]>,
+    pub psi_deg_at_onset: Option<f64>,
+    pub peak_q_over_p0: Option<f64>,
+    pub peak_gamma_over_delta0: Option<f64>,
+    pub peak_reached: bool,
+    /// Errors of that seed's report (closed form against the scans).
+    pub errors: Vec<String>,
+}
+
+/// One snapshot over the seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnsembleState {
+    pub target_gamma_over_delta0: f64,
+    pub gamma_over_delta0: Option<Stats>,
+    pub q_over_p0: Option<Stats>,
+    pub qn_over_p0: Option<Stats>,
+    pub qt_over_p0: Option<Stats>,
+    /// The moduli used for the acoustic tensor (Pa), by component.
+    pub moduli: BTreeMap<String, Stats>,
+    pub discriminant_over_gs4: Option<Stats>,
+    pub margin_over_gs2: Option<Stats>,
+    /// psi of the critical normal (degrees).
+    pub psi_deg: Option<Stats>,
+    /// Seeds at which a band is possible at this state.
+    pub band_seeds: usize,
+    /// Seeds tested at this state.
+    pub tested_seeds: usize,
+}
+
+/// `results/<name>/ensemble.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnsembleReport {
+    pub pipeline: String,
+    pub seeds: Vec<u64>,
+    pub per_seed: Vec<SeedSummary>,
+    pub states: Vec<EnsembleState>,
+    pub onset_gamma_over_delta0: Option<Stats>,
+    pub psi_deg_at_onset: Option<Stats>,
+    pub peak_q_over_p0: Option<Stats>,
+    pub peak_gamma_over_delta0: Option<Stats>,
+    pub phi: Option<Stats>,
+    pub z: Option<Stats>,
+    pub z_no_rattlers: Option<Stats>,
+    pub delta0_stage2_volumetric: Option<Stats>,
+    pub delta0_overlap: Option<Stats>,
+    pub delta0_decompression: Option<Stats>,
+    pub notes: Vec<String>,
+}
+
+/// The ensemble's seed pipelines, each with its results folder's root.
+pub fn seed_runners(
+    spec: &PipelineSpec,
+    store_root: &Path,
+    results_root: &Path,
+    threads: usize,
+) -> Result<Vec<(u64, Runner)>> {
+    let seeds_root = results_root.join(&spec.name).join("seeds");
+    spec.seed_list()
+        .into_iter()
+        .map(|seed| {
+            let store = Store::open(store_root)?;
+            Ok((
+                seed,
+                Runner::new(spec.for_seed(seed), store, &seeds_root, threads),
+            ))
+        })
+        .collect()
+}
+
+/// Run every seed's pipeline (one after another, each with every thread),
+/// then aggregate and write the ensemble's results.
+pub fn run_ensemble(
+    spec: &PipelineSpec,
+    store_root: &Path,
+    results_root: &Path,
+    threads: usize,
+) -> Result<(EnsembleReport, Vec<(u64, RunOutput)>)> {
+    let mut outputs = Vec::new();
+    for (seed, runner) in seed_runners(spec, store_root, results_root, threads)? {
+        eprintln!("== seed {seed} ({})", runner.spec.name);
+        let out = runner
+            .run()
+            .with_context(|| format!("seed {seed} of ensemble {}", spec.name))?;
+        outputs.push((seed, runner.results.clone(), out));
+    }
+    let report = aggregate(spec, &outputs);
+    let dir = results_root.join(&spec.name);
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let json = serde_json::to_vec_pretty(&report)?;
+    super::results::write_file(&dir, "ensemble.json", &json)?;
+    figure2(&outputs, &dir.join("figure2"))?;
+    figure4(&report, &outputs, &dir.join("figure4"))?;
+    Ok((
+        report,
+        outputs.into_iter().map(|(s, _, o)| (s, o)).collect(),
+    ))
+}
+
+/// The ensemble's statistics from each seed's output.
+pub fn aggregate(spec: &PipelineSpec, outputs: &[(u64, PathBuf, RunOutput)]) -> EnsembleReport {
+    let per_seed: Vec<SeedSummary> = outputs
+        .iter()
+        .map(|(seed, results, out)| {
+            let p = &out.prepared.report;
+            let r = out.report.as_ref();
+            SeedSummary {
+                seed: *seed,
+                results: results.clone(),
+                phi: p.phi,
+                z: p.z,
+                z_no_rattlers: p.z_no_rattlers,
+                delta0_stage2_volumetric: p.delta0.stage2_volumetric,
+                delta0_overlap: p.delta0.overlap,
+                delta0_decompression: p.delta0.decompression,
+                prepare_converged: p.converged(),
+                onset_gamma_over_delta0: r.and_then(|r| r.onset_gamma_over_delta0),
+                onset_bracket: r.and_then(|r| r.onset_bracket),
+                psi_deg_at_onset: r.and_then(|r| r.psi_deg),
+                peak_q_over_p0: out.record.peak_q_over_p0,
+                peak_gamma_over_delta0: out.record.peak_gamma_over_delta0,
+                peak_reached: out.record.peak_reached,
+                errors: r.map_or_else(Vec::new, |r| r.errors.clone()),
+            }
+        })
+        .collect();
+    let over = |f: &dyn Fn(&SeedSummary) -> Option<f64>| Stats::of(per_seed.iter().filter_map(f));
+    let mut states = Vec::new();
+    for target in super::plan::snapshot_targets(spec) {
+        let at: Vec<_> = outputs
+            .iter()
+            .filter_map(|(_, _, out)| {
+                out.report
+                    .as_ref()?
+                    .states
+                    .iter()
+                    .find(|s| (s.target_gamma_over_delta0 - target).abs() < 1e-9)
+            })
+            .collect();
+        let stat = |f: &dyn Fn(&crate::stages::evaluate::StateReport) -> Option<f64>| {
+            Stats::of(at.iter().filter_map(|s| f(s)))
+        };
+        let mut names: Vec<&String> = at.iter().flat_map(|s| s.moduli.keys()).collect();
+        names.sort();
+        names.dedup();
+        let moduli = names
+            .into_iter()
+            .filter_map(|c| {
+                let v = Stats::of(at.iter().filter_map(|s| s.moduli.get(c)?.used))?;
+                Some((c.clone(), v))
+            })
+            .collect();
+        states.push(EnsembleState {
+            target_gamma_over_delta0: target,
+            gamma_over_delta0: stat(&|s| Some(s.gamma_over_delta0)),
+            q_over_p0: stat(&|s| Some(s.q_over_p0)),
+            qn_over_p0: stat(&|s| Some(s.qn_over_p0)),
+            qt_over_p0: stat(&|s| Some(s.qt_over_p0)),
+            moduli,
+            discriminant_over_gs4: stat(&|s| s.discriminant_over_gs4),
+            margin_over_gs2: stat(&|s| s.margin_over_gs2),
+            psi_deg: stat(&|s| s.psi_deg),
+            band_seeds: at
+                .iter()
+                .filter(|s| s.verdict == Some(Verdict::Band))
+                .count(),
+            tested_seeds: at.iter().filter(|s| s.verdict.is_some()).count(),
+        });
+    }
+    let mut notes = Vec::new();
+    let without: Vec<String> = per_seed
+        .iter()
+        .filter(|s| s.onset_gamma_over_delta0.is_none())
+        .map(|s| s.seed.to_string())
+        .collect();
+    if !without.is_empty() {
+        notes.push(format!(
+            "no onset found for seed(s) {}: the onset's statistics are over the others",
+            without.join(", ")
+        ));
+    }
+    if per_seed.iter().any(|s| !s.errors.is_empty()) {
+        notes.push("some seeds' reports list errors (see per_seed.errors)".to_string());
+    }
+    EnsembleReport {
+        pipeline: spec.name.clone(),
+        seeds: spec.seed_list(),
+        onset_gamma_over_delta0: over(&|s| s.onset_gamma_over_delta0),
+        psi_deg_at_onset: over(&|s| s.psi_deg_at_onset),
+        peak_q_over_p0: over(&|s| s.peak_q_over_p0),
+        peak_gamma_over_delta0: over(&|s| s.peak_gamma_over_delta0),
+        phi: over(&|s| Some(s.phi)),
+        z: over(&|s| Some(s.z)),
+        z_no_rattlers: over(&|s| Some(s.z_no_rattlers)),
+        delta0_stage2_volumetric: over(&|s| Some(s.delta0_stage2_volumetric)),
+        delta0_overlap: over(&|s| Some(s.delta0_overlap)),
+        delta0_decompression: over(&|s| Some(s.delta0_decompression)),
+        per_seed,
+        states,
+        notes,
+    }
+}
+
+impl EnsembleReport {
+    /// The summary `shearband run` prints for an ensemble.
+    pub fn summary(&self) -> String {
+        let pm = |s: &Option<Stats>, digits: usize| match s {
+            None => "-".to_string(),
+            Some(s) => match s.sd {
+                Some(sd) => format!("{:.digits$} +- {:.digits$} (n = {})", s.mean, sd, s.n),
+                None => format!("{:.digits$} (n = 1)", s.mean),
+            },
+        };
+        let mut out = format!(
+            "ensemble {}: seeds {:?}\n{:>8} {:>24} {:>24} {:>26} {:>10}\n",
+            self.pipeline, self.seeds, "g/D0", "q/p0", "A1111 (MPa)", "Pmin/Gs^2 (1e-6)", "band"
+        );
+        for s in &self.states {
+            let scaled = |v: Option<&Stats>, k: f64| {
+                v.map(|v| Stats {
+                    mean: v.mean * k,
+                    sd: v.sd.map(|x| x * k),
+                    sem: v.sem.map(|x| x * k),
+                    ..*v
+                })
+            };
+            out.push_str(&format!(
+                "{:>8.3} {:>24} {:>24} {:>26} {:>10}\n",
+                s.target_gamma_over_delta0,
+                pm(&s.q_over_p0, 3),
+                pm(&scaled(s.moduli.get("A1111"), 1e-6), 1),
+                pm(&scaled(s.margin_over_gs2.as_ref(), 1e6), 2),
+                format!("{}/{}", s.band_seeds, s.tested_seeds)
+            ));
+        }
+        for s in &self.per_seed {
+            out.push_str(&format!(
+                "seed {}: onset {} in {}, psi {}, peak q/p0 {} at {}\n",
+                s.seed,
+                s.onset_gamma_over_delta0
+                    .map_or("-".into(), |v| format!("{v:.3}")),
+                s.onset_bracket
+                    .map_or("-".into(), |[a, b]| format!("[{a:.3}, {b:.3}]")),
+                s.psi_deg_at_onset.map_or("-".into(), |v| format!("{v:.1}")),
+                s.peak_q_over_p0.map_or("-".into(), |v| format!("{v:.3}")),
+                s.peak_gamma_over_delta0
+                    .map_or("-".into(), |v| format!("{v:.3}")),
+            ));
+        }
+        out.push_str(&format!(
+            "onset gamma/Delta0 = {}, psi = {} deg, peak q/p0 = {} at gamma/Delta0 = {}; phi = {}, Z* = {}, Delta0 = {}\n",
+            pm(&self.onset_gamma_over_delta0, 3),
+            pm(&self.psi_deg_at_onset, 1),
+            pm(&self.peak_q_over_p0, 3),
+            pm(&self.peak_gamma_over_delta0, 3),
+            pm(&self.phi, 4),
+            pm(&self.z_no_rattlers, 3),
+            match self.delta0_overlap {
+                Some(s) => format!("{:.3e} +- {:.1e}", s.mean, s.sd.unwrap_or(0.0)),
+                None => "-".into(),
+            },
+        ));
+        for n in &self.notes {
+            out.push_str(&format!("note: {n}\n"));
+        }
+        out
+    }
+}
+
+const BLACK: RGBColor = RGBColor(0, 0, 0);
+const GREY: RGBColor = RGBColor(150, 150, 150);
+const BLUE: RGBColor = RGBColor(0, 0, 220);
+
+/// The gamma/Delta0 grid Figure 2's curves are compared on: 200 points up
+/// to the shortest seed's end.
+fn grid(outputs: &[(u64, PathBuf, RunOutput)]) -> Vec<f64> {
+    let end = outputs
+        .iter()
+        .filter_map(|(_, _, o)| o.rows.last().map(|r| r.gamma_over_delta0))
+        .fold(f64::INFINITY, f64::min);
+    if !end.is_finite() {
+        return Vec::new();
+    }
+    (0..=200).map(|k| end * k as f64 / 200.0).collect()
+}
+
+/// y at x on a polyline (x ascending), linear between its points.
+fn interpolate(points: &[(f64, f64)], x: f64) -> Option<f64> {
+    let k = points.partition_point(|p| p.0 < x);
+    match (k.checked_sub(1).map(|i| points[i]), points.get(k)) {
+        (_, Some(&(xb, yb))) if xb == x => Some(yb),
+        (Some((xa, ya)), Some(&(xb, yb))) => Some(ya + (yb - ya) * (x - xa) / (xb - xa)),
+        _ => None,
+    }
+}
+
+/// Figure 2 over the seeds: q/p0 and qT/p0 against gamma/Delta0, each
+/// seed a thin line, the mean with a band of one standard deviation.
+fn figure2(outputs: &[(u64, PathBuf, RunOutput)], stem: &Path) -> Result<()> {
+    let grid = grid(outputs);
+    let curves = |f: fn(&TrajectoryRow) -> f64| -> Vec<Vec<(f64, f64)>> {
+        outputs
+            .iter()
+            .map(|(_, _, o)| {
+                std::iter::once((0.0, 0.0))
+                    .chain(o.rows.iter().map(|r| (r.gamma_over_delta0, f(r))))
+                    .collect()
+            })
+            .collect()
+    };
+    let mut series = Vec::new();
+    let mut areas = Vec::new();
+    let q = curves(|r| r.q_over_p0);
+    let qt = curves(|r| r.qt_over_p0);
+    for (name, color, per_seed) in [("q/p0", BLACK, &q), ("qT/p0", BLUE, &qt)] {
+        let stats: Vec<(f64, Stats)> = grid
+            .iter()
+            .filter_map(|&x| {
+                Some((
+                    x,
+                    Stats::of(per_seed.iter().filter_map(|c| interpolate(c, x)))?,
+                ))
+            })
+            .collect();
+        areas.push(Area {
+            name: if name == "q/p0" {
+                "q/p0 mean +- 1 sd"
+            } else {
+                "qT/p0 mean +- 1 sd"
+            },
+            color,
+            points: stats
+                .iter()
+                .map(|(x, s)| {
+                    let sd = s.sd.unwrap_or(0.0);
+                    (*x, s.mean - sd, s.mean + sd)
+                })
+                .collect(),
+        });
+        series.push(Series {
+            name,
+            color,
+            points: stats.iter().map(|(x, s)| (*x, s.mean)).collect(),
+            markers: false,
+        });
+        for c in per_seed {
+            series.push(Series {
+                name: "one seed",
+                color: GREY,
+                points: c.clone(),
+                markers: false,
+            });
+        }
+    }
+    let title = format!(
+        "Triaxial compression at constant pressure, {} seeds",
+        outputs.len()
+    );
+    LineFigure {
+        title: &title,
+        x_label: "gamma / Delta0",
+        y_label: "stress / p0",
+        series,
+        bands: vec![],
+        areas,
+        legend: SeriesLabelPosition::LowerRight,
+    }
+    .write(stem)
+}
+
+/// Figure 4 over the seeds: D/Gs^4 at each snapshot, the mean with a band
+/// of one standard deviation and each seed's states as a thin line.
+fn figure4(
+    report: &EnsembleReport,
+    outputs: &[(u64, PathBuf, RunOutput)],
+    stem: &Path,
+) -> Result<()> {
+    let stats: Vec<(f64, Stats)> = report
+        .states
+        .iter()
+        .filter_map(|s| Some((s.target_gamma_over_delta0, s.discriminant_over_gs4?)))
+        .collect();
+    let mut series = vec![Series {
+        name: "D / Gs^4, mean",
+        color: BLACK,
+        points: stats.iter().map(|(x, s)| (*x, s.mean)).collect(),
+        markers: true,
+    }];
+    for (_, _, o) in outputs {
+        if let Some(r) = &o.report {
+            series.push(Series {
+                name: "one seed",
+                color: GREY,
+                points: r
+                    .states
+                    .iter()
+                    .filter_map(|s| Some((s.gamma_over_delta0, s.discriminant_over_gs4?)))
+                    .collect(),
+                markers: false,
+            });
+        }
+    }
+    let title = format!(
+        "Discriminant of the acoustic tensor, {} seeds",
+        outputs.len()
+    );
+    LineFigure {
+        title: &title,
+        x_label: "gamma / Delta0",
+        y_label: "(T2^2 - 4 T1 T3) / Gs^4",
+        series,
+        bands: vec![],
+        areas: vec![Area {
+            name: "mean +- 1 sd",
+            color: BLACK,
+            points: stats
+                .iter()
+                .map(|(x, s)| {
+                    let sd = s.sd.unwrap_or(0.0);
+                    (*x, s.mean - sd, s.mean + sd)
+                })
+                .collect(),
+        }],
+        legend: SeriesLabelPosition::LowerRight,
+    }
+    .write(stem)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stats_of_known_values() {
+        let s = Stats::of([1.0, 2.0, 3.0, f64::NAN]).unwrap();
+        assert_eq!(s.n, 3);
+        assert_eq!(s.mean, 2.0);
+        assert_eq!(s.sd, Some(1.0));
+        assert!((s.sem.unwrap() - 1.0 / 3f64.sqrt()).abs() < 1e-15);
+        let one = Stats::of([5.0]).unwrap();
+        assert_eq!((one.n, one.mean, one.sd, one.sem), (1, 5.0, None, None));
+        assert!(Stats::of([]).is_none());
+    }
+
+    #[test]
+    fn interpolation_on_a_polyline() {
+        let p = [(0.0, 0.0), (1.0, 2.0), (2.0, 0.0)];
+        assert_eq!(interpolate(&p, 0.5), Some(1.0));
+        assert_eq!(interpolate(&p, 1.0), Some(2.0));
+        assert_eq!(interpolate(&p, 0.0), Some(0.0));
+        assert_eq!(interpolate(&p, 2.5), None);
+    }
+}
