@@ -416,9 +416,13 @@ fn figure2(outputs: &[(u64, PathBuf, RunOutput)], stem: &Path) -> Result<()> {
             points: stats.iter().map(|(x, s)| (*x, s.mean)).collect(),
             markers: false,
         });
-        for c in per_seed {
+        for (k, c) in per_seed.iter().enumerate() {
             series.push(Series {
-                name: "one seed",
+                name: if k == 0 && name == "q/p0" {
+                    "each seed"
+                } else {
+                    ""
+                },
                 color: GREY,
                 points: c.clone(),
                 markers: false,
@@ -459,10 +463,10 @@ fn figure4(
         points: stats.iter().map(|(x, s)| (*x, s.mean)).collect(),
         markers: true,
     }];
-    for (_, _, o) in outputs {
+    for (k, (_, _, o)) in outputs.iter().enumerate() {
         if let Some(r) = &o.report {
             series.push(Series {
-                name: "one seed",
+                name: if k == 0 { "each seed" } else { "" },
                 color: GREY,
                 points: r
                     .states

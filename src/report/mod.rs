@@ -10,6 +10,7 @@ static REGISTER: Once = Once::new();
 
 /// One curve of a figure.
 pub struct Series<'a> {
+    /// Its legend entry; empty for none.
     pub name: &'a str,
     pub color: RGBColor,
     pub points: Vec<(f64, f64)>,
@@ -162,12 +163,15 @@ impl LineFigure<'_> {
                 .iter()
                 .copied()
                 .filter(|(x, y)| x.is_finite() && y.is_finite());
-            chart
-                .draw_series(LineSeries::new(finite.clone(), color.stroke_width(2)))?
-                .label(s.name)
-                .legend(move |(x, y)| {
+            let drawn =
+                chart.draw_series(LineSeries::new(finite.clone(), color.stroke_width(2)))?;
+            // an unnamed series (the second and later of a family) has no
+            // legend entry of its own
+            if !s.name.is_empty() {
+                drawn.label(s.name).legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
                 });
+            }
             if s.markers {
                 chart.draw_series(finite.map(|p| Circle::new(p, 4, color.filled())))?;
             }
