@@ -170,8 +170,10 @@ impl Runner {
         let t0 = Instant::now();
         let mut refined: Vec<f64> = Vec::new();
         let mut computed: BTreeMap<ObjectId, TaskRecord> = BTreeMap::new();
+        let mut probe_wall_time_s = 0.0;
         let mut out = loop {
             let out = self.run_pass(&refined)?;
+            probe_wall_time_s += out.record.probe_wall_time_s;
             for rec in out.record.tasks.iter().filter(|r| r.computed) {
                 computed.insert(rec.task.id, rec.clone());
             }
@@ -202,13 +204,7 @@ impl Runner {
                 *rec = c.clone();
             }
         }
-        out.record.probe_wall_time_s = out
-            .record
-            .tasks
-            .iter()
-            .filter(|r| r.computed && r.task.kind == "probe")
-            .map(|r| r.wall_time_s)
-            .sum();
+        out.record.probe_wall_time_s = probe_wall_time_s;
         out.record.wall_time_s = t0.elapsed().as_secs_f64();
         results::write(self, &out)?;
         Ok(out)

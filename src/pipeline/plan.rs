@@ -203,10 +203,10 @@ pub fn plan(spec: &PipelineSpec) -> Result<Vec<Task>> {
     plan_with(spec, &[])
 }
 
-/// Every task of a pipeline with the states `refined` added (each reached
-/// by a stretch that branches off the stored state just below it, so the
-/// chain's stretches and their probes keep their keys), in dependency
-/// order.
+/// Every task of a pipeline with the states `refined` added, in the order
+/// given (each reached by a stretch that branches off the stored state just
+/// below it, so the chain's stretches and their probes keep their keys), in
+/// dependency order.
 pub fn plan_with(spec: &PipelineSpec, refined: &[f64]) -> Result<Vec<Task>> {
     let prepare = Task::new("prepare".into(), "prepare", &spec.prepare, vec![], None)?;
     let prepare_id = prepare.id;
@@ -229,13 +229,13 @@ pub fn plan_with(spec: &PipelineSpec, refined: &[f64]) -> Result<Vec<Task>> {
         segments.push((end, t.id));
         tasks.push(t);
     }
-    let mut branches: Vec<f64> = refined.to_vec();
-    branches.sort_by(f64::total_cmp);
-    for g in branches {
+    // in the order they were added: a state branches off the highest state
+    // below it among the chain and the states added before it, so adding a
+    // state never changes the key of one added earlier
+    for &g in refined {
         if g <= 0.0 || segments.iter().any(|(end, _)| (end - g).abs() < 1e-9) {
             continue;
         }
-        // from the highest stored state below it, chain or branch
         let start = segments
             .iter()
             .filter(|(end, _)| *end < g)
