@@ -28,8 +28,8 @@ enum Command {
     /// Compute what a pipeline is missing and write results/<name>/.
     Run {
         pipeline: PathBuf,
-        /// Threads (default: all cores).
-        #[arg(long)]
+        /// Threads (default: all cores), 1 to 1024.
+        #[arg(long, value_parser = shearband::pipeline::spec::parse_jobs)]
         jobs: Option<usize>,
         /// Only say what would be computed.
         #[arg(long)]
@@ -56,8 +56,8 @@ enum Command {
     /// tabulate cost and errors against its reference variant.
     Tradeoff {
         study: PathBuf,
-        /// Threads (default: all cores).
-        #[arg(long)]
+        /// Threads (default: all cores), 1 to 1024.
+        #[arg(long, value_parser = shearband::pipeline::spec::parse_jobs)]
         jobs: Option<usize>,
         #[arg(long, default_value = "results")]
         results: PathBuf,
@@ -117,7 +117,80 @@ fn open_store(cli: Option<&Path>) -> Result<Store> {
     Ok(Store::open(&root)?)
 }
 
-fn main() -> Result<()> {
+/// The store's lock file (`<store>/lock`): every run holds it shared for its
+/// whole length, `store gc` exclusive, so a gc never removes what a run on
+/// the same store is computing or about to read, whatever pipelines it was
+/// given: it waits for the runs to finish (and a run started meanwhile waits
+/// for the gc). The kernel drops the lock of a killed process.
+fn lock_store(store: &Store, exclusive: bool) -> Result<std::fs::File> {
+    let path = store.root().join("lock");
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .with_context(|| format!("cannot open the store's lock {}", path.display()))?;
+    let tried = if exclusive {
+        file.try_lock()
+    } else {
+        file.try_lock_shared()
+    };
+    match tried {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            eprintln!(
+                "{}: waiting for {} on this store to finish",
+                path.display(),
+                if exclusive { "the runs" } else { "a store gc" }
+            );
+            if exclusive {
+                file.lock()
+            } else {
+                file.lock_shared()
+            }
+            .with_context(|| format!("cannot lock {}", path.display()))?;
+        }
+        Err(std::fs::TryLockError::Error(e)) => {
+            return Err(e).with_context(|| format!("cannot lock {}", path.display()));
+        }
+    }
+    Ok(file)
+}
+
+/// Threads of `--jobs`, else every core.
+fn threads(jobs: Option<usize>) -> usize {
+    jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+fn main() -> std::process::ExitCode {
+    match run_cli() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("Error: {e:?}");
+            if is_disk_full(&e) {
+                eprintln!(
+                    "The disk is full. Every task finished before the error is in the store, whole; the one being written was discarded (`shearband store verify` checks). Free space and rerun: the run resumes from there."
+                );
+            }
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// Whether an error comes from a full disk (ENOSPC, or a quota).
+fn is_disk_full(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>().is_some_and(|io| {
+            matches!(
+                io.kind(),
+                std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded
+            )
+        }) || c.to_string().contains("No space left on device")
+    })
+}
+
+fn run_cli() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Run {
@@ -127,14 +200,17 @@ fn main() -> Result<()> {
             results,
         } => {
             let spec = PipelineSpec::load(&pipeline)?;
+            let threads = threads(jobs);
+            if !dry_run {
+                spec.check_memory(&pipeline.display().to_string(), threads)?;
+            }
             let store = open_store(cli.store.as_deref())?;
-            let threads =
-                jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
             let runner = Runner::new(spec, store, &results, threads);
             if dry_run {
                 print_status(&runner)?;
                 return Ok(());
             }
+            let _lock = lock_store(&runner.store, false)?;
             let out = runner.run()?;
             let record = &out.record;
             let computed = record.tasks.iter().filter(|t| t.computed).count();
@@ -199,9 +275,12 @@ fn main() -> Result<()> {
             jobs,
             results,
         } => {
-            let threads =
-                jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let threads = threads(jobs);
+            for spec in tradeoff::StudySpec::load(&study)?.variant_pipelines(&study)? {
+                spec.check_memory(&study.display().to_string(), threads)?;
+            }
             let root = Store::resolve_root(cli.store.as_deref());
+            let _lock = lock_store(&Store::open(&root)?, false)?;
             let rows = tradeoff::run_study(&study, &root, &results, threads)?;
             print!("{}", tradeoff::markdown(&rows));
         }
@@ -276,6 +355,7 @@ fn main() -> Result<()> {
                     }
                 }
                 StoreAction::Gc { pipelines } => {
+                    let _lock = lock_store(&store, true)?;
                     let mut keep = BTreeSet::new();
                     for p in &pipelines {
                         // a study keeps every variant's objects

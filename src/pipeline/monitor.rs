@@ -66,18 +66,28 @@ impl LogMonitor {
         }
     }
 
-    /// Close the log (atomic rename) and report the first write error, if any.
+    /// Close the log (atomic rename) and report the first write error, if
+    /// any. A log that could not be written whole (a full disk) is removed
+    /// from tmp/ rather than left half-written.
     pub fn finish(mut self) -> Result<(), log::LogError> {
         if let Some(bar) = self.bar.take() {
             bar.finish_and_clear();
         }
-        if let Some(e) = self.error.take() {
-            return Err(e);
+        let temp = self.log.as_ref().map(|l| l.temp_path().to_path_buf());
+        let result = match (self.error.take(), self.log.take()) {
+            (Some(e), log) => {
+                drop(log);
+                Err(e)
+            }
+            (None, Some(log)) => log.finish(),
+            (None, None) => Ok(()),
+        };
+        if result.is_err()
+            && let Some(temp) = temp
+        {
+            let _ = std::fs::remove_file(temp);
         }
-        match self.log.take() {
-            Some(log) => log.finish(),
-            None => Ok(()),
-        }
+        result
     }
 
     pub fn metadata(&mut self, name: &str, map: &std::collections::BTreeMap<String, String>) {

@@ -204,6 +204,31 @@ fn stage_defaults() -> toml::Table {
     .expect("the defaults serialize to TOML")
 }
 
+/// Shortest stretch of shear stored as one checkpoint (gamma/Delta0): at
+/// most `states.until` / this = 2000 stretches (each a checkpoint of the
+/// whole packing, all held in memory during a run), and still ~10 strain
+/// steps each at the default `shear.strain_step` (a step moves gamma/Delta0
+/// by ~1e-3 for Delta0 ~ 1.5e-3). A segment of 1e-300 would loop, adding
+/// ends, until the memory ran out.
+pub const MIN_SEGMENT: f64 = 0.01;
+
+/// Most threads of `--jobs`: far above any core count this runs on; the
+/// probe sweep holds one copy of the state per thread, so the memory
+/// estimate ([`MemoryEstimate`]) bounds it further on a given machine.
+pub const MAX_JOBS: usize = 1024;
+
+/// `--jobs`: an integer in 1..=[`MAX_JOBS`] (0 threads would run nothing,
+/// and the thread pool only says so after the preparation).
+pub fn parse_jobs(s: &str) -> Result<usize, String> {
+    let n: usize = s
+        .parse()
+        .map_err(|_| format!("{s:?} is not a whole number of threads"))?;
+    if !(1..=MAX_JOBS).contains(&n) {
+        return Err(format!("must lie in 1..={MAX_JOBS} (threads)"));
+    }
+    Ok(n)
+}
+
 /// The frozen states along the shear.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -266,6 +291,92 @@ pub enum SpecError {
         value: String,
         allowed: String,
     },
+    #[error(
+        "{path}: key `prepare.particles` = {particles}: the run would need about {needed} ({estimate}), more than the {available} this machine has ({source_}); lower prepare.particles, --jobs or the number of states"
+    )]
+    Memory {
+        path: String,
+        particles: usize,
+        needed: String,
+        estimate: String,
+        available: String,
+        source_: &'static str,
+    },
+}
+
+/// Bytes per sphere of one copy of a packing state in memory: the engine's
+/// 579 (`shearband bench`, a dense packing with its neighbour list of ~7.5
+/// pairs per sphere and their contact history) and the serialized copy a
+/// checkpoint is encoded to or decoded from (~250), rounded up to 1 kB to
+/// cover the capacity slack of growing vectors (calibrated against the peak
+/// resident memory of runs: docs/reliability-runs.md).
+pub const STATE_BYTES_PER_PARTICLE: u64 = 1024;
+
+/// What a run holds in memory besides the states: the binary, the thread
+/// stacks, the logs' buffers.
+pub const BASE_BYTES: u64 = 64 << 20;
+
+/// How much memory a run of a pipeline needs, at its peak: the states it
+/// holds at once, each [`STATE_BYTES_PER_PARTICLE`] x N.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MemoryEstimate {
+    pub particles: usize,
+    /// The stretches of shear, whose end states the runner keeps until the
+    /// probes are done.
+    pub stretches: usize,
+    /// The frozen states: one reference each.
+    pub states: usize,
+    /// Probes run at once (one working copy of the state each).
+    pub parallel_probes: usize,
+    /// Copies of the state held at the peak: the prepared state, the
+    /// stretches' ends, the references, the parallel probes, and two in
+    /// flight (the shear's working copy or the preparation's decompression,
+    /// and a checkpoint's encoding).
+    pub copies: usize,
+    /// The random gas's insertion grid (24 bytes per bin, pi / (6 phi) bins
+    /// per sphere), while it lasts.
+    pub grid_bytes: u64,
+    pub bytes: u64,
+}
+
+impl std::fmt::Display for MemoryEstimate {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} copies of the state x {} particles x {STATE_BYTES_PER_PARTICLE} bytes: the prepared state, {} stretch ends, {} references, {} probes in parallel, 2 in flight",
+            self.copies, self.particles, self.stretches, self.states, self.parallel_probes
+        )
+    }
+}
+
+/// `bytes` in GiB (or MiB below 1 GiB), for messages.
+pub fn show_bytes(bytes: u64) -> String {
+    let gib = bytes as f64 / (1u64 << 30) as f64;
+    if gib >= 1.0 {
+        format!("{gib:.1} GiB")
+    } else {
+        format!("{:.0} MiB", bytes as f64 / (1u64 << 20) as f64)
+    }
+}
+
+/// The memory a process may still take: MemAvailable of /proc/meminfo
+/// (MemTotal on kernels without it), with the field's name; `None` where
+/// there is no /proc/meminfo (other systems: the check is skipped).
+pub fn available_memory() -> Option<(u64, &'static str)> {
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let field = |name: &str| -> Option<u64> {
+        let line = info.lines().find(|l| l.starts_with(name))?;
+        let kb: u64 = line[name.len()..]
+            .trim()
+            .trim_end_matches("kB")
+            .trim()
+            .parse()
+            .ok()?;
+        Some(kb * 1024)
+    };
+    field("MemAvailable:")
+        .map(|b| (b, "MemAvailable in /proc/meminfo"))
+        .or_else(|| field("MemTotal:").map(|b| (b, "MemTotal in /proc/meminfo")))
 }
 
 impl PipelineSpec {
@@ -329,11 +440,36 @@ impl PipelineSpec {
             ));
         }
         let p = &self.prepare;
-        if p.particles < 10 {
+        // bounds and their reasons: beside PrepareParams::validate
+        use crate::stages::prepare::{
+            MAX_INITIAL_SOLID_FRACTION, MAX_PARTICLES, MIN_INITIAL_SOLID_FRACTION, MIN_PARTICLES,
+        };
+        if !(MIN_PARTICLES..=MAX_PARTICLES).contains(&p.particles) {
             return Err(invalid(
                 "prepare.particles",
                 p.particles.to_string(),
-                "must be >= 10",
+                &format!("must be >= {MIN_PARTICLES} and <= {MAX_PARTICLES}"),
+            ));
+        }
+        if !(p.initial_solid_fraction >= MIN_INITIAL_SOLID_FRACTION
+            && p.initial_solid_fraction <= MAX_INITIAL_SOLID_FRACTION)
+        {
+            return Err(invalid(
+                "prepare.initial_solid_fraction",
+                format!("{:?}", p.initial_solid_fraction),
+                &format!(
+                    "must lie in [{MIN_INITIAL_SOLID_FRACTION}, {MAX_INITIAL_SOLID_FRACTION}]"
+                ),
+            ));
+        }
+        if !(p.stage1_solid_fraction > p.initial_solid_fraction && p.stage1_solid_fraction < 0.74) {
+            return Err(invalid(
+                "prepare.stage1_solid_fraction",
+                p.stage1_solid_fraction.to_string(),
+                &format!(
+                    "must lie in (prepare.initial_solid_fraction = {}, 0.74)",
+                    p.initial_solid_fraction
+                ),
             ));
         }
         if !(p.pressure > 0.0 && p.pressure.is_finite()) {
@@ -421,11 +557,11 @@ impl PipelineSpec {
                 "must lie in (0, 20] (gamma/Delta0)",
             ));
         }
-        if !(st.segment.is_finite() && st.segment > 0.0) {
+        if !(st.segment.is_finite() && st.segment >= MIN_SEGMENT) {
             return Err(invalid(
                 "states.segment",
-                st.segment.to_string(),
-                "must be > 0 (gamma/Delta0)",
+                format!("{:?}", st.segment),
+                &format!("must be >= {MIN_SEGMENT} (gamma/Delta0)"),
             ));
         }
         if !(st.onset_bracket.is_finite() && st.onset_bracket >= 1e-4 && st.onset_bracket <= 1.0) {
@@ -535,6 +671,55 @@ impl PipelineSpec {
             }
         }
         Ok(())
+    }
+
+    /// The peak memory of a run on `threads` threads, from N and the plan's
+    /// shape (no allocation: computed before any).
+    pub fn memory_estimate(&self, threads: usize) -> MemoryEstimate {
+        let refined = if self.states.refine_onset {
+            crate::pipeline::plan::MAX_REFINED_STATES
+        } else {
+            0
+        };
+        let stretches = self.segment_ends().len() + refined;
+        let states = crate::pipeline::plan::snapshot_targets(self).len() + refined;
+        let per_state =
+            self.probe.directions.len() * self.probe.signs.len() * self.probe.amplitudes().len();
+        let parallel_probes = threads.min(states * per_state);
+        let copies = 1 + stretches + states + parallel_probes + 2;
+        let n = self.prepare.particles as u64;
+        let bins_per_particle =
+            std::f64::consts::PI / (6.0 * self.prepare.initial_solid_fraction.max(1e-3));
+        let grid_bytes = (bins_per_particle * 24.0 * n as f64) as u64;
+        let bytes = BASE_BYTES
+            .saturating_add((copies as u64).saturating_mul(n * STATE_BYTES_PER_PARTICLE))
+            .saturating_add(grid_bytes);
+        MemoryEstimate {
+            particles: self.prepare.particles,
+            stretches,
+            states,
+            parallel_probes,
+            copies,
+            grid_bytes,
+            bytes,
+        }
+    }
+
+    /// Refuse a run whose [`MemoryEstimate`] exceeds the memory the
+    /// machine has available (Linux; elsewhere nothing is checked).
+    pub fn check_memory(&self, path: &str, threads: usize) -> Result<MemoryEstimate, SpecError> {
+        let estimate = self.memory_estimate(threads);
+        match available_memory() {
+            Some((available, source_)) if estimate.bytes > available => Err(SpecError::Memory {
+                path: path.to_string(),
+                particles: self.prepare.particles,
+                needed: show_bytes(estimate.bytes),
+                estimate: estimate.to_string(),
+                available: show_bytes(available),
+                source_,
+            }),
+            _ => Ok(estimate),
+        }
     }
 
     /// Ends of the stored stretches of shear, in gamma/Delta0: the snapshots,

@@ -142,6 +142,27 @@ pub struct Prepared {
     pub report: PrepareReport,
 }
 
+/// Fewest spheres: below this a periodic cell is a few spheres wide and
+/// has no bulk.
+pub const MIN_PARTICLES: usize = 10;
+/// Most spheres (pipelines/README.md): 579 bytes per sphere for the engine
+/// makes 5.8 GB per copy of the state at this N, and one relaxation
+/// iteration ~0.7 s on one core (0.07 us per sphere-step), so a stage of
+/// 400 000 iterations takes days. Particle indices are 32-bit, so the engine
+/// could not go past 4.29e9 anyway. The memory estimate
+/// ([`crate::pipeline::spec::MemoryEstimate`]) refuses smaller N that do not
+/// fit the machine.
+pub const MAX_PARTICLES: usize = 10_000_000;
+/// Smallest solid fraction of the random gas: the insertion grid holds
+/// pi / (6 phi) bins of one diameter per sphere (52 at 0.01, each an empty
+/// Vec of 24 bytes: 1.3 kB per sphere, twice the engine's state), and stage 1
+/// needs at least ln(0.64 / phi) / servo_max_strain iterations to reach
+/// jamming (42 000 at 0.01 and the default 1e-4, a tenth of its cap). A
+/// fraction of 1e-12 would ask for a grid of 5e11 bins per sphere.
+pub const MIN_INITIAL_SOLID_FRACTION: f64 = 0.01;
+/// Largest solid fraction of the random gas: random insertion jams above it.
+pub const MAX_INITIAL_SOLID_FRACTION: f64 = 0.3;
+
 impl PrepareParams {
     pub fn validate(&self) -> Result<(), StageError> {
         let bad = |message: String| {
@@ -150,8 +171,19 @@ impl PrepareParams {
                 message,
             })
         };
-        if self.particles < 10 {
-            return bad(format!("particles = {}: must be >= 10", self.particles));
+        if !(MIN_PARTICLES..=MAX_PARTICLES).contains(&self.particles) {
+            return bad(format!(
+                "particles = {}: must be >= {MIN_PARTICLES} and <= {MAX_PARTICLES}",
+                self.particles
+            ));
+        }
+        if !(self.initial_solid_fraction >= MIN_INITIAL_SOLID_FRACTION
+            && self.initial_solid_fraction <= MAX_INITIAL_SOLID_FRACTION)
+        {
+            return bad(format!(
+                "initial_solid_fraction = {}: must lie in [{MIN_INITIAL_SOLID_FRACTION}, {MAX_INITIAL_SOLID_FRACTION}]",
+                self.initial_solid_fraction
+            ));
         }
         if !(self.pressure > 0.0 && self.pressure.is_finite()) {
             return bad(format!("pressure = {}: must be > 0 Pa", self.pressure));

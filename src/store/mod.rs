@@ -193,6 +193,13 @@ impl Store {
         let tmp = self.temp_path(prefix);
         let written = (|| -> io::Result<()> {
             let mut f = OpenOptions::new().write(true).create_new(true).open(&tmp)?;
+            if let Some(fits) = injected_disk_full(bytes.len()) {
+                f.write_all(&bytes[..fits])?;
+                return Err(io::Error::new(
+                    io::ErrorKind::StorageFull,
+                    format!("No space left on device (injected by {DISK_FULL_ENV})"),
+                ));
+            }
             f.write_all(bytes)?;
             f.sync_all()
         })();
@@ -246,7 +253,15 @@ impl Store {
         if let Entry::Valid(existing, _) = self.entry(id)? {
             return Ok(existing);
         }
-        self.write_atomic(&self.manifest_path(id), &json, "manifest")?;
+        if let Err(e) = self.write_atomic(&self.manifest_path(id), &json, "manifest") {
+            // A full disk between the two renames: take the object back
+            // rather than leave an orphan, unless a manifest has appeared
+            // meanwhile (another writer's commit, which its object serves).
+            if !self.manifest_path(id).exists() {
+                let _ = fs::remove_file(self.object_path(id));
+            }
+            return Err(e);
+        }
         Ok(manifest)
     }
 
@@ -363,6 +378,24 @@ impl Store {
         }
         Ok(Entry::Valid(manifest, bytes))
     }
+}
+
+/// Fault injection for tests (docs/reliability-runs.md): with
+/// `SHEARBAND_INJECT_DISK_FULL_AFTER=BYTES`, [`Store::write_atomic`] fails
+/// with `StorageFull` once this process has written BYTES through it, the
+/// failing write cut short as a full disk cuts it. Unset (always, outside
+/// tests) it costs one look-up of the variable per process.
+pub const DISK_FULL_ENV: &str = "SHEARBAND_INJECT_DISK_FULL_AFTER";
+
+/// How many of the next write's `len` bytes fit before the injected full
+/// disk; `None` when they all fit (or nothing is injected).
+fn injected_disk_full(len: usize) -> Option<usize> {
+    static LIMIT: std::sync::OnceLock<Option<u64>> = std::sync::OnceLock::new();
+    static WRITTEN: AtomicU64 = AtomicU64::new(0);
+    let limit = (*LIMIT.get_or_init(|| std::env::var(DISK_FULL_ENV).ok()?.parse().ok()))?;
+    let before = WRITTEN.fetch_add(len as u64, Ordering::Relaxed);
+    let after = before + len as u64;
+    (after > limit).then(|| limit.saturating_sub(before) as usize)
 }
 
 pub(crate) fn parse_manifest(bytes: &[u8]) -> Result<Manifest, String> {
