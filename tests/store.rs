@@ -14,7 +14,7 @@ use proptest::prelude::*;
 use serde::{Deserialize, Serialize};
 use shearband::store::codec::{self, CodecError, HEADER_LEN, MAGIC};
 use shearband::store::{
-    FORMAT_VERSION, Lookup, Manifest, ObjectId, Status, Store, StoreError, VerifyReport,
+    FORMAT_VERSION, Lookup, Manifest, ObjectId, Status, Store, StoreError, Validate, VerifyReport,
 };
 use tempfile::TempDir;
 
@@ -83,6 +83,12 @@ fn snapshot(seed: u64) -> Snapshot {
             f64::NEG_INFINITY,
             f64::from_bits(1), // smallest subnormal
         ],
+    }
+}
+
+impl Validate for Snapshot {
+    fn validate(&self) -> Result<(), String> {
+        Ok(())
     }
 }
 

@@ -172,3 +172,121 @@ impl NeighborList {
         2.0 * max_displacement + deformation.norm() * self.cutoff > self.skin
     }
 }
+
+/// The first entry of `values` that is not finite, as "`name`[k] = v".
+pub(crate) fn first_non_finite<'a, I>(name: &str, values: I) -> Result<(), String>
+where
+    I: IntoIterator<Item = &'a f64>,
+{
+    match values.into_iter().enumerate().find(|(_, x)| !x.is_finite()) {
+        Some((k, x)) => Err(format!("{name}[{k}] = {x} is not finite")),
+        None => Ok(()),
+    }
+}
+
+impl NeighborList {
+    /// Check a list read from a checkpoint against the `n` particles it is
+    /// for: everything [`NeighborList::build`] guarantees and the kernels,
+    /// the gather plan and the passes over the pairs rely on (they index
+    /// particle arrays with the pair numbers without bounds checks). Pairs
+    /// i < j < n, strictly sorted by (i, j); `first` the offsets of each i's
+    /// run; `second`/`second_pairs` a stable index of the pairs by j; one
+    /// finite reference position per particle; a finite reference cell, a
+    /// positive cutoff and skin.
+    pub fn validate(&self, n: usize) -> Result<(), String> {
+        let pairs = self.pair_i.len();
+        if self.pair_j.len() != pairs {
+            return Err(format!(
+                "pair_i has {pairs} entries, pair_j {}",
+                self.pair_j.len()
+            ));
+        }
+        // the gather plan addresses pair q at 6 q doubles with 32-bit offsets
+        if pairs > i32::MAX as usize / 6 {
+            return Err(format!("{pairs} pairs: too many for 32-bit gather offsets"));
+        }
+        let mut previous: Option<(u32, u32)> = None;
+        for (p, (&i, &j)) in self.pair_i.iter().zip(&self.pair_j).enumerate() {
+            if !(i < j && (j as usize) < n) {
+                return Err(format!(
+                    "pair {p} is ({i}, {j}): needs i < j < {n} (the particle count)"
+                ));
+            }
+            if previous.is_some_and(|q| q >= (i, j)) {
+                return Err(format!(
+                    "pair {p} ({i}, {j}) does not follow pair {} {:?} in (i, j) order",
+                    p - 1,
+                    previous.unwrap()
+                ));
+            }
+            previous = Some((i, j));
+        }
+        let offsets = |name: &str, v: &[u32], end: usize| -> Result<(), String> {
+            if v.len() != n + 1 {
+                return Err(format!(
+                    "{name} has {} offsets, needs {} (particles + 1)",
+                    v.len(),
+                    n + 1
+                ));
+            }
+            if v[0] != 0 || v[n] as usize != end || v.windows(2).any(|w| w[0] > w[1]) {
+                return Err(format!(
+                    "{name} offsets do not rise from 0 to {end} (the pair count)"
+                ));
+            }
+            Ok(())
+        };
+        offsets("first", &self.first, pairs)?;
+        for i in 0..n {
+            let run = self.first[i] as usize..self.first[i + 1] as usize;
+            if let Some(p) = run.clone().find(|&p| self.pair_i[p] as usize != i) {
+                return Err(format!(
+                    "first[{i}] runs over pair {p}, whose first particle is {}",
+                    self.pair_i[p]
+                ));
+            }
+        }
+        if self.second_pairs.len() != pairs {
+            return Err(format!(
+                "second_pairs has {} entries, the list {pairs} pairs",
+                self.second_pairs.len()
+            ));
+        }
+        offsets("second", &self.second, pairs)?;
+        for j in 0..n {
+            let run = &self.second_pairs[self.second[j] as usize..self.second[j + 1] as usize];
+            let mut last: Option<u32> = None;
+            for &q in run {
+                if q as usize >= pairs || self.pair_j[q as usize] as usize != j {
+                    return Err(format!(
+                        "second[{j}] lists pair {q}, which is not a pair of particle {j} as second"
+                    ));
+                }
+                if last.is_some_and(|l| l >= q) {
+                    return Err(format!("second[{j}] lists its pairs out of order"));
+                }
+                last = Some(q);
+            }
+        }
+        // every pair is listed once: each j's run holds distinct pairs whose
+        // second particle is j, and the runs add up to the pair count
+        if self.reference.len() != n {
+            return Err(format!(
+                "reference has {} positions for {n} particles",
+                self.reference.len()
+            ));
+        }
+        first_non_finite("reference", self.reference.iter().flat_map(|v| v.iter()))?;
+        first_non_finite("reference cell inverse", self.reference_cell_inv.iter())?;
+        if !(self.cutoff.is_finite() && self.cutoff > 0.0) {
+            return Err(format!("cutoff = {} is not a positive number", self.cutoff));
+        }
+        if !(self.skin.is_finite() && self.skin > 0.0 && self.skin <= self.cutoff) {
+            return Err(format!(
+                "skin = {} is not a positive number below the cutoff",
+                self.skin
+            ));
+        }
+        Ok(())
+    }
+}

@@ -79,3 +79,55 @@ impl Particles {
             .sum()
     }
 }
+
+impl Particles {
+    /// Check particles read from a checkpoint: one entry per particle in
+    /// every array, at least one particle and few enough for the kernels'
+    /// 32-bit gather offsets (3 doubles per particle), finite positions,
+    /// velocities, spins, forces and torques, and finite positive radii,
+    /// inverse masses and inverse inertias.
+    pub fn validate(&self) -> Result<(), String> {
+        use super::neighbor::first_non_finite;
+        let n = self.len();
+        if n == 0 {
+            return Err("no particles".into());
+        }
+        if n > (i32::MAX as usize - 2) / 3 {
+            return Err(format!("{n} particles: too many for 32-bit gather offsets"));
+        }
+        let vectors = [
+            ("velocity", &self.velocity),
+            ("spin", &self.spin),
+            ("force", &self.force),
+            ("torque", &self.torque),
+        ];
+        let scalars = [
+            ("radius", &self.radius),
+            ("inv_mass", &self.inv_mass),
+            ("inv_inertia", &self.inv_inertia),
+        ];
+        for (name, len) in vectors
+            .iter()
+            .map(|(name, v)| (*name, v.len()))
+            .chain(scalars.iter().map(|(name, v)| (*name, v.len())))
+        {
+            if len != n {
+                return Err(format!("{name} has {len} entries for {n} positions"));
+            }
+        }
+        first_non_finite("position", self.position.iter().flat_map(|v| v.iter()))?;
+        for (name, v) in vectors {
+            first_non_finite(name, v.iter().flat_map(|v| v.iter()))?;
+        }
+        for (name, v) in scalars {
+            if let Some((k, x)) = v
+                .iter()
+                .enumerate()
+                .find(|(_, x)| !(x.is_finite() && **x > 0.0))
+            {
+                return Err(format!("{name}[{k}] = {x} is not a finite positive number"));
+            }
+        }
+        Ok(())
+    }
+}

@@ -996,6 +996,129 @@ impl System {
     }
 }
 
+impl System {
+    /// Check a system read from a checkpoint before anything relies on it:
+    /// what [`System::new`] and the steps guarantee, and what the kernels
+    /// (which index the particle arrays with the pair numbers without bounds
+    /// checks), the gather plan (rebuilt from the list after a restart) and
+    /// the passes over the pairs assume. The cell finite and invertible; the
+    /// particles consistent and finite ([`Particles::validate`]); the list
+    /// one for these particles ([`NeighborList::validate`]); one history and
+    /// one output per pair, finite, overlaps >= 0; the material, friction and
+    /// engine parameters valid, the effective moduli and damping the ones
+    /// they give; dt finite, > 0 and within the Rayleigh time. A checkpoint
+    /// that fails is refused with the reason, never stepped.
+    pub fn validate(&self) -> Result<(), String> {
+        use super::neighbor::first_non_finite;
+        self.cell.validate()?;
+        self.particles
+            .validate()
+            .map_err(|e| format!("particles: {e}"))?;
+        let n = self.particles.len();
+        self.neighbors
+            .validate(n)
+            .map_err(|e| format!("neighbour list: {e}"))?;
+        let pairs = self.neighbors.len();
+        if self.history.delta.len() != pairs || self.history.tangential.len() != pairs {
+            return Err(format!(
+                "{} contact histories for {pairs} neighbour pairs",
+                self.history.len()
+            ));
+        }
+        if self.output.len() != pairs {
+            return Err(format!(
+                "{} pair outputs for {pairs} neighbour pairs",
+                self.output.len()
+            ));
+        }
+        for (p, h) in self.history.iter().enumerate() {
+            if !(h.delta.is_finite()
+                && h.delta >= 0.0
+                && h.tangential.iter().all(|x| x.is_finite()))
+            {
+                return Err(format!(
+                    "contact history of pair {p} (overlap {}, tangential force {:?}) is not finite and non-negative",
+                    h.delta,
+                    h.tangential.as_slice()
+                ));
+            }
+        }
+        first_non_finite(
+            "pair output",
+            self.output
+                .iter()
+                .flat_map(|o| o.force.iter().chain(o.lever.iter())),
+        )?;
+        self.material
+            .validate()
+            .map_err(|e| format!("material: {e}"))?;
+        self.params
+            .validate()
+            .map_err(|e| format!("engine parameters: {e}"))?;
+        if !(self.friction.is_finite() && self.friction >= 0.0) {
+            return Err(format!(
+                "friction = {} is not finite and >= 0",
+                self.friction
+            ));
+        }
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs();
+        let (e_star, g_star) = (
+            effective_young(&self.material, &self.material),
+            effective_shear(&self.material, &self.material),
+        );
+        if !(close(self.e_star, e_star) && close(self.g_star, g_star)) {
+            return Err(format!(
+                "effective moduli E* = {}, G* = {} are not the material's ({e_star}, {g_star})",
+                self.e_star, self.g_star
+            ));
+        }
+        let damping = self
+            .params
+            .restitution
+            .map(NormalDamping::from_restitution)
+            .transpose()
+            .map_err(|e| format!("engine parameters: {e}"))?;
+        let same_damping = match (self.damping, damping) {
+            (None, None) => true,
+            (Some(a), Some(b)) => close(a.alpha, b.alpha) || a.alpha == b.alpha,
+            _ => false,
+        };
+        if !same_damping {
+            return Err(format!(
+                "normal damping {:?} is not the one of restitution {:?}",
+                self.damping, self.params.restitution
+            ));
+        }
+        // a rebuild of the list bins the cell by the search distance: a cell
+        // far larger than its spheres (solid fraction below 1e-3) would ask
+        // for an allocation beyond memory
+        let radius = &self.particles.radius;
+        let r_min = radius.iter().cloned().fold(f64::INFINITY, f64::min);
+        let r_max = radius.iter().cloned().fold(0.0, f64::max);
+        let cutoff = 2.0 * r_max + self.params.skin * r_min;
+        let bins: f64 = self
+            .cell
+            .perpendicular_widths()
+            .iter()
+            .map(|w| (w / cutoff).floor().max(1.0))
+            .product();
+        let most = 1024.0 * n as f64 + 65536.0;
+        if !(bins <= most) {
+            return Err(format!(
+                "the cell holds {bins:e} neighbour bins for {n} particles (at most {most:e}): far emptier than any packing"
+            ));
+        }
+        let t_r = self.rayleigh_time();
+        if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= t_r) {
+            return Err(format!(
+                "dt = {} s does not lie in (0, t_R = {t_r} s]",
+                self.dt
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// R* of pair `p` of the neighbour list.
 #[inline]
 fn pair_r_star(nl: &NeighborList, radius: &[f64], p: usize) -> f64 {
@@ -1043,5 +1166,187 @@ impl std::ops::Add for Count {
 impl From<Count> for (f64, usize) {
     fn from(c: Count) -> Self {
         (c.0, c.1)
+    }
+}
+
+#[cfg(test)]
+mod validate_tests {
+    //! A checkpoint that decodes but breaks an invariant the kernels rely on
+    //! is refused by `validate`, before and after a trip through the codec
+    //! (the store's path), naming what is wrong.
+    use super::*;
+    use crate::physics::cell::Cell;
+
+    fn small() -> System {
+        let r = 1e-4;
+        let a = 2.05 * r;
+        let k = 4;
+        let mut s = Vec::new();
+        for x in 0..k {
+            for y in 0..k {
+                for z in 0..k {
+                    let jitter = 1e-3 * ((x * 7 + y * 3 + z) % 5) as f64;
+                    s.push(Vector3::new(
+                        (x as f64 + 0.5) / k as f64 + jitter,
+                        (y as f64 + 0.5) / k as f64,
+                        (z as f64 + 0.5) / k as f64,
+                    ));
+                }
+            }
+        }
+        let radius = vec![r; s.len()];
+        let p = Particles::new(s, radius, &Material::GLASS).unwrap();
+        let cell = Cell::cubic(a * k as f64).unwrap();
+        let mut system =
+            System::new(cell, p, Material::GLASS, 0.5, EngineParams::default()).unwrap();
+        system.particles.velocity[5] = Vector3::new(1e-3, 0.0, 0.0);
+        system.run(20).unwrap();
+        system
+    }
+
+    /// The cell with matrix `field` scaled by `factor` (its fields are
+    /// private: edited through serde, as a crafted checkpoint would be).
+    fn edit_cell(cell: &Cell, field: &str, factor: f64) -> Cell {
+        let mut v = serde_json::to_value(cell).unwrap();
+        for x in v[field].as_array_mut().unwrap() {
+            *x = serde_json::json!(x.as_f64().unwrap() * factor);
+        }
+        serde_json::from_value(v).unwrap()
+    }
+
+    fn refused(system: &System, what: &str, needle: &str) {
+        let e = system.validate().expect_err(what);
+        assert!(e.contains(needle), "{what}: {e}");
+        let bytes = crate::store::codec::encode(system).unwrap();
+        let back: System = crate::store::codec::decode(&bytes).unwrap();
+        let e = back.validate().expect_err(what);
+        assert!(e.contains(needle), "{what} (decoded): {e}");
+    }
+
+    #[test]
+    fn a_sound_system_validates_before_and_after_the_codec() {
+        let s = small();
+        assert!(s.neighbor_pairs() > 0);
+        s.validate().unwrap();
+        let bytes = crate::store::codec::encode(&s).unwrap();
+        let back: System = crate::store::codec::decode(&bytes).unwrap();
+        back.validate().unwrap();
+    }
+
+    #[test]
+    fn crafted_systems_are_refused() {
+        let base = small();
+        let n = base.len() as u32;
+        let pairs = base.neighbor_pairs() as u32;
+        type Edit = fn(&mut System, u32, u32);
+        let edits: &[(&str, &str, Edit)] = &[
+            ("pair_j past the particles", "i < j <", |s, n, _| {
+                s.neighbors.pair_j[0] = n
+            }),
+            ("huge pair_j", "i < j <", |s, _, _| {
+                *s.neighbors.pair_j.last_mut().unwrap() = u32::MAX
+            }),
+            ("pair_i = pair_j", "i < j <", |s, _, _| {
+                s.neighbors.pair_i[0] = s.neighbors.pair_j[0]
+            }),
+            ("pairs out of order", "order", |s, _, _| {
+                s.neighbors.pair_j.swap(0, 1)
+            }),
+            ("pair_j shorter", "pair_j", |s, _, _| {
+                s.neighbors.pair_j.pop();
+            }),
+            ("first offset past the pairs", "first", |s, _, p| {
+                s.neighbors.first[1] = p + 1
+            }),
+            ("first offsets too few", "first", |s, _, _| {
+                s.neighbors.first.pop();
+            }),
+            (
+                "first run over another particle's pair",
+                "first",
+                |s, _, _| s.neighbors.first[1] += 1,
+            ),
+            ("second_pairs past the pairs", "second", |s, _, p| {
+                s.neighbors.second_pairs[0] = p
+            }),
+            ("second_pairs repeated", "second", |s, _, _| {
+                s.neighbors.second_pairs[1] = s.neighbors.second_pairs[0]
+            }),
+            ("second offsets shifted", "second", |s, _, _| {
+                let last = s.neighbors.second.len() - 1;
+                s.neighbors.second[last] += 1
+            }),
+            ("reference short", "reference", |s, _, _| {
+                s.neighbors.reference.pop();
+            }),
+            ("reference NaN", "reference", |s, _, _| {
+                s.neighbors.reference[3].y = f64::NAN
+            }),
+            ("history short", "contact histories", |s, _, _| {
+                s.history.delta.pop();
+            }),
+            ("history NaN", "contact history", |s, _, _| {
+                s.history.delta[0] = f64::NAN
+            }),
+            ("outputs short", "pair outputs", |s, _, _| {
+                s.output.pop();
+            }),
+            ("output inf", "pair output", |s, _, _| {
+                s.output[0].force.x = f64::INFINITY
+            }),
+            ("no particles", "particles", |s, _, _| {
+                s.particles = Particles {
+                    position: vec![],
+                    velocity: vec![],
+                    spin: vec![],
+                    force: vec![],
+                    torque: vec![],
+                    radius: vec![],
+                    inv_mass: vec![],
+                    inv_inertia: vec![],
+                }
+            }),
+            ("velocity short", "velocity", |s, _, _| {
+                s.particles.velocity.pop();
+            }),
+            ("radius short", "radius", |s, n, _| {
+                s.particles.radius.truncate(n as usize - 1)
+            }),
+            ("radius 0", "radius", |s, _, _| s.particles.radius[2] = 0.0),
+            ("inv_mass negative", "inv_mass", |s, _, _| {
+                s.particles.inv_mass[2] = -1.0
+            }),
+            ("position NaN", "position", |s, _, _| {
+                s.particles.position[1].z = f64::NAN
+            }),
+            ("spin inf", "spin", |s, _, _| {
+                s.particles.spin[1].x = f64::NEG_INFINITY
+            }),
+            ("singular cell", "cell", |s, _, _| {
+                s.cell = edit_cell(&s.cell, "h", 0.0)
+            }),
+            ("cell inverse wrong", "inverse", |s, _, _| {
+                s.cell = edit_cell(&s.cell, "h_inv", 2.0)
+            }),
+            ("dt 0", "dt", |s, _, _| s.dt = 0.0),
+            ("dt NaN", "dt", |s, _, _| s.dt = f64::NAN),
+            ("dt above t_R", "dt", |s, _, _| s.dt *= 1e3),
+            ("friction NaN", "friction", |s, _, _| s.friction = f64::NAN),
+            ("E* changed", "effective moduli", |s, _, _| s.e_star *= 2.0),
+            ("damping without restitution", "damping", |s, _, _| {
+                s.damping = Some(NormalDamping { alpha: 0.3 })
+            }),
+            ("material", "material", |s, _, _| s.material.poisson = 0.7),
+            ("skin 0", "skin", |s, _, _| s.neighbors.skin = 0.0),
+            ("a vast cell", "neighbour bins", |s, _, _| {
+                s.cell = edit_cell(&s.cell, "h", 1e4);
+                s.cell = edit_cell(&s.cell, "h_inv", 1e-4);
+            }),
+        ];
+        for (what, needle, edit) in edits {
+            let mut s = base.clone();
+            edit(&mut s, n, pairs);
+            refused(&s, what, needle);
+        }
     }
 }

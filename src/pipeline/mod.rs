@@ -456,7 +456,10 @@ impl Runner {
     }
 
     /// Look an object up; a corrupt entry is reported, discarded and recomputed.
-    fn lookup<T: serde::de::DeserializeOwned>(&self, task: &Task) -> Result<Option<(T, Manifest)>> {
+    fn lookup<T: serde::de::DeserializeOwned + crate::store::Validate>(
+        &self,
+        task: &Task,
+    ) -> Result<Option<(T, Manifest)>> {
         match self.store.get::<T>(task.id)? {
             Lookup::Found(v, m) => Ok(Some((v, m))),
             Lookup::Missing => Ok(None),

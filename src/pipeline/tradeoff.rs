@@ -256,7 +256,10 @@ fn task_iterations(store: &Store, task: &super::Task) -> Result<u64> {
     use crate::stages::probe::{ProbeResult, Reference};
     use crate::stages::shear::ShearSegment;
     use crate::store::Lookup;
-    fn get<T: serde::de::DeserializeOwned>(store: &Store, task: &super::Task) -> Result<T> {
+    fn get<T: serde::de::DeserializeOwned + crate::store::Validate>(
+        store: &Store,
+        task: &super::Task,
+    ) -> Result<T> {
         match store.get::<T>(task.id)? {
             Lookup::Found(v, _) => Ok(v),
             _ => bail!("{} is not readable in the store", task.name),

@@ -340,3 +340,30 @@ pub fn assemble(
         .collect();
     Ok(tensor)
 }
+
+impl crate::store::Validate for StateTensor {
+    /// Every index a sweep holds (its plateaus', candidates' and reference
+    /// reading's) names one of its points.
+    fn validate(&self) -> Result<(), String> {
+        for (s, sweep) in self.sweeps.iter().enumerate() {
+            let n = sweep.points.len();
+            let p = &sweep.plateaus;
+            let runs = p
+                .elastic
+                .iter()
+                .chain(&p.inelastic)
+                .chain(&p.candidates)
+                .map(|r| &r.indices)
+                .chain(sweep.at_reference.iter().map(|r| &r.indices));
+            for indices in runs {
+                if let Some(k) = indices.iter().find(|&&k| k >= n) {
+                    return Err(format!(
+                        "sweep {s} ({}) names point {k} of {n}",
+                        sweep.component
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}

@@ -674,3 +674,28 @@ impl Report {
         s
     }
 }
+
+impl crate::store::Validate for Report {
+    /// The states' strains and the onset's bracket finite (the onset's
+    /// refinement bisects the bracket).
+    fn validate(&self) -> Result<(), String> {
+        for (k, s) in self.states.iter().enumerate() {
+            super::finite(
+                &format!("states[{k}].gamma_over_delta0"),
+                s.gamma_over_delta0,
+            )?;
+            super::finite(
+                &format!("states[{k}].target_gamma_over_delta0"),
+                s.target_gamma_over_delta0,
+            )?;
+        }
+        if let Some([lo, hi]) = self.onset_bracket
+            && !(lo.is_finite() && hi.is_finite() && lo <= hi)
+        {
+            return Err(format!(
+                "onset bracket [{lo}, {hi}] is not a finite interval"
+            ));
+        }
+        Ok(())
+    }
+}

@@ -163,3 +163,31 @@ pub trait Monitor {
 /// A monitor that ignores everything.
 pub struct Silent;
 impl Monitor for Silent {}
+
+/// A finite number, or what is wrong with it.
+pub(crate) fn finite(name: &str, x: f64) -> Result<(), String> {
+    if x.is_finite() {
+        Ok(())
+    } else {
+        Err(format!("{name} = {x} is not finite"))
+    }
+}
+
+impl crate::store::Validate for PackingState {
+    /// The system ([`System::validate`]) and reference lengths finite and > 0
+    /// (strains are logarithms of ratios to them).
+    fn validate(&self) -> Result<(), String> {
+        self.system.validate().map_err(|e| format!("system: {e}"))?;
+        if !self
+            .reference_lengths
+            .iter()
+            .all(|&l| l.is_finite() && l > 0.0)
+        {
+            return Err(format!(
+                "reference lengths {:?} are not finite and positive",
+                self.reference_lengths.as_slice()
+            ));
+        }
+        Ok(())
+    }
+}

@@ -435,3 +435,16 @@ fn decompression_delta0(system: &System, p: &PrepareParams) -> Result<(f64, bool
     };
     Ok((delta0, converged))
 }
+
+impl crate::store::Validate for Prepared {
+    /// The state, and the pressure and solid fraction the later stages
+    /// normalize by, finite (Delta0 is checked where it is used).
+    fn validate(&self) -> Result<(), String> {
+        self.state.validate().map_err(|e| format!("state: {e}"))?;
+        let r = &self.report;
+        super::finite("report.pressure", r.pressure)?;
+        super::finite("report.phi", r.phi)?;
+        super::finite("report.z", r.z)?;
+        Ok(())
+    }
+}

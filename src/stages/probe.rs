@@ -380,3 +380,34 @@ pub fn check_amplitude(amplitude: f64) -> Result<(), StageError> {
         })
     }
 }
+
+impl crate::store::Validate for Reference {
+    /// The relaxed state and its stress, finite.
+    fn validate(&self) -> Result<(), String> {
+        self.state.validate().map_err(|e| format!("state: {e}"))?;
+        crate::physics::neighbor::first_non_finite("stress", self.stress.iter())
+    }
+}
+
+impl crate::store::Validate for ProbeResult {
+    /// A finite positive amplitude, a finite non-zero increment (moduli are
+    /// divided by it) and finite stress changes.
+    fn validate(&self) -> Result<(), String> {
+        use crate::physics::neighbor::first_non_finite;
+        if !(self.amplitude.is_finite() && self.amplitude > 0.0) {
+            return Err(format!(
+                "amplitude = {} is not finite and > 0",
+                self.amplitude
+            ));
+        }
+        if !(self.increment.is_finite() && self.increment != 0.0) {
+            return Err(format!(
+                "increment = {} is not finite and non-zero",
+                self.increment
+            ));
+        }
+        first_non_finite("dsigma", self.dsigma.iter())?;
+        first_non_finite("dsigma_normal", self.dsigma_normal.iter())?;
+        first_non_finite("dsigma_tangential", self.dsigma_tangential.iter())
+    }
+}

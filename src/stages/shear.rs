@@ -225,3 +225,19 @@ pub fn shear(
         unconverged_steps: unconverged,
     })
 }
+
+impl crate::store::Validate for ShearSegment {
+    /// The end state, and the strain columns of the rows finite (the plan
+    /// and the figures read gamma off them).
+    fn validate(&self) -> Result<(), String> {
+        self.state.validate().map_err(|e| format!("state: {e}"))?;
+        for (k, row) in self.rows.iter().enumerate() {
+            super::finite(&format!("rows[{k}].gamma"), row.gamma)?;
+            super::finite(
+                &format!("rows[{k}].gamma_over_delta0"),
+                row.gamma_over_delta0,
+            )?;
+        }
+        Ok(())
+    }
+}

@@ -16,6 +16,12 @@
 //!
 //! The explicit length lets a truncated or over-long file be told apart from a
 //! payload that merely fails to decode, so error messages say what happened.
+//!
+//! Nothing decoded is trusted: bincode decodes under a limit sized from the
+//! payload (see [`claim_limit`]), so a short payload that declares a huge
+//! string or byte buffer is an error, not an allocation that aborts the
+//! process, and an object larger than [`MAX_OBJECT_BYTES`] is refused before
+//! it is read. What the bytes *mean* is checked by the store's `Validate`.
 
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -32,6 +38,26 @@ pub const FORMAT_VERSION: u32 = 1;
 
 /// Length of the header in bytes: magic + version + payload length.
 pub const HEADER_LEN: usize = 8 + 4 + 8;
+
+/// The largest object file the store writes or reads (512 MiB: a checkpoint
+/// takes about 1 kB per particle, so this is some 500 000 particles; the
+/// paper's runs have 4000). Checked against the file's size before it is read.
+pub const MAX_OBJECT_BYTES: u64 = 512 << 20;
+
+/// Bytes bincode may claim per payload byte for a valid value. bincode's
+/// limit counts the *in-memory* size of what it decodes: a varint `u64`,
+/// `usize` or sequence length takes one byte on the wire and claims 8, a
+/// `u32` or enum tag one and 4, an `f64` eight and 8, a string's bytes one
+/// each. So a value without 128-bit integers (this crate has none) claims at
+/// most 8 bytes per payload byte, and a limit of 8 times the payload never
+/// refuses a valid object.
+pub const CLAIM_PER_BYTE: usize = 8;
+
+/// The smallest limit used (a tiny payload still decodes its length prefixes).
+const MIN_LIMIT_LOG2: u32 = 12;
+/// The largest: 8 x [`MAX_OBJECT_BYTES`] = 4 GiB.
+const MAX_LIMIT_LOG2: u32 = 32;
+const _: () = assert!((MAX_OBJECT_BYTES as usize) * CLAIM_PER_BYTE <= 1 << MAX_LIMIT_LOG2);
 
 /// What can go wrong encoding or decoding an object; each names what was found.
 #[derive(Debug, Error, Clone, PartialEq, Eq)]
@@ -56,6 +82,8 @@ pub enum CodecError {
     Decode(String),
     #[error("payload decoded using only {used} of its {len} bytes")]
     UnusedPayload { used: usize, len: usize },
+    #[error("object of {len} bytes is larger than the {max}-byte limit of this build")]
+    TooLarge { len: u64, max: u64 },
 }
 
 /// The bincode configuration of format version 1. Fixed: varint integers,
@@ -70,6 +98,13 @@ fn config() -> bincode::config::Configuration {
 /// sequence serialized without a known length) and `Serialize` impls may fail.
 pub fn encode<T: Serialize + ?Sized>(value: &T) -> Result<Vec<u8>, CodecError> {
     let payload = canonical_bytes(value)?;
+    let len = (HEADER_LEN + payload.len()) as u64;
+    if len > MAX_OBJECT_BYTES {
+        return Err(CodecError::TooLarge {
+            len,
+            max: MAX_OBJECT_BYTES,
+        });
+    }
     let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
     out.extend_from_slice(&MAGIC);
     out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
@@ -79,11 +114,18 @@ pub fn encode<T: Serialize + ?Sized>(value: &T) -> Result<Vec<u8>, CodecError> {
 }
 
 /// Decode bytes written by [`encode`]: checks the frame ([`check_frame`]),
-/// then requires the payload to decode as `T` using every byte.
+/// then requires the payload to decode as `T` using every byte, under a
+/// limit of [`claim_limit`] bytes (what bincode may allocate).
 pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, CodecError> {
     let payload = check_frame(bytes)?;
-    let (value, used) = bincode::serde::decode_from_slice::<T, _>(payload, config())
-        .map_err(|e| CodecError::Decode(e.to_string()))?;
+    let (value, used) = decode_limited::<T>(payload).map_err(|e| match e {
+        bincode::error::DecodeError::LimitExceeded => CodecError::Decode(format!(
+            "the payload declares more than the {} bytes {} payload bytes can hold (a length field is damaged)",
+            claim_limit(payload.len()),
+            payload.len()
+        )),
+        e => CodecError::Decode(e.to_string()),
+    })?;
     if used != payload.len() {
         return Err(CodecError::UnusedPayload {
             used,
@@ -93,11 +135,52 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, CodecError> {
     Ok(value)
 }
 
+/// The decode limit of a payload of `len` bytes: [`CLAIM_PER_BYTE`] times
+/// `len`, rounded up to a power of two (the limit is a type parameter of
+/// bincode's configuration, so one decoder is built per power of two), at
+/// least 4 KiB. What a damaged length field can make bincode allocate is
+/// bounded by it: at most 16 times the payload.
+pub fn claim_limit(len: usize) -> usize {
+    len.saturating_mul(CLAIM_PER_BYTE)
+        .max(1 << MIN_LIMIT_LOG2)
+        .checked_next_power_of_two()
+        .unwrap_or(usize::MAX)
+}
+
+/// bincode's `decode_from_slice` with the limit [`claim_limit`] of `payload`
+/// (an error beyond the largest, which [`check_frame`]'s size bound excludes).
+fn decode_limited<T: DeserializeOwned>(
+    payload: &[u8],
+) -> Result<(T, usize), bincode::error::DecodeError> {
+    let limit = claim_limit(payload.len());
+    macro_rules! limited {
+        ($($k:literal)*) => {
+            $(
+                if limit == 1usize << $k {
+                    return bincode::serde::decode_from_slice::<T, _>(
+                        payload,
+                        config().with_limit::<{ 1usize << $k }>(),
+                    );
+                }
+            )*
+        };
+    }
+    const _: () = assert!(MIN_LIMIT_LOG2 == 12 && MAX_LIMIT_LOG2 == 32);
+    limited!(12 13 14 15 16 17 18 19 20 21 22 23 24 25 26 27 28 29 30 31 32);
+    Err(bincode::error::DecodeError::LimitExceeded)
+}
+
 /// Check magic, version and length without decoding, and return the payload.
 /// Used by `Store::verify`, which does not know the stored types.
 pub fn check_frame(bytes: &[u8]) -> Result<&[u8], CodecError> {
     if bytes.len() < HEADER_LEN {
         return Err(CodecError::ShortHeader { len: bytes.len() });
+    }
+    if bytes.len() as u64 > MAX_OBJECT_BYTES {
+        return Err(CodecError::TooLarge {
+            len: bytes.len() as u64,
+            max: MAX_OBJECT_BYTES,
+        });
     }
     let (magic, rest) = bytes.split_at(8);
     let (version, rest) = rest.split_at(4);

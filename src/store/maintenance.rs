@@ -9,8 +9,8 @@ use std::time::{Duration, SystemTime};
 use super::error::io_err;
 use super::manifest::is_log_name;
 use super::{
-    Entry, MANIFESTS, Manifest, OBJECTS, ObjectId, Store, StoreError, TMP, parse_manifest,
-    remove_if_present,
+    Entry, MANIFESTS, MAX_MANIFEST_BYTES, Manifest, OBJECTS, ObjectId, Store, StoreError, TMP,
+    parse_manifest, read_bounded, remove_if_present,
 };
 
 /// Orphans and temp files younger than this are left alone by [`Store::gc`]:
@@ -154,7 +154,10 @@ impl Store {
         let mut report = GcReport::default();
         let (manifests, _) = self.list(MANIFESTS, "json")?;
         let read = |path: &Path| -> Option<Manifest> {
-            fs::read(path).ok().and_then(|b| parse_manifest(&b).ok())
+            read_bounded(path, None, MAX_MANIFEST_BYTES)
+                .ok()
+                .and_then(Result::ok)
+                .and_then(|b| parse_manifest(&b).ok())
         };
         let mut kept_logs = BTreeSet::new();
         let mut doomed = Vec::new();

@@ -16,17 +16,23 @@
 //! renamed first and the manifest last: an entry exists only once its manifest
 //! does, and a crash between the two leaves an *orphan object* that
 //! [`Store::verify`] reports and [`Store::gc`] removes. Nothing read from the
-//! store is trusted: [`Store::get`] checks size, blake3 and framing and reports
-//! a damaged entry as [`Lookup::Corrupt`], never as a value.
+//! store is trusted: [`Store::get`] checks sizes (before reading a file whole),
+//! blake3 and framing, decodes under a limit, then checks what the value
+//! means ([`Validate`]: every index in range, every length consistent, values
+//! finite where the physics needs them), and reports a damaged entry as
+//! [`Lookup::Corrupt`], never as a value. A crafted object whose manifest
+//! hash matches is refused the same way: the engine's unchecked kernels never
+//! see it.
 
 pub mod codec;
 mod error;
+pub mod fuzzing;
 mod id;
 mod maintenance;
 mod manifest;
 
 use std::fs::{self, File, OpenOptions};
-use std::io::{self, Write};
+use std::io::{self, Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{SystemTime, UNIX_EPOCH};
@@ -34,7 +40,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-pub use codec::{CodecError, FORMAT_VERSION};
+pub use codec::{CodecError, FORMAT_VERSION, MAX_OBJECT_BYTES};
 pub use error::StoreError;
 pub use id::{ObjectId, ParseIdError};
 pub use maintenance::{
@@ -51,6 +57,55 @@ const OBJECTS: &str = "objects";
 const MANIFESTS: &str = "manifests";
 const LOGS: &str = "logs";
 const TMP: &str = "tmp";
+
+/// The largest manifest read (a manifest is a few kB of JSON; its params and
+/// notes are small). Checked against the file's size before it is read.
+pub const MAX_MANIFEST_BYTES: u64 = 16 << 20;
+
+/// What a value read from the store must satisfy before any code relies on
+/// it: the checks the code that made it guaranteed and the code that uses it
+/// assumes (indices in range, lengths consistent, values finite where the
+/// physics needs them). [`Store::get`] calls it right after decoding; an
+/// `Err` makes the entry [`Lookup::Corrupt`] with the reason. A value that
+/// decodes but fails it was damaged or crafted: bincode has no checksum of
+/// its own, and blake3 only proves the object is the one the manifest names.
+pub trait Validate {
+    /// `Ok` if the value may be used; else what is wrong, naming the field.
+    fn validate(&self) -> Result<(), String>;
+}
+
+impl<T: Validate> Validate for Vec<T> {
+    fn validate(&self) -> Result<(), String> {
+        self.iter()
+            .enumerate()
+            .try_for_each(|(k, v)| v.validate().map_err(|e| format!("[{k}]: {e}")))
+    }
+}
+
+/// Plain data: nothing beyond decoding to check.
+macro_rules! plain {
+    ($($t:ty),*) => {
+        $(impl Validate for $t {
+            fn validate(&self) -> Result<(), String> {
+                Ok(())
+            }
+        })*
+    };
+}
+plain!(u8, u16, u32, u64, i32, i64, f64, bool, String);
+
+impl<A: Validate, B: Validate> Validate for (A, B) {
+    fn validate(&self) -> Result<(), String> {
+        self.0.validate()?;
+        self.1.validate()
+    }
+}
+
+impl<T: Validate> Validate for Option<T> {
+    fn validate(&self) -> Result<(), String> {
+        self.as_ref().map_or(Ok(()), Validate::validate)
+    }
+}
 
 /// The result of [`Store::get`]. `Corrupt` is a normal outcome, not an error:
 /// the caller should [`Store::discard`] the entry and recompute it.
@@ -250,16 +305,30 @@ impl Store {
         Ok(manifest)
     }
 
-    /// Look up `id`. `Corrupt` covers a manifest that does not parse or names
-    /// another id, a missing object, a size or blake3 mismatch, a bad header
-    /// and a payload that does not decode as `T`. I/O errors other than
-    /// "not found" are errors (the entry may be fine; the disk is not).
-    pub fn get<T: DeserializeOwned>(&self, id: ObjectId) -> Result<Lookup<T>, StoreError> {
+    /// Look up `id`. `Corrupt` covers a manifest that does not parse, is
+    /// too large or names another id, a missing or too large object, a size
+    /// or blake3 mismatch, a bad header, a payload that does not decode as `T`
+    /// (within its limit) and a value that fails [`Validate`]. I/O errors
+    /// other than "not found" are errors (the entry may be fine; the disk is
+    /// not).
+    pub fn get<T: DeserializeOwned + Validate>(
+        &self,
+        id: ObjectId,
+    ) -> Result<Lookup<T>, StoreError> {
         Ok(match self.entry(id)? {
             Entry::Missing => Lookup::Missing,
             Entry::Corrupt(reason) => Lookup::Corrupt { reason },
-            Entry::Valid(manifest, bytes) => match codec::decode(&bytes) {
-                Ok(value) => Lookup::Found(value, manifest),
+            Entry::Valid(manifest, bytes) => match codec::decode::<T>(&bytes) {
+                Ok(value) => match value.validate() {
+                    Ok(()) => Lookup::Found(value, manifest),
+                    Err(e) => Lookup::Corrupt {
+                        reason: format!(
+                            "object {} of kind {:?} decodes but is not a valid value: {e}",
+                            self.object_path(id).display(),
+                            manifest.kind
+                        ),
+                    },
+                },
                 Err(e) => Lookup::Corrupt {
                     reason: format!(
                         "object {} of kind {:?}: {e}",
@@ -286,10 +355,14 @@ impl Store {
     /// but cannot be read or parsed.
     pub fn manifest(&self, id: ObjectId) -> Result<Option<Manifest>, StoreError> {
         let path = self.manifest_path(id);
-        match fs::read(&path) {
-            Ok(bytes) => parse_manifest(&bytes)
+        match read_bounded(&path, None, MAX_MANIFEST_BYTES) {
+            Ok(Ok(bytes)) => parse_manifest(&bytes)
                 .map(Some)
                 .map_err(|reason| StoreError::BadManifest { path, reason }),
+            Ok(Err(size)) => Err(StoreError::BadManifest {
+                path,
+                reason: size.to_string(),
+            }),
             Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(None),
             Err(e) => Err(io_err("read manifest", path)(e)),
         }
@@ -311,8 +384,8 @@ impl Store {
     /// The state of an entry, with its object bytes if valid.
     pub(crate) fn entry(&self, id: ObjectId) -> Result<Entry, StoreError> {
         let mpath = self.manifest_path(id);
-        let manifest = match fs::read(&mpath) {
-            Ok(bytes) => match parse_manifest(&bytes) {
+        let manifest = match read_bounded(&mpath, None, MAX_MANIFEST_BYTES) {
+            Ok(Ok(bytes)) => match parse_manifest(&bytes) {
                 Ok(m) => m,
                 Err(reason) => {
                     return Ok(Entry::Corrupt(format!(
@@ -321,6 +394,12 @@ impl Store {
                     )));
                 }
             },
+            Ok(Err(size)) => {
+                return Ok(Entry::Corrupt(format!(
+                    "manifest {} {size}",
+                    mpath.display()
+                )));
+            }
             Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(Entry::Missing),
             Err(e) => return Err(io_err("read manifest", mpath)(e)),
         };
@@ -332,8 +411,13 @@ impl Store {
             )));
         }
         let opath = self.object_path(id);
-        let bytes = match fs::read(&opath) {
-            Ok(b) => b,
+        // the size is checked against the manifest and the bound before the
+        // object is read whole
+        let bytes = match read_bounded(&opath, Some(manifest.object_bytes), MAX_OBJECT_BYTES) {
+            Ok(Ok(b)) => b,
+            Ok(Err(size)) => {
+                return Ok(Entry::Corrupt(format!("object {} {size}", opath.display())));
+            }
             Err(e) if e.kind() == io::ErrorKind::NotFound => {
                 return Ok(Entry::Corrupt(format!(
                     "object {} is missing but its manifest exists",
@@ -363,6 +447,58 @@ impl Store {
         }
         Ok(Entry::Valid(manifest, bytes))
     }
+}
+
+/// Why a file was not read: its size (from its open handle, so a file
+/// swapped meanwhile cannot slip past) is over the bound or not the one the
+/// manifest records.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct BadSize {
+    len: u64,
+    expected: Option<u64>,
+    max: u64,
+}
+
+impl std::fmt::Display for BadSize {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.expected {
+            Some(e) if e != self.len => write!(
+                f,
+                "has {} bytes, its manifest records {e} (truncated or overwritten)",
+                self.len
+            ),
+            _ => write!(
+                f,
+                "has {} bytes, more than the {} this build reads",
+                self.len, self.max
+            ),
+        }
+    }
+}
+
+/// Read `path` whole if its size is at most `max` and, if given, `expected`;
+/// never reads more than that size plus one byte (a file growing meanwhile is
+/// caught as a size mismatch, not read on).
+pub(crate) fn read_bounded(
+    path: &Path,
+    expected: Option<u64>,
+    max: u64,
+) -> io::Result<Result<Vec<u8>, BadSize>> {
+    let file = File::open(path)?;
+    let len = file.metadata()?.len();
+    let bad = BadSize { len, expected, max };
+    if len > max || expected.is_some_and(|e| e != len) {
+        return Ok(Err(bad));
+    }
+    let mut bytes = Vec::with_capacity(len as usize);
+    file.take(len + 1).read_to_end(&mut bytes)?;
+    if bytes.len() as u64 != len {
+        return Ok(Err(BadSize {
+            len: bytes.len() as u64,
+            ..bad
+        }));
+    }
+    Ok(Ok(bytes))
 }
 
 pub(crate) fn parse_manifest(bytes: &[u8]) -> Result<Manifest, String> {
