@@ -112,6 +112,22 @@ pub fn wrap(mut s: Vector3<f64>) -> Vector3<f64> {
     s
 }
 
+impl Cell {
+    /// Check a cell read from a checkpoint: H finite and invertible (as
+    /// [`Cell::new`] requires) and the stored inverse its inverse.
+    pub fn validate(&self) -> Result<(), String> {
+        let fresh = Cell::new(self.h).map_err(|e| format!("cell matrix: {e}"))?;
+        if !self.h_inv.iter().all(|x| x.is_finite()) {
+            return Err("cell inverse is not finite".into());
+        }
+        let scale = fresh.h_inv.norm();
+        if (self.h_inv - fresh.h_inv).norm() > 1e-9 * scale {
+            return Err("the stored cell inverse is not the inverse of the cell matrix".into());
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -155,21 +171,5 @@ mod tests {
             wrap(Vector3::new(-0.25, 1.25, 0.5)),
             Vector3::new(0.75, 0.25, 0.5)
         );
-    }
-}
-
-impl Cell {
-    /// Check a cell read from a checkpoint: H finite and invertible (as
-    /// [`Cell::new`] requires) and the stored inverse its inverse.
-    pub fn validate(&self) -> Result<(), String> {
-        let fresh = Cell::new(self.h).map_err(|e| format!("cell matrix: {e}"))?;
-        if !self.h_inv.iter().all(|x| x.is_finite()) {
-            return Err("cell inverse is not finite".into());
-        }
-        let scale = fresh.h_inv.norm();
-        if (self.h_inv - fresh.h_inv).norm() > 1e-9 * scale {
-            return Err("the stored cell inverse is not the inverse of the cell matrix".into());
-        }
-        Ok(())
     }
 }

@@ -1103,7 +1103,7 @@ impl System {
             .map(|w| (w / cutoff).floor().max(1.0))
             .product();
         let most = 1024.0 * n as f64 + 65536.0;
-        if !(bins <= most) {
+        if bins.is_nan() || bins > most {
             return Err(format!(
                 "the cell holds {bins:e} neighbour bins for {n} particles (at most {most:e}): far emptier than any packing"
             ));
