@@ -1,4 +1,4 @@
-//! Runs, inputs and faults (docs/reliability-runs.md): bad and unbounded
+//! Runs, inputs and faults (docs/reliability.md): bad and unbounded
 //! inputs refused before any work, a full disk, kill -9 at random moments of
 //! a run, and concurrent runs with a `store gc` on one store.
 
@@ -123,7 +123,7 @@ impl Rng {
 
 /// Each unbounded input is refused before any work: a non-zero exit, a
 /// message with the file, the key and the limit, and no store created.
-/// (docs/reliability-runs.md shows each message.)
+/// (docs/reliability.md shows each message.)
 #[test]
 fn unbounded_inputs_are_refused_before_any_work() {
     let cases: [(&str, &[&str], &[&str]); 6] = [

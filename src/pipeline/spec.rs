@@ -315,7 +315,7 @@ pub enum SpecError {
 /// pairs per sphere and their contact history) and the serialized copy a
 /// checkpoint is encoded to or decoded from (~250), rounded up to 1 kB to
 /// cover the capacity slack of growing vectors (calibrated against the peak
-/// resident memory of runs: docs/reliability-runs.md).
+/// resident memory of runs: docs/reliability.md).
 pub const STATE_BYTES_PER_PARTICLE: u64 = 1024;
 
 /// What a run holds in memory besides the states: the binary, the thread
