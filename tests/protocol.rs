@@ -252,6 +252,20 @@ fn smoke_pipeline_reproduces_the_paper_protocol() {
     let psi = report.psi_deg.expect("an angle at onset");
     assert!((30.0..70.0).contains(&psi), "psi {psi}");
     assert!(report.errors.is_empty(), "{:?}", report.errors);
+    // a rerun finds every task of every pass in the store, the evaluations
+    // of the refinement's passes included, and so does the plan that
+    // status and gc read from the store
+    let planned = runner.plan().unwrap();
+    assert_eq!(planned.len(), record.record.tasks.len());
+    let again = runner.run().unwrap();
+    let recomputed: Vec<&str> = again
+        .record
+        .tasks
+        .iter()
+        .filter(|t| t.computed)
+        .map(|t| t.task.name.as_str())
+        .collect();
+    assert!(recomputed.is_empty(), "a rerun computed {recomputed:?}");
     // what the refinement wrote (branch stretches, added states) matches
     // the schemas a user reads it by
     for (file, schema) in [

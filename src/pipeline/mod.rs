@@ -390,7 +390,7 @@ impl Runner {
                 peak_reached,
                 qt_peak_gamma_over_delta0: qt_peak,
             };
-            let (rep, rec) = self.evaluate_task(t, &input)?;
+            let (rep, rec) = self.evaluate_task(t, &input, refined)?;
             report_task(&rec, refined.is_empty());
             report = Some(rep);
             records.push(rec);
@@ -487,7 +487,16 @@ impl Runner {
         outcome: Outcome,
     ) -> Result<TaskRecord> {
         let mut m = Manifest::new(&task.kind, params, &task.inputs, PHYSICS_VERSION)?;
-        debug_assert_eq!(m.id, task.id);
+        // the key the runner rebuilt must be the plan's, or the object would
+        // be stored where no later run looks for it
+        if m.id != task.id {
+            bail!(
+                "{}: the key computed at commit ({}) is not the plan's ({}): a bug, nothing stored",
+                task.name,
+                m.id,
+                task.id
+            );
+        }
         m.wall_time_s = outcome.started.elapsed().as_secs_f64();
         m.threads = self.threads as u32;
         let log = outcome.log;
@@ -747,7 +756,12 @@ impl Runner {
         Ok((tensor, rec))
     }
 
-    fn evaluate_task(&self, task: &Task, input: &EvaluateInput) -> Result<(Report, TaskRecord)> {
+    fn evaluate_task(
+        &self,
+        task: &Task,
+        input: &EvaluateInput,
+        refined: &[f64],
+    ) -> Result<(Report, TaskRecord)> {
         if let Some((r, m)) = self.lookup::<Report>(task)? {
             return Ok((r, reused(task, &m)));
         }
@@ -761,7 +775,7 @@ impl Runner {
             }
         }
         let report = close_log(task, monitor, result)?;
-        let targets = plan::snapshot_targets(&self.spec);
+        let targets = plan::state_targets(&self.spec, refined);
         let key = EvaluateKey {
             analysis_version: crate::analysis::ANALYSIS_VERSION,
             localization: &params,
