@@ -137,35 +137,7 @@ fn evaluate_finds_the_onset_and_its_angle_and_the_scan_agrees() {
         let a = StiffnessTensor::transversely_isotropic_from_moduli(&m, 0.6e8);
         tensors.push(tensor_state(&a, &t.to_string()));
     }
-    let gammas = [0.0, 0.1, 0.2, 0.3, 0.4];
-    let states: Vec<StateInput> = gammas
-        .iter()
-        .zip(&tensors)
-        .map(|(&g, tensor)| StateInput {
-            target_gamma_over_delta0: g,
-            gamma_over_delta0: g,
-            q_over_p0: g,
-            qn_over_p0: g,
-            qt_over_p0: 0.0,
-            snapshot: "0".repeat(64),
-            tensor,
-        })
-        .collect();
-    let input = EvaluateInput {
-        pipeline: "synthetic".into(),
-        prepared: PreparedSummary {
-            phi: 0.64,
-            z: 6.0,
-            z_no_rattlers: 6.1,
-            p: 2e5,
-            delta0: 1e-3,
-        },
-        states,
-        peak_q_over_p0: Some(1.0),
-        peak_gamma_over_delta0: Some(0.8),
-        peak_reached: true,
-        qt_peak_gamma_over_delta0: Some(0.25),
-    };
+    let input = input_of(&[0.0, 0.1, 0.2, 0.3, 0.4], &tensors);
     let report = evaluate(&input, &LocalizationParams::default()).unwrap();
 
     // the isotropic state: D exactly 0, no band, no NaN
