@@ -4,6 +4,8 @@
 //! `cargo run --release --example prepare_study -- N CAP PHI1 MAX_ITERATIONS`
 //! e.g. `-- 1000 1e4 0.64 400000` (the default stage 1 at N = 1000) or
 //! `-- 4000 1e4 0.64 400000 2e5` (compaction at p0, then unloading to 1e4 Pa).
+//! A sixth argument is the seed (default 1); `-` as the fifth means no
+//! compaction.
 use shearband::physics::System;
 use shearband::stages::prepare::{PrepareParams, prepare};
 use shearband::stages::{Level, Monitor, Sample};
@@ -42,7 +44,13 @@ fn main() {
     };
     p.stage1_relax.max_iterations = arg(4, "stage-1 iteration cap") as u64;
     // optional: compact at this pressure first (prepare.stage1_compaction_pressure)
-    p.stage1_compaction_pressure = a.get(5).map(|_| arg(5, "compaction pressure, Pa"));
+    p.stage1_compaction_pressure = a
+        .get(5)
+        .filter(|s| *s != "-")
+        .map(|_| arg(5, "compaction pressure, Pa"));
+    if a.len() > 6 {
+        p.seed = arg(6, "seed") as u64;
+    }
     let t = std::time::Instant::now();
     let r = prepare(&p, &mut Print(0)).expect("preparation failed");
     eprintln!("{:.1} s\n{:#?}", t.elapsed().as_secs_f64(), r.report);

@@ -503,3 +503,70 @@ fn the_stress_summed_by_the_kernel_is_the_stress_pass_bit_for_bit() {
         assert!(!relaxed.tracking_stress() && !relaxed.has_tracked_stress());
     }
 }
+
+/// A chain of three spheres along x in a periodic cell, each pressed on its
+/// two neighbours by overlaps of 1e-4 R, the middle one spinning about the
+/// chain: the spin moves no contact point (it is about the contact normal,
+/// and Hertz-Mindlin has no twisting resistance), so it meets no torque, and
+/// local damping, which scales with the net force and torque, never damps
+/// it. The damped-dynamics scheme's background viscous damping does.
+#[test]
+fn damped_dynamics_stops_a_spin_that_meets_no_torque() {
+    use shearband::physics::relax::{FireParams, FixedCell, RelaxCriteria, Scheme, relax};
+    let m = Material::GLASS;
+    let r = 1e-4;
+    // radii r, r, 1.2 r: the middle sphere's two contact forces differ in
+    // stiffness, so its net force is not exactly zero (a particle feeling
+    // exactly none is stopped outright, which would hide the spin)
+    let radii = vec![r, r, 1.2 * r];
+    let overlap = 1e-4 * r;
+    let length = 2.0 * (radii[0] + radii[1] + radii[2]) - 3.0 * overlap;
+    let cell = Cell::new(Matrix3::from_diagonal(&Vector3::new(
+        length,
+        8.0 * r,
+        8.0 * r,
+    )))
+    .unwrap();
+    let centres = [
+        0.0,
+        2.0 * r - overlap,
+        2.0 * r - overlap + 2.2 * r - overlap,
+    ];
+    let positions = centres
+        .iter()
+        .map(|x| Vector3::new(x / length, 0.5, 0.5))
+        .collect();
+    let mut p = Particles::new(positions, radii, &m).unwrap();
+    p.spin[1] = Vector3::new(100.0, 0.0, 0.0);
+    let start = System::new(cell, p, m, 0.5, EngineParams::default()).unwrap();
+    let criteria = RelaxCriteria {
+        unbalanced: 1e-6,
+        kinetic: 1e-12,
+        stress: f64::INFINITY,
+        max_iterations: 40_000,
+    };
+    let go = |viscous_damping: f64| {
+        let mut s = start.clone();
+        let params = FireParams {
+            scheme: Scheme::DampedDynamics,
+            viscous_damping,
+            ..Default::default()
+        };
+        let report = relax(&mut s, &criteria, &params, Some(&mut FixedCell)).unwrap();
+        (report, s.particles.spin[1].x)
+    };
+    let (undamped, spin) = go(0.0);
+    println!("local damping only: {undamped:?}, spin {spin} rad/s");
+    assert_eq!(start.contact_count(), 3);
+    assert!(!undamped.converged && spin > 99.0, "{undamped:?} {spin}");
+    let viscous = FireParams::default().viscous_damping;
+    let (damped, spin) = go(viscous);
+    println!("with the background: {damped:?}, spin {spin} rad/s");
+    assert!(damped.converged, "{damped:?} {spin}");
+    // the spin lost the background's fraction each step, and nothing else
+    let expected = 100.0 * (1.0 - viscous).powi(damped.iterations as i32);
+    assert!(
+        spin > 0.0 && (spin / expected - 1.0).abs() < 1e-9,
+        "{spin} vs {expected}"
+    );
+}

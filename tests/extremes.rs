@@ -14,7 +14,7 @@ use shearband::physics::relax::{
 };
 use shearband::physics::rng::SplitMix64;
 use shearband::physics::{Cell, EngineParams, Material, Particles, PhysicsError, System};
-use shearband::stages::prepare::{PrepareParams, Prepared, prepare};
+use shearband::stages::prepare::{PrepareParams, Prepared, Stage1Protocol, prepare};
 use shearband::stages::{Silent, StageError};
 use std::sync::OnceLock;
 
@@ -61,7 +61,8 @@ const PRESSURES: [f64; 4] = [1e3, 3e4, 1e6, 1e7];
 ///
 /// Stage 1 is the same for every p0: frictionless compression to phi = 0.60,
 /// below the jamming of these packings (0.62-0.64), with a pressure cap of
-/// 500 Pa, below the smallest p0 (prepare requires cap < p0). With the same
+/// 500 Pa, below the smallest p0 (prepare requires cap < p0), under the
+/// capped-volume protocol (the default compacts at p0 first). With the same
 /// seed it ends in the same unjammed state whatever p0, and stage 2 (mu = 0.5,
 /// pressure servo) compresses that one state to each p0. The default stage 1
 /// (to phi = 0.64 with a cap of p0/20) cannot reach 1 kPa: at a cap of 50 Pa
@@ -88,6 +89,7 @@ fn pressure_series() -> &'static Vec<Prepared> {
                         pressure: p0,
                         stage1_solid_fraction: 0.60,
                         stage1_pressure_cap: 500.0,
+                        stage1_protocol: Stage1Protocol::CappedVolume,
                         decompression_strain: 1e-4 * (p0 / 2e5).powf(2.0 / 3.0),
                         ..Default::default()
                     };
@@ -166,10 +168,10 @@ fn delta0_scales_as_p0_to_the_two_thirds() {
 
 /// N = 50 prepares, and the state is the paper's kind (SPEC: phi 0.63-0.66,
 /// Z* 5.5-6.5, Delta0 of order 1e-3 at 200 kPa) for every seed tried. Small
-/// packings jam lower and over a wider range (frictionless jamming of these 50
-/// spheres happens between phi = 0.607 and 0.64 with the seed), so stage 1
-/// needs a wider `stage1_solid_fraction_tolerance` than the default 0.02,
-/// which refuses 3 seeds out of 8, with an error that says so; the solid
+/// packings jam lower and over a wider range (phi = 0.614-0.648 after stage 2
+/// over these 8 seeds, stage 1 compacting at p0), so stage 1 needs a wider
+/// `stage1_solid_fraction_tolerance` than the default 0.02, and a tolerance
+/// a seed's jamming misses is refused with an error that says so; the solid
 /// fraction range is widened to 0.60 for the same reason. Fewer spheres make a
 /// cell narrower than twice the neighbour cutoff, which is refused by name.
 #[test]
@@ -200,15 +202,19 @@ fn fifty_spheres_prepare_to_a_sane_state() {
                 assert!((5e-4..2e-3).contains(&d), "Delta0 {d}");
             }
         }
-        // the default tolerance refuses seed 1, naming what to change
+        // a tolerance the jamming of seed 1 (phi = 0.627 after compaction at
+        // p0) misses is refused, naming what to change
         let params = PrepareParams {
             particles: 50,
+            stage1_solid_fraction_tolerance: 0.005,
             ..Default::default()
         };
         let err = prepare(&params, &mut Silent).unwrap_err().to_string();
         println!("{err}");
         assert!(
-            err.contains("jams at phi = 0.60") && err.contains("stage1_solid_fraction_tolerance"),
+            err.contains("cannot be reached")
+                && err.contains("jams at phi = 0.62")
+                && err.contains("stage1_solid_fraction_tolerance"),
             "{err}"
         );
         // 10 spheres at phi = 0.64 make a cube of 4.0e-4 m < 2 x 2.1e-4 m

@@ -783,7 +783,10 @@ fn states_do_not_depend_on_how_the_shear_is_cut() {
 /// tiny.toml as an ensemble of `seeds`, its tensors read at 5e-5 (the tiny
 /// sweeps have few plateaus).
 fn tiny_ensemble(seeds: &str) -> String {
-    let text = TINY.replace("seed = 7", &format!("seeds = {seeds}"));
+    // sheared past gamma/Delta0 = 0.3, where qT's flatness is read
+    let text = TINY
+        .replace("seed = 7", &format!("seeds = {seeds}"))
+        .replace("until = 0.1", "until = 0.4");
     format!("{text}\n[analysis]\nplateau_used = \"at_reference\"\n")
 }
 
@@ -899,7 +902,85 @@ fn a_seed_ensemble_aggregates_its_seeds_and_reuses_them() {
         ens["z_no_rattlers"]["mean"].as_f64().unwrap(),
         mean_sd(&z).0
     ));
-    for f in ["figure2.svg", "figure2.png", "figure4.svg", "figure4.png"] {
+    // the paper's checks: recomputed here from each seed's own files
+    for (k, s) in [7u64, 8, 9].iter().enumerate() {
+        let seed = &ens["per_seed"][k];
+        let checks = &seed["checks"];
+        let end = if seed["peak_reached"].as_bool().unwrap() {
+            seed["peak_gamma_over_delta0"].as_f64().unwrap()
+        } else {
+            f64::INFINITY
+        };
+        let csv = std::fs::read_to_string(seed_dir(*s).join("trajectory.csv")).unwrap();
+        let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+        let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+        let (g, qt) = (col("gamma_over_delta0"), col("qt_over_p0"));
+        let window: Vec<f64> = csv
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').collect::<Vec<_>>())
+            .filter(|f| {
+                let x: f64 = f[g].parse().unwrap();
+                (0.3..=end).contains(&x)
+            })
+            .map(|f| f[qt].parse().unwrap())
+            .collect();
+        assert!(window.len() >= 2, "seed {s}: no rows past 0.3");
+        let (lo, hi) = window
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                (a.min(x), b.max(x))
+            });
+        let mean = window.iter().sum::<f64>() / window.len() as f64;
+        // trajectory.csv holds qT/p0 to 6 decimals
+        let range = checks["qt_relative_range"].as_f64().unwrap();
+        assert!(
+            (range - (hi - lo) / mean).abs() < 2e-5,
+            "seed {s}: {checks}, {} from trajectory.csv",
+            (hi - lo) / mean
+        );
+        let d: Vec<(f64, f64)> = reports[k]["states"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter_map(|st| {
+                Some((
+                    st["gamma_over_delta0"].as_f64()?,
+                    st["discriminant_over_gs4"].as_f64()?,
+                ))
+            })
+            .collect();
+        if d.len() >= 2 {
+            let rising = d.windows(2).all(|w| w[1].1 > w[0].1);
+            assert_eq!(checks["discriminant_monotonic"].as_bool(), Some(rising));
+        }
+        if let Some(zero) = checks["discriminant_zero"].as_f64() {
+            assert!(
+                d.windows(2)
+                    .any(|w| w[0].1 <= 0.0 && w[1].1 > 0.0 && (w[0].0..=w[1].0).contains(&zero)),
+                "seed {s}: D = 0 at {zero} is not between a sign change: {d:?}"
+            );
+        }
+    }
+    let ranges: Vec<f64> = (0..3)
+        .map(|k| {
+            ens["per_seed"][k]["checks"]["qt_relative_range"]
+                .as_f64()
+                .unwrap()
+        })
+        .collect();
+    assert!(close(
+        ens["qt_relative_range"]["mean"].as_f64().unwrap(),
+        mean_sd(&ranges).0
+    ));
+    for f in [
+        "figure2.svg",
+        "figure2.png",
+        "figure3.svg",
+        "figure3.png",
+        "figure4.svg",
+        "figure4.png",
+    ] {
         assert!(d.join("results/tiny").join(f).is_file(), "missing {f}");
     }
     // explain names a seed

@@ -8,7 +8,7 @@
 /// test), part of the keys of the assemble and evaluate tasks: bump it when
 /// their results would change. Kept apart from the physics version so that a
 /// change here reruns no simulation.
-pub const ANALYSIS_VERSION: u32 = 3;
+pub const ANALYSIS_VERSION: u32 = 4;
 
 pub mod acoustic;
 pub mod plateau;

@@ -17,7 +17,10 @@
 //!   softens from its first point has no elastic plateau in range, and the
 //!   first flat run found later is not one.
 //! - Elastic plateau: no contact starts sliding in any of its probes (SPEC 6:
-//!   "no contact changes sliding"). The finder takes the per-point counts of
+//!   "no contact changes sliding"). The elastic range ends where contacts
+//!   start to slide, so a first run from index 0 is cut before its first
+//!   probe with a contact starting to slide, and is the elastic plateau if
+//!   at least `min_points` points remain. The finder takes the per-point counts of
 //!   contacts that started sliding ([`find_plateaus_with_sliding`]); without
 //!   them ([`find_plateaus`]) this rule cannot be applied and a note says so.
 //! - Both plateaus: not a slope. Three points within 3% of their median span
@@ -209,6 +212,22 @@ fn window_fit(values: &[f64], rel_tol: f64) -> Option<(f64, f64)> {
 /// stay within `rel_tol` of the run's median, searched from index `start` on,
 /// grown greedily left to right and not overlapping. No validation of the
 /// sweep; see [`find_plateaus`].
+/// The run made of the sweep points `indices` (consecutive), if they lie
+/// within `rel_tol` of their median.
+fn run_of(sweep: &[(f64, f64)], indices: &[usize], rel_tol: f64) -> Option<Plateau> {
+    let (&first, &last) = (indices.first()?, indices.last()?);
+    let values: Vec<f64> = indices.iter().map(|&k| sweep[k].1).collect();
+    let (value, spread) = window_fit(&values, rel_tol)?;
+    Some(Plateau {
+        first_amplitude: sweep[first].0,
+        last_amplitude: sweep[last].0,
+        value,
+        spread,
+        log_slope: log_slope(sweep, indices),
+        indices: indices.to_vec(),
+    })
+}
+
 pub fn find_runs(
     sweep: &[(f64, f64)],
     rel_tol: f64,
@@ -425,6 +444,26 @@ pub fn find_plateaus_with_sliding(
             if let Some(r) = slope_reason(&run, params) {
                 reasons.push(r);
             }
+            // the elastic range ends where contacts start sliding: a run
+            // that starts at the first amplitude keeps its points before the
+            // first such probe when they are enough for a plateau
+            let mut run = run;
+            if let Some(s) = started_sliding
+                && run.indices[0] == 0
+                && let Some(j) = run.indices.iter().position(|&k| s[k] > 0)
+                && j >= params.min_points.max(1)
+                && let Some(cut) = run_of(sweep, &run.indices[..j], params.elastic_rel_tol)
+            {
+                notes.push(format!(
+                    "the elastic plateau ends at amplitude {:e}: contacts start sliding at {:e} ({} of them), inside the flat run [{:e}, {:e}]",
+                    cut.last_amplitude,
+                    sweep[run.indices[j]].0,
+                    s[run.indices[j]],
+                    run.first_amplitude,
+                    run.last_amplitude
+                ));
+                run = cut;
+            }
             if let Some(s) = started_sliding {
                 let sliding: Vec<usize> = run.indices.iter().map(|&k| s[k]).collect();
                 let probes = sliding.iter().filter(|&&n| n > 0).count();
@@ -630,9 +669,21 @@ mod tests {
             r.elastic.as_ref().unwrap().indices,
             (0..7).collect::<Vec<_>>()
         );
-        // one probe of the run has a contact starting to slide: withheld
+        // contacts start sliding in the run's fourth probe: the elastic
+        // plateau ends before it, on the three points without sliding
         let mut sliding = [0usize; 12];
         sliding[3] = 2;
+        let r = find_plateaus_with_sliding(&sweep, Some(&sliding), &p).unwrap();
+        assert_eq!(r.elastic.as_ref().unwrap().indices, vec![0, 1, 2]);
+        assert!(
+            r.notes.iter().any(|n| n.contains("ends at amplitude")),
+            "{:?}",
+            r.notes
+        );
+        assert!(r.withheld.is_empty(), "{:?}", r.withheld);
+        // ... and in its third: too few points are left, withheld
+        let mut sliding = [0usize; 12];
+        sliding[2] = 2;
         let r = find_plateaus_with_sliding(&sweep, Some(&sliding), &p).unwrap();
         assert!(r.elastic.is_none(), "{:?}", r.elastic);
         assert!(r.inelastic.is_none());

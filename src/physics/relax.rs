@@ -34,25 +34,101 @@ impl Default for RelaxCriteria {
 }
 
 /// FIRE constants (defaults of Bitzek et al.); `dt_max` is a multiple of the
-/// engine's time step.
+/// engine's time step. Also the parameters of the damped-dynamics scheme.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(into = "FireParamsFields", try_from = "FireParamsFields")]
 pub struct FireParams {
     /// The minimiser: FIRE (default) or damped dynamics. Not part of a task
     /// key when it is the default, so stores made before it existed stay valid.
-    #[serde(skip_serializing_if = "Scheme::is_fire")]
     pub scheme: Scheme,
     /// Cundall's local non-viscous damping coefficient of the damped-dynamics
     /// scheme, in (0, 1): each force component is reduced by
     /// local_damping x |F| against the velocity (PFC and YADE use 0.7).
-    #[serde(skip_serializing_if = "is_default_damping")]
     pub local_damping: f64,
+    /// Background viscous damping of the damped-dynamics scheme: the fraction
+    /// of every velocity and spin removed per engine step, in [0, 0.1). Local
+    /// damping scales with the net force, so a motion that meets no force is
+    /// never damped by it: a sphere held by two opposed contacts spins freely
+    /// about their common normal (Hertz-Mindlin has no twisting resistance),
+    /// and such spins kept K/E at 1e-10 under a probe, never meeting the
+    /// kinetic criterion (docs/physics.md). 1e-3 per step is a damping ratio
+    /// of ~3% at the contact frequency (~430 steps per period at 200 kPa),
+    /// small beside local damping's, and removes a free spin's energy by
+    /// 1e-2 in 2300 steps.
+    pub viscous_damping: f64,
     pub dt_max_factor: f64,
     pub n_delay: u32,
     pub f_inc: f64,
     pub f_dec: f64,
     pub alpha_start: f64,
     pub f_alpha: f64,
+}
+
+/// How [`FireParams`] reads and writes (pipeline files, task keys): the
+/// damped-dynamics parameters appear only with that scheme, so FIRE tasks
+/// keep the keys they had before those parameters existed, and damped-
+/// dynamics tasks changed their keys when the viscous damping was added.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct FireParamsFields {
+    #[serde(skip_serializing_if = "Scheme::is_fire")]
+    scheme: Scheme,
+    #[serde(skip_serializing_if = "is_default_damping")]
+    local_damping: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    viscous_damping: Option<f64>,
+    dt_max_factor: f64,
+    n_delay: u32,
+    f_inc: f64,
+    f_dec: f64,
+    alpha_start: f64,
+    f_alpha: f64,
+}
+
+impl Default for FireParamsFields {
+    fn default() -> Self {
+        FireParams::default().into()
+    }
+}
+
+impl From<FireParams> for FireParamsFields {
+    fn from(p: FireParams) -> Self {
+        let damped = p.scheme == Scheme::DampedDynamics;
+        Self {
+            scheme: p.scheme,
+            local_damping: p.local_damping,
+            viscous_damping: damped.then_some(p.viscous_damping),
+            dt_max_factor: p.dt_max_factor,
+            n_delay: p.n_delay,
+            f_inc: p.f_inc,
+            f_dec: p.f_dec,
+            alpha_start: p.alpha_start,
+            f_alpha: p.f_alpha,
+        }
+    }
+}
+
+impl TryFrom<FireParamsFields> for FireParams {
+    type Error = String;
+    fn try_from(f: FireParamsFields) -> Result<Self, String> {
+        if f.scheme == Scheme::Fire && f.viscous_damping.is_some_and(|v| v != 0.0) {
+            return Err(
+                "viscous_damping applies only to scheme = \"damped_dynamics\" (this one is \"fire\")"
+                    .into(),
+            );
+        }
+        Ok(Self {
+            scheme: f.scheme,
+            local_damping: f.local_damping,
+            viscous_damping: f.viscous_damping.unwrap_or(DEFAULT_VISCOUS_DAMPING),
+            dt_max_factor: f.dt_max_factor,
+            n_delay: f.n_delay,
+            f_inc: f.f_inc,
+            f_dec: f.f_dec,
+            alpha_start: f.alpha_start,
+            f_alpha: f.f_alpha,
+        })
+    }
 }
 
 /// How a state is relaxed.
@@ -76,16 +152,19 @@ impl Scheme {
 
 /// Default of [`FireParams::local_damping`].
 pub const DEFAULT_LOCAL_DAMPING: f64 = 0.7;
-
 fn is_default_damping(v: &f64) -> bool {
     *v == DEFAULT_LOCAL_DAMPING
 }
+
+/// Default of [`FireParams::viscous_damping`].
+pub const DEFAULT_VISCOUS_DAMPING: f64 = 1e-3;
 
 impl Default for FireParams {
     fn default() -> Self {
         Self {
             scheme: Scheme::Fire,
             local_damping: DEFAULT_LOCAL_DAMPING,
+            viscous_damping: DEFAULT_VISCOUS_DAMPING,
             dt_max_factor: 2.5,
             n_delay: 5,
             f_inc: 1.1,
@@ -436,6 +515,14 @@ fn damped_iterations(
 ) -> Result<RelaxReport, PhysicsError> {
     let c = params.local_damping;
     check("local_damping", c, c > 0.0 && c < 1.0, "must lie in (0, 1)")?;
+    let viscous = params.viscous_damping;
+    check(
+        "viscous_damping",
+        viscous,
+        (0.0..0.1).contains(&viscous),
+        "must lie in [0, 0.1)",
+    )?;
+    let keep = 1.0 - viscous;
     let frictional = system.frictional();
     let mut report = measure(system, 0, servo.as_deref(), criteria)?;
     if report.converged {
@@ -472,6 +559,9 @@ fn damped_iterations(
             if frictional {
                 damp(&mut p.spin[i], &p.torque[i], p.inv_inertia[i]);
             }
+            // the background: what meets no force is damped too
+            p.velocity[i] *= keep;
+            p.spin[i] *= keep;
         }
         if it % 10 == 0 || it + 1 == criteria.max_iterations {
             report = measure(system, it + 1, servo.as_deref(), criteria)?;

@@ -3,8 +3,8 @@
 //! and results (`results/<name>/seeds/<name>-seed<seed>/`), all in one store,
 //! so a seed added later reuses the others' objects; then the scatter over
 //! seeds of every number the study reports (`results/<name>/ensemble.json`,
-//! schema `data-schema/ensemble.schema.json`) and Figures 2 and 4 with the
-//! mean, a band of one standard deviation and each seed as a thin line.
+//! schema `data-schema/ensemble.schema.json`) and Figures 2, 3 and 4 with
+//! the mean, a band of one standard deviation and each seed as a thin line.
 //!
 //! Statistics over n seeds: the mean, the sample standard deviation (n - 1
 //! in the denominator; none for n = 1) and the standard error of the mean
@@ -79,6 +79,102 @@ pub struct SeedSummary {
     pub peak_reached: bool,
     /// Errors of that seed's report (closed form against the scans).
     pub errors: Vec<String>,
+    /// The paper's statements measured on this seed (docs/results.md).
+    pub checks: PaperChecks,
+}
+
+/// How one seed's run compares with the paper's statements about the
+/// shear (docs/results.md): qT flat past gamma/Delta0 = 0.3, the
+/// discriminant rising and changing sign, the onset before the peak.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PaperChecks {
+    /// The window qT's flatness is read over: from gamma/Delta0 =
+    /// [`QT_FLAT_FROM`] to the peak of q (the end of the shear when it
+    /// has no peak).
+    pub qt_window: Option<[f64; 2]>,
+    /// (max - min) / mean of qT/p0 over the window.
+    pub qt_relative_range: Option<f64>,
+    /// Least-squares slope of qT/p0 against gamma/Delta0 over the window,
+    /// and the same of q/p0 for comparison (per unit gamma/Delta0).
+    pub qt_slope: Option<f64>,
+    pub q_slope: Option<f64>,
+    /// Whether D/Gs^4 rises from each evaluated state to the next.
+    pub discriminant_monotonic: Option<bool>,
+    /// Where D/Gs^4 first turns positive, linear between the two states
+    /// around the sign change.
+    pub discriminant_zero: Option<f64>,
+    /// Whether the onset comes before the peak of q (None without either).
+    pub onset_before_peak: Option<bool>,
+}
+
+/// qT's flatness is read from this gamma/Delta0 on (the paper: "for
+/// gamma/Delta0 > 0.3").
+pub const QT_FLAT_FROM: f64 = 0.3;
+
+impl PaperChecks {
+    pub fn of(out: &RunOutput) -> PaperChecks {
+        let end = match (out.record.peak_reached, out.record.peak_gamma_over_delta0) {
+            (true, Some(g)) => Some(g),
+            _ => out.rows.last().map(|r| r.gamma_over_delta0),
+        };
+        let window: Vec<&TrajectoryRow> = match end {
+            Some(end) => out
+                .rows
+                .iter()
+                .filter(|r| r.gamma_over_delta0 >= QT_FLAT_FROM && r.gamma_over_delta0 <= end)
+                .collect(),
+            None => Vec::new(),
+        };
+        let qt: Vec<f64> = window.iter().map(|r| r.qt_over_p0).collect();
+        let (qt_relative_range, qt_slope, q_slope) = if window.len() >= 2 {
+            let (lo, hi) = qt
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                    (a.min(x), b.max(x))
+                });
+            let mean = qt.iter().sum::<f64>() / qt.len() as f64;
+            let x: Vec<f64> = window.iter().map(|r| r.gamma_over_delta0).collect();
+            let q: Vec<f64> = window.iter().map(|r| r.q_over_p0).collect();
+            (Some((hi - lo) / mean), slope(&x, &qt), slope(&x, &q))
+        } else {
+            (None, None, None)
+        };
+        let mut d: Vec<(f64, f64)> = out
+            .report
+            .iter()
+            .flat_map(|r| &r.states)
+            .filter_map(|s| Some((s.gamma_over_delta0, s.discriminant_over_gs4?)))
+            .collect();
+        d.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let discriminant_monotonic = (d.len() >= 2).then(|| d.windows(2).all(|w| w[1].1 > w[0].1));
+        let discriminant_zero = d.windows(2).find_map(|w| {
+            let ((xa, ya), (xb, yb)) = (w[0], w[1]);
+            (ya <= 0.0 && yb > 0.0).then(|| xa + (xb - xa) * (-ya) / (yb - ya))
+        });
+        let onset = out.report.as_ref().and_then(|r| r.onset_gamma_over_delta0);
+        let onset_before_peak = match (onset, out.record.peak_gamma_over_delta0) {
+            (Some(o), Some(p)) if out.record.peak_reached => Some(o < p),
+            _ => None,
+        };
+        PaperChecks {
+            qt_window: end.filter(|_| window.len() >= 2).map(|e| [QT_FLAT_FROM, e]),
+            qt_relative_range,
+            qt_slope,
+            q_slope,
+            discriminant_monotonic,
+            discriminant_zero,
+            onset_before_peak,
+        }
+    }
+}
+
+/// Least-squares slope of y against x; None when x does not vary.
+fn slope(x: &[f64], y: &[f64]) -> Option<f64> {
+    let n = x.len() as f64;
+    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
+    let sxx: f64 = x.iter().map(|a| (a - mx).powi(2)).sum();
+    let sxy: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
+    (sxx > 0.0).then(|| sxy / sxx)
 }
 
 /// One snapshot over the seeds.
@@ -118,6 +214,16 @@ pub struct EnsembleReport {
     pub delta0_stage2_volumetric: Option<Stats>,
     pub delta0_overlap: Option<Stats>,
     pub delta0_decompression: Option<Stats>,
+    /// Each seed's [`PaperChecks`] over the seeds.
+    pub qt_relative_range: Option<Stats>,
+    pub qt_slope: Option<Stats>,
+    pub q_slope: Option<Stats>,
+    pub discriminant_zero: Option<Stats>,
+    /// Seeds whose discriminant rises at every state, of the seeds with
+    /// two or more evaluated states.
+    pub discriminant_monotonic_seeds: [usize; 2],
+    /// Seeds whose onset comes before their peak of q, of the seeds with both.
+    pub onset_before_peak_seeds: [usize; 2],
     pub notes: Vec<String>,
 }
 
@@ -163,6 +269,7 @@ pub fn run_ensemble(
     let json = serde_json::to_vec_pretty(&report)?;
     super::results::write_file(&dir, "ensemble.json", &json)?;
     figure2(&outputs, &dir.join("figure2"))?;
+    figure3(&outputs, spec.analysis.figure3_state, &dir.join("figure3"))?;
     figure4(&report, &outputs, &dir.join("figure4"))?;
     Ok((
         report,
@@ -194,10 +301,16 @@ pub fn aggregate(spec: &PipelineSpec, outputs: &[(u64, PathBuf, RunOutput)]) -> 
                 peak_gamma_over_delta0: out.record.peak_gamma_over_delta0,
                 peak_reached: out.record.peak_reached,
                 errors: r.map_or_else(Vec::new, |r| r.errors.clone()),
+                checks: PaperChecks::of(out),
             }
         })
         .collect();
     let over = |f: &dyn Fn(&SeedSummary) -> Option<f64>| Stats::of(per_seed.iter().filter_map(f));
+    // [seeds for which it holds, seeds for which it could be decided]
+    let count = |f: &dyn Fn(&SeedSummary) -> Option<bool>| {
+        let decided: Vec<bool> = per_seed.iter().filter_map(f).collect();
+        [decided.iter().filter(|b| **b).count(), decided.len()]
+    };
     let mut states = Vec::new();
     for target in super::plan::snapshot_targets(spec) {
         let at: Vec<_> = outputs
@@ -268,6 +381,12 @@ pub fn aggregate(spec: &PipelineSpec, outputs: &[(u64, PathBuf, RunOutput)]) -> 
         delta0_stage2_volumetric: over(&|s| Some(s.delta0_stage2_volumetric)),
         delta0_overlap: over(&|s| Some(s.delta0_overlap)),
         delta0_decompression: over(&|s| Some(s.delta0_decompression)),
+        qt_relative_range: over(&|s| s.checks.qt_relative_range),
+        qt_slope: over(&|s| s.checks.qt_slope),
+        q_slope: over(&|s| s.checks.q_slope),
+        discriminant_zero: over(&|s| s.checks.discriminant_zero),
+        discriminant_monotonic_seeds: count(&|s| s.checks.discriminant_monotonic),
+        onset_before_peak_seeds: count(&|s| s.checks.onset_before_peak),
         per_seed,
         states,
         notes,
@@ -332,6 +451,17 @@ impl EnsembleReport {
                 Some(s) => format!("{:.3e} +- {:.1e}", s.mean, s.sd.unwrap_or(0.0)),
                 None => "-".into(),
             },
+        ));
+        out.push_str(&format!(
+            "qT/p0 from gamma/Delta0 = {QT_FLAT_FROM} to the peak: (max - min) / mean = {}, slope {} (q/p0: {}); D/Gs^4 rises at every state in {} of {} seeds, turns positive at gamma/Delta0 = {}; onset before the peak in {} of {} seeds\n",
+            pm(&self.qt_relative_range, 3),
+            pm(&self.qt_slope, 3),
+            pm(&self.q_slope, 3),
+            self.discriminant_monotonic_seeds[0],
+            self.discriminant_monotonic_seeds[1],
+            pm(&self.discriminant_zero, 3),
+            self.onset_before_peak_seeds[0],
+            self.onset_before_peak_seeds[1],
         ));
         for n in &self.notes {
             out.push_str(&format!("note: {n}\n"));
@@ -441,6 +571,87 @@ fn figure2(outputs: &[(u64, PathBuf, RunOutput)], stem: &Path) -> Result<()> {
         bands: vec![],
         areas,
         legend: SeriesLabelPosition::LowerRight,
+    }
+    .write(stem)
+}
+
+/// Figure 3 over the seeds: the forward A1111 sweep at the state nearest
+/// `wanted` (gamma/Delta0) of each seed as a thin line, the mean and a band
+/// of one standard deviation at each amplitude every seed's sweep has (the
+/// amplitudes are the pipeline's, so the seeds share them; a probe that did
+/// not converge leaves its amplitude out of its seed's sweep).
+fn figure3(outputs: &[(u64, PathBuf, RunOutput)], wanted: f64, stem: &Path) -> Result<()> {
+    let sweeps: Vec<(f64, Vec<(f64, f64)>)> = outputs
+        .iter()
+        .filter_map(|(_, _, o)| {
+            let (g, tensor) = o
+                .tensors
+                .iter()
+                .min_by(|a, b| (a.0 - wanted).abs().total_cmp(&(b.0 - wanted).abs()))?;
+            let sweep = tensor.forward("A1111")?;
+            Some((
+                *g,
+                sweep
+                    .points
+                    .iter()
+                    .map(|p| (p.amplitude.log10(), p.value / 1e6))
+                    .collect(),
+            ))
+        })
+        .collect();
+    if sweeps.is_empty() {
+        return Ok(());
+    }
+    let mut amplitudes: Vec<f64> = sweeps[0].1.iter().map(|p| p.0).collect();
+    amplitudes.retain(|x| sweeps.iter().all(|(_, s)| s.iter().any(|p| p.0 == *x)));
+    let stats: Vec<(f64, Stats)> = amplitudes
+        .iter()
+        .filter_map(|&x| {
+            let at = sweeps
+                .iter()
+                .filter_map(|(_, s)| s.iter().find(|p| p.0 == x));
+            Some((x, Stats::of(at.map(|p| p.1))?))
+        })
+        .collect();
+    let mut series = vec![Series {
+        name: "A1111 (forward), mean",
+        color: BLACK,
+        points: stats.iter().map(|(x, s)| (*x, s.mean)).collect(),
+        markers: true,
+    }];
+    for (k, (_, points)) in sweeps.iter().enumerate() {
+        series.push(Series {
+            name: if k == 0 { "each seed" } else { "" },
+            color: GREY,
+            points: points.clone(),
+            markers: false,
+        });
+    }
+    let mut states: Vec<String> = sweeps.iter().map(|(g, _)| format!("{g:.2}")).collect();
+    states.dedup();
+    let title = format!(
+        "A1111 against probe amplitude at gamma/Delta0 = {}, {} seeds",
+        states.join(", "),
+        sweeps.len()
+    );
+    LineFigure {
+        title: &title,
+        x_label: "log10 probe amplitude",
+        y_label: "A1111 (MPa)",
+        series,
+        bands: vec![],
+        areas: vec![Area {
+            name: "mean +- 1 sd",
+            color: BLACK,
+            points: stats
+                .iter()
+                .map(|(x, s)| {
+                    let sd = s.sd.unwrap_or(0.0);
+                    (*x, s.mean - sd, s.mean + sd)
+                })
+                .collect(),
+        }],
+        legend: SeriesLabelPosition::UpperRight,
     }
     .write(stem)
 }

@@ -3,7 +3,7 @@
 
 use crate::analysis::plateau::PlateauParams;
 use crate::stages::assemble::PlateauChoice;
-use crate::stages::prepare::PrepareParams;
+use crate::stages::prepare::{PrepareParams, Stage1Protocol};
 use crate::stages::probe::{Direction, ProbeParams, Sign};
 use crate::stages::shear::ShearParams;
 use serde::{Deserialize, Serialize};
@@ -524,6 +524,15 @@ impl PipelineSpec {
                 "prepare.stage1_pressure_cap",
                 p.stage1_pressure_cap.to_string(),
                 &format!("must lie in (0, prepare.pressure = {}) Pa", p.pressure),
+            ));
+        }
+        if p.stage1_protocol == Stage1Protocol::CappedVolume
+            && let Some(pc) = p.stage1_compaction_pressure
+        {
+            return Err(invalid(
+                "prepare.stage1_compaction_pressure",
+                pc.to_string(),
+                "allowed only with prepare.stage1_protocol = \"compact_and_unload\" (the default); this file sets \"capped_volume\", which has no compaction",
             ));
         }
         if let Some(pc) = p.stage1_compaction_pressure

@@ -38,13 +38,15 @@ pub struct PrepareParams {
     /// of the default p0; in a pipeline file a missing key means p0 / 20 of
     /// the file's own p0.
     pub stage1_pressure_cap: f64,
-    /// Optional (absent: off). Stage 1 first compacts at this higher pressure
-    /// (Pa), then unloads to `stage1_pressure_cap` and relaxes there: a
-    /// frictionless packing held at the low cap keeps compacting slowly and
-    /// does not relax within the iteration cap at N = 4000 (its state is
-    /// then set by the cap); held at p0 it compacts faster, relaxes, and is
-    /// unloaded and relaxed again in about the same total iterations, so the
-    /// state no longer depends on the cap (docs/tradeoff.md).
+    /// How stage 1 ends (docs/physics.md, "Preparation"): by default the
+    /// frictionless packing is compacted at `stage1_compaction_pressure`,
+    /// unloaded to `stage1_pressure_cap` and relaxed there, which converges;
+    /// "capped_volume" relaxes under the cap directly, where a packing near
+    /// jamming creeps and its state is set by the iteration cap.
+    pub stage1_protocol: Stage1Protocol,
+    /// Pressure (Pa) the default stage 1 compacts at before unloading
+    /// (absent: p0, `pressure`). Only with `stage1_protocol =
+    /// "compact_and_unload"`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stage1_compaction_pressure: Option<f64>,
     /// How far below `stage1_solid_fraction` jamming may happen before the
@@ -76,6 +78,7 @@ impl Default for PrepareParams {
             initial_solid_fraction: 0.3,
             stage1_solid_fraction: 0.64,
             stage1_pressure_cap: 1e4,
+            stage1_protocol: Stage1Protocol::CompactAndUnload,
             stage1_compaction_pressure: None,
             stage1_solid_fraction_tolerance: 0.02,
             stage1_relax: RelaxCriteria {
@@ -96,6 +99,40 @@ impl Default for PrepareParams {
             rattler_min_contacts: 4,
             decompression_steps: 4,
             decompression_strain: 1e-4,
+        }
+    }
+}
+
+/// How stage 1 of the preparation ends (the frictionless compression to a
+/// solid fraction near jamming at "pressure ~ 0").
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stage1Protocol {
+    /// Compress towards `stage1_solid_fraction` until the pressure reaches
+    /// the compaction pressure (p0 unless set) and relax there, then unload
+    /// to `stage1_pressure_cap` and relax again. Held at p0 the frictionless
+    /// packing compacts and relaxes within about 1.2e5 iterations at
+    /// N = 4000; unloading takes about 8e4 more, and every relaxation meets
+    /// its tolerances, so the state does not depend on an iteration cap.
+    #[default]
+    CompactAndUnload,
+    /// Compress towards `stage1_solid_fraction` until the pressure reaches
+    /// `stage1_pressure_cap` and relax there. Near jamming the packing keeps
+    /// compacting at that low pressure (avalanches of rearrangements): at
+    /// N = 4000 it does not relax within 4e5 iterations, so its state is set
+    /// by the iteration cap. Kept to reproduce earlier results.
+    CappedVolume,
+}
+
+impl PrepareParams {
+    /// The pressure stage 1 compacts at before it unloads to its cap; none
+    /// for the capped-volume protocol.
+    pub fn stage1_compaction(&self) -> Option<f64> {
+        match self.stage1_protocol {
+            Stage1Protocol::CompactAndUnload => {
+                Some(self.stage1_compaction_pressure.unwrap_or(self.pressure))
+            }
+            Stage1Protocol::CappedVolume => None,
         }
     }
 }
@@ -194,7 +231,14 @@ impl PrepareParams {
                 self.stage1_pressure_cap, self.pressure
             ));
         }
-        if let Some(pc) = self.stage1_compaction_pressure
+        if self.stage1_protocol == Stage1Protocol::CappedVolume
+            && let Some(pc) = self.stage1_compaction_pressure
+        {
+            return bad(format!(
+                "stage1_compaction_pressure = {pc}: only with stage1_protocol = \"compact_and_unload\" (it is \"capped_volume\")"
+            ));
+        }
+        if let Some(pc) = self.stage1_compaction()
             && !(pc > self.stage1_pressure_cap && pc.is_finite())
         {
             return bad(format!(
@@ -287,8 +331,7 @@ pub fn prepare(params: &PrepareParams, monitor: &mut dyn Monitor) -> Result<Prep
     );
     let mut volume = CappedVolumeServo::new(
         p.stage1_solid_fraction,
-        p.stage1_compaction_pressure
-            .unwrap_or(p.stage1_pressure_cap),
+        p.stage1_compaction().unwrap_or(p.stage1_pressure_cap),
         p.servo_max_strain,
     )?;
     let mut stage1 = relax_in_rounds(
@@ -304,7 +347,7 @@ pub fn prepare(params: &PrepareParams, monitor: &mut dyn Monitor) -> Result<Prep
             );
         },
     )?;
-    if let Some(pc) = p.stage1_compaction_pressure {
+    if let Some(pc) = p.stage1_compaction() {
         let phi = system.particles.solid_volume() / system.cell().volume();
         monitor.event(
             Level::Info,
