@@ -933,44 +933,54 @@ fn a_seed_ensemble_aggregates_its_seeds_and_reuses_them() {
             });
         let mean = window.iter().sum::<f64>() / window.len() as f64;
         // trajectory.csv holds qT/p0 to 6 decimals
-        let range = checks["qt_relative_range"].as_f64().unwrap();
+        let range = checks["qt_to_peak"]["qt_relative_range"].as_f64().unwrap();
         assert!(
             (range - (hi - lo) / mean).abs() < 2e-5,
             "seed {s}: {checks}, {} from trajectory.csv",
             (hi - lo) / mean
         );
-        let d: Vec<(f64, f64)> = reports[k]["states"]
+        // D at every state, and over the sheared snapshots (0.05 and 0.1)
+        let d: Vec<(f64, f64, f64)> = reports[k]["states"]
             .as_array()
             .unwrap()
             .iter()
             .filter_map(|st| {
                 Some((
+                    st["target_gamma_over_delta0"].as_f64()?,
                     st["gamma_over_delta0"].as_f64()?,
                     st["discriminant_over_gs4"].as_f64()?,
                 ))
             })
             .collect();
-        if d.len() >= 2 {
-            let rising = d.windows(2).all(|w| w[1].1 > w[0].1);
+        let sheared: Vec<&(f64, f64, f64)> =
+            d.iter().filter(|x| x.0 == 0.05 || x.0 == 0.1).collect();
+        if sheared.len() >= 2 {
+            let rising = sheared.windows(2).all(|w| w[1].2 > w[0].2);
             assert_eq!(checks["discriminant_monotonic"].as_bool(), Some(rising));
+            assert_eq!(
+                checks["discriminant_falls"].as_array().unwrap().is_empty(),
+                rising
+            );
         }
         if let Some(zero) = checks["discriminant_zero"].as_f64() {
             assert!(
                 d.windows(2)
-                    .any(|w| w[0].1 <= 0.0 && w[1].1 > 0.0 && (w[0].0..=w[1].0).contains(&zero)),
+                    .any(|w| w[0].2 <= 0.0 && w[1].2 > 0.0 && (w[0].1..=w[1].1).contains(&zero)),
                 "seed {s}: D = 0 at {zero} is not between a sign change: {d:?}"
             );
         }
     }
     let ranges: Vec<f64> = (0..3)
         .map(|k| {
-            ens["per_seed"][k]["checks"]["qt_relative_range"]
+            ens["per_seed"][k]["checks"]["qt_to_peak"]["qt_relative_range"]
                 .as_f64()
                 .unwrap()
         })
         .collect();
     assert!(close(
-        ens["qt_relative_range"]["mean"].as_f64().unwrap(),
+        ens["qt_to_peak"]["qt_relative_range"]["mean"]
+            .as_f64()
+            .unwrap(),
         mean_sd(&ranges).0
     ));
     for f in [

@@ -88,3 +88,23 @@ fn a_misspelled_material_key_is_an_error() {
     let e = load("name = \"q\"\n[prepare.material]\nshear_modulis = 3e10").unwrap_err();
     assert!(e.contains("q.toml") && e.contains("shear_modulis"), "{e}");
 }
+
+/// `viscous_damping` belongs to damped dynamics: with FIRE only its default
+/// is accepted (a file may list every key), and it is in no FIRE task key.
+#[test]
+fn viscous_damping_is_refused_with_fire() {
+    let e = load("name = \"q\"\n[shear.fire]\nviscous_damping = 0.01").unwrap_err();
+    assert!(
+        e.contains("q.toml") && e.contains("viscous_damping") && e.contains("damped_dynamics"),
+        "{e}"
+    );
+    let fire = load("name = \"q\"\n[shear.fire]\nviscous_damping = 1e-3").unwrap();
+    let json = serde_json::to_string(&fire.shear.fire).unwrap();
+    assert!(!json.contains("viscous"), "{json}");
+    let damped =
+        load("name = \"q\"\n[shear.fire]\nscheme = \"damped_dynamics\"\nviscous_damping = 0.01")
+            .unwrap();
+    assert_eq!(damped.shear.fire.viscous_damping, 0.01);
+    let json = serde_json::to_string(&damped.shear.fire).unwrap();
+    assert!(json.contains("\"viscous_damping\":0.01"), "{json}");
+}

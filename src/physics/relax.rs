@@ -111,11 +111,16 @@ impl From<FireParams> for FireParamsFields {
 impl TryFrom<FireParamsFields> for FireParams {
     type Error = String;
     fn try_from(f: FireParamsFields) -> Result<Self, String> {
-        if f.scheme == Scheme::Fire && f.viscous_damping.is_some_and(|v| v != 0.0) {
-            return Err(
-                "viscous_damping applies only to scheme = \"damped_dynamics\" (this one is \"fire\")"
-                    .into(),
-            );
+        // FIRE ignores it: its default is accepted (a file listing every key),
+        // another value would be a setting that does nothing
+        if f.scheme == Scheme::Fire
+            && f.viscous_damping
+                .is_some_and(|v| v != DEFAULT_VISCOUS_DAMPING)
+        {
+            return Err(format!(
+                "viscous_damping = {}: applies only to scheme = \"damped_dynamics\" (this one is \"fire\")",
+                f.viscous_damping.unwrap_or_default()
+            ));
         }
         Ok(Self {
             scheme: f.scheme,

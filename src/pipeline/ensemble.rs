@@ -84,84 +84,157 @@ pub struct SeedSummary {
 }
 
 /// How one seed's run compares with the paper's statements about the
-/// shear (docs/results.md): qT flat past gamma/Delta0 = 0.3, the
-/// discriminant rising and changing sign, the onset before the peak.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// shear (docs/results.md): qT constant past gamma/Delta0 = 0.3, the
+/// discriminant growing monotonically and changing sign, the onset before
+/// the peak of q.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PaperChecks {
-    /// The window qT's flatness is read over: from gamma/Delta0 =
-    /// [`QT_FLAT_FROM`] to the peak of q (the end of the shear when it
-    /// has no peak).
-    pub qt_window: Option<[f64; 2]>,
-    /// (max - min) / mean of qT/p0 over the window.
-    pub qt_relative_range: Option<f64>,
-    /// Least-squares slope of qT/p0 against gamma/Delta0 over the window,
-    /// and the same of q/p0 for comparison (per unit gamma/Delta0).
-    pub qt_slope: Option<f64>,
-    pub q_slope: Option<f64>,
-    /// Whether D/Gs^4 rises from each evaluated state to the next.
+    /// qT's flatness up to the peak of q (the pre-peak regime the paper
+    /// describes; the end of the shear when it has no peak).
+    pub qt_to_peak: Option<Flatness>,
+    /// The same up to the last snapshot (the range of the paper's states).
+    pub qt_to_last_state: Option<Flatness>,
+    /// Whether D/Gs^4 rises from each sheared snapshot (gamma/Delta0 > 0,
+    /// the pipeline's `states.snapshots`; not the states the onset's
+    /// refinement added, which are 0.02 apart and within the probes'
+    /// scatter) to the next.
     pub discriminant_monotonic: Option<bool>,
-    /// Where D/Gs^4 first turns positive, linear between the two states
-    /// around the sign change.
+    /// The steps between sheared snapshots where D/Gs^4 falls: [from, to]
+    /// in gamma/Delta0.
+    pub discriminant_falls: Vec<[f64; 2]>,
+    /// Where D/Gs^4 first turns positive over every evaluated state, linear
+    /// between the two states around the sign change.
     pub discriminant_zero: Option<f64>,
-    /// Whether the onset comes before the peak of q (None without either).
+    /// Whether the onset comes before the peak of q (true too when q still
+    /// rises at the end of the shear, past the onset; None without an onset).
     pub onset_before_peak: Option<bool>,
+}
+
+/// qT/p0 over a window of gamma/Delta0 from [`QT_FLAT_FROM`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Flatness {
+    /// [from, to] in gamma/Delta0.
+    pub window: [f64; 2],
+    /// (max - min) / mean of qT/p0 over the window.
+    pub qt_relative_range: f64,
+    /// Least-squares slopes of qT/p0 and of q/p0 against gamma/Delta0 over
+    /// the window (per unit gamma/Delta0).
+    pub qt_slope: f64,
+    pub q_slope: f64,
+}
+
+/// [`Flatness`] over the seeds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FlatnessStats {
+    /// The window's end (gamma/Delta0).
+    pub end: Option<Stats>,
+    pub qt_relative_range: Option<Stats>,
+    pub qt_slope: Option<Stats>,
+    pub q_slope: Option<Stats>,
+}
+
+impl FlatnessStats {
+    fn over(seeds: &[SeedSummary], f: impl Fn(&PaperChecks) -> Option<Flatness>) -> Self {
+        let of = |g: &dyn Fn(&Flatness) -> f64| {
+            Stats::of(seeds.iter().filter_map(|s| f(&s.checks)).map(|x| g(&x)))
+        };
+        FlatnessStats {
+            end: of(&|x| x.window[1]),
+            qt_relative_range: of(&|x| x.qt_relative_range),
+            qt_slope: of(&|x| x.qt_slope),
+            q_slope: of(&|x| x.q_slope),
+        }
+    }
 }
 
 /// qT's flatness is read from this gamma/Delta0 on (the paper: "for
 /// gamma/Delta0 > 0.3").
 pub const QT_FLAT_FROM: f64 = 0.3;
 
-impl PaperChecks {
-    pub fn of(out: &RunOutput) -> PaperChecks {
-        let end = match (out.record.peak_reached, out.record.peak_gamma_over_delta0) {
-            (true, Some(g)) => Some(g),
-            _ => out.rows.last().map(|r| r.gamma_over_delta0),
-        };
-        let window: Vec<&TrajectoryRow> = match end {
-            Some(end) => out
-                .rows
-                .iter()
-                .filter(|r| r.gamma_over_delta0 >= QT_FLAT_FROM && r.gamma_over_delta0 <= end)
-                .collect(),
-            None => Vec::new(),
-        };
-        let qt: Vec<f64> = window.iter().map(|r| r.qt_over_p0).collect();
-        let (qt_relative_range, qt_slope, q_slope) = if window.len() >= 2 {
-            let (lo, hi) = qt
-                .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
-                    (a.min(x), b.max(x))
-                });
-            let mean = qt.iter().sum::<f64>() / qt.len() as f64;
-            let x: Vec<f64> = window.iter().map(|r| r.gamma_over_delta0).collect();
-            let q: Vec<f64> = window.iter().map(|r| r.q_over_p0).collect();
-            (Some((hi - lo) / mean), slope(&x, &qt), slope(&x, &q))
-        } else {
-            (None, None, None)
-        };
-        let mut d: Vec<(f64, f64)> = out
-            .report
+impl Flatness {
+    /// Over the rows with gamma/Delta0 in [QT_FLAT_FROM, end]; None with
+    /// fewer than two.
+    fn of(rows: &[TrajectoryRow], end: f64) -> Option<Flatness> {
+        let window: Vec<&TrajectoryRow> = rows
             .iter()
-            .flat_map(|r| &r.states)
-            .filter_map(|s| Some((s.gamma_over_delta0, s.discriminant_over_gs4?)))
+            .filter(|r| r.gamma_over_delta0 >= QT_FLAT_FROM && r.gamma_over_delta0 <= end)
             .collect();
-        d.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let discriminant_monotonic = (d.len() >= 2).then(|| d.windows(2).all(|w| w[1].1 > w[0].1));
-        let discriminant_zero = d.windows(2).find_map(|w| {
+        if window.len() < 2 {
+            return None;
+        }
+        let qt: Vec<f64> = window.iter().map(|r| r.qt_over_p0).collect();
+        let q: Vec<f64> = window.iter().map(|r| r.q_over_p0).collect();
+        let x: Vec<f64> = window.iter().map(|r| r.gamma_over_delta0).collect();
+        let (lo, hi) = qt
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            });
+        let mean = qt.iter().sum::<f64>() / qt.len() as f64;
+        Some(Flatness {
+            window: [QT_FLAT_FROM, end],
+            qt_relative_range: (hi - lo) / mean,
+            qt_slope: slope(&x, &qt)?,
+            q_slope: slope(&x, &q)?,
+        })
+    }
+}
+
+impl PaperChecks {
+    /// The checks of one seed's run; `snapshots` are the pipeline's
+    /// `states.snapshots` targets.
+    pub fn of(out: &RunOutput, snapshots: &[f64]) -> PaperChecks {
+        let rows = &out.rows;
+        let peak_end = match (out.record.peak_reached, out.record.peak_gamma_over_delta0) {
+            (true, Some(g)) => Some(g),
+            _ => rows.last().map(|r| r.gamma_over_delta0),
+        };
+        let states: Vec<&crate::stages::evaluate::StateReport> =
+            out.report.iter().flat_map(|r| &r.states).collect();
+        // the last snapshot's own gamma/Delta0 (the first step at or past
+        // its target)
+        let last_state = snapshots.iter().copied().fold(f64::NAN, f64::max);
+        let last_state_end = states
+            .iter()
+            .find(|s| s.target_gamma_over_delta0 == last_state)
+            .map(|s| s.gamma_over_delta0);
+        let d_of = |only_snapshots: bool| {
+            let mut d: Vec<(f64, f64)> = states
+                .iter()
+                .filter(|s| {
+                    !only_snapshots
+                        || (s.target_gamma_over_delta0 > 0.0
+                            && snapshots.contains(&s.target_gamma_over_delta0))
+                })
+                .filter_map(|s| Some((s.gamma_over_delta0, s.discriminant_over_gs4?)))
+                .collect();
+            d.sort_by(|a, b| a.0.total_cmp(&b.0));
+            d
+        };
+        let sheared = d_of(true);
+        let discriminant_falls: Vec<[f64; 2]> = sheared
+            .windows(2)
+            .filter(|w| w[1].1 <= w[0].1)
+            .map(|w| [w[0].0, w[1].0])
+            .collect();
+        let discriminant_zero = d_of(false).windows(2).find_map(|w| {
             let ((xa, ya), (xb, yb)) = (w[0], w[1]);
             (ya <= 0.0 && yb > 0.0).then(|| xa + (xb - xa) * (-ya) / (yb - ya))
         });
         let onset = out.report.as_ref().and_then(|r| r.onset_gamma_over_delta0);
-        let onset_before_peak = match (onset, out.record.peak_gamma_over_delta0) {
-            (Some(o), Some(p)) if out.record.peak_reached => Some(o < p),
+        // without a peak in the sheared range q still rises at its end, so
+        // the peak comes after the end
+        let end = rows.last().map(|r| r.gamma_over_delta0);
+        let onset_before_peak = match (onset, out.record.peak_gamma_over_delta0, end) {
+            (Some(o), Some(p), _) if out.record.peak_reached => Some(o < p),
+            (Some(o), _, Some(e)) if !out.record.peak_reached && o < e => Some(true),
             _ => None,
         };
         PaperChecks {
-            qt_window: end.filter(|_| window.len() >= 2).map(|e| [QT_FLAT_FROM, e]),
-            qt_relative_range,
-            qt_slope,
-            q_slope,
-            discriminant_monotonic,
+            qt_to_peak: peak_end.and_then(|e| Flatness::of(rows, e)),
+            qt_to_last_state: last_state_end.and_then(|e| Flatness::of(rows, e)),
+            discriminant_monotonic: (sheared.len() >= 2).then_some(discriminant_falls.is_empty()),
+            discriminant_falls,
             discriminant_zero,
             onset_before_peak,
         }
@@ -214,13 +287,13 @@ pub struct EnsembleReport {
     pub delta0_stage2_volumetric: Option<Stats>,
     pub delta0_overlap: Option<Stats>,
     pub delta0_decompression: Option<Stats>,
-    /// Each seed's [`PaperChecks`] over the seeds.
-    pub qt_relative_range: Option<Stats>,
-    pub qt_slope: Option<Stats>,
-    pub q_slope: Option<Stats>,
+    /// Each seed's [`PaperChecks`] over the seeds: qT's flatness up to the
+    /// peak and up to the last snapshot, where D turns positive.
+    pub qt_to_peak: FlatnessStats,
+    pub qt_to_last_state: FlatnessStats,
     pub discriminant_zero: Option<Stats>,
-    /// Seeds whose discriminant rises at every state, of the seeds with
-    /// two or more evaluated states.
+    /// Seeds whose discriminant rises at every sheared snapshot, of the
+    /// seeds with two or more.
     pub discriminant_monotonic_seeds: [usize; 2],
     /// Seeds whose onset comes before their peak of q, of the seeds with both.
     pub onset_before_peak_seeds: [usize; 2],
@@ -279,6 +352,7 @@ pub fn run_ensemble(
 
 /// The ensemble's statistics from each seed's output.
 pub fn aggregate(spec: &PipelineSpec, outputs: &[(u64, PathBuf, RunOutput)]) -> EnsembleReport {
+    let snapshots = super::plan::snapshot_targets(spec);
     let per_seed: Vec<SeedSummary> = outputs
         .iter()
         .map(|(seed, results, out)| {
@@ -301,7 +375,7 @@ pub fn aggregate(spec: &PipelineSpec, outputs: &[(u64, PathBuf, RunOutput)]) -> 
                 peak_gamma_over_delta0: out.record.peak_gamma_over_delta0,
                 peak_reached: out.record.peak_reached,
                 errors: r.map_or_else(Vec::new, |r| r.errors.clone()),
-                checks: PaperChecks::of(out),
+                checks: PaperChecks::of(out, &snapshots),
             }
         })
         .collect();
@@ -365,6 +439,17 @@ pub fn aggregate(spec: &PipelineSpec, outputs: &[(u64, PathBuf, RunOutput)]) -> 
             without.join(", ")
         ));
     }
+    let no_peak: Vec<String> = per_seed
+        .iter()
+        .filter(|s| !s.peak_reached)
+        .map(|s| s.seed.to_string())
+        .collect();
+    if !no_peak.is_empty() {
+        notes.push(format!(
+            "q still rises at the end of the shear of seed(s) {}: the peak's statistics are over the others",
+            no_peak.join(", ")
+        ));
+    }
     if per_seed.iter().any(|s| !s.errors.is_empty()) {
         notes.push("some seeds' reports list errors (see per_seed.errors)".to_string());
     }
@@ -373,17 +458,17 @@ pub fn aggregate(spec: &PipelineSpec, outputs: &[(u64, PathBuf, RunOutput)]) -> 
         seeds: spec.seed_list(),
         onset_gamma_over_delta0: over(&|s| s.onset_gamma_over_delta0),
         psi_deg_at_onset: over(&|s| s.psi_deg_at_onset),
-        peak_q_over_p0: over(&|s| s.peak_q_over_p0),
-        peak_gamma_over_delta0: over(&|s| s.peak_gamma_over_delta0),
+        // a seed whose q still rises at the end of its shear has no peak
+        peak_q_over_p0: over(&|s| s.peak_q_over_p0.filter(|_| s.peak_reached)),
+        peak_gamma_over_delta0: over(&|s| s.peak_gamma_over_delta0.filter(|_| s.peak_reached)),
         phi: over(&|s| Some(s.phi)),
         z: over(&|s| Some(s.z)),
         z_no_rattlers: over(&|s| Some(s.z_no_rattlers)),
         delta0_stage2_volumetric: over(&|s| Some(s.delta0_stage2_volumetric)),
         delta0_overlap: over(&|s| Some(s.delta0_overlap)),
         delta0_decompression: over(&|s| Some(s.delta0_decompression)),
-        qt_relative_range: over(&|s| s.checks.qt_relative_range),
-        qt_slope: over(&|s| s.checks.qt_slope),
-        q_slope: over(&|s| s.checks.q_slope),
+        qt_to_peak: FlatnessStats::over(&per_seed, |c| c.qt_to_peak),
+        qt_to_last_state: FlatnessStats::over(&per_seed, |c| c.qt_to_last_state),
         discriminant_zero: over(&|s| s.checks.discriminant_zero),
         discriminant_monotonic_seeds: count(&|s| s.checks.discriminant_monotonic),
         onset_before_peak_seeds: count(&|s| s.checks.onset_before_peak),
@@ -452,11 +537,20 @@ impl EnsembleReport {
                 None => "-".into(),
             },
         ));
+        for (to, f) in [
+            ("the peak of q", &self.qt_to_peak),
+            ("the last state", &self.qt_to_last_state),
+        ] {
+            out.push_str(&format!(
+                "qT/p0 from gamma/Delta0 = {QT_FLAT_FROM} to {to} ({}): (max - min) / mean = {}, slope {} (q/p0: {})\n",
+                pm(&f.end, 3),
+                pm(&f.qt_relative_range, 3),
+                pm(&f.qt_slope, 3),
+                pm(&f.q_slope, 3),
+            ));
+        }
         out.push_str(&format!(
-            "qT/p0 from gamma/Delta0 = {QT_FLAT_FROM} to the peak: (max - min) / mean = {}, slope {} (q/p0: {}); D/Gs^4 rises at every state in {} of {} seeds, turns positive at gamma/Delta0 = {}; onset before the peak in {} of {} seeds\n",
-            pm(&self.qt_relative_range, 3),
-            pm(&self.qt_slope, 3),
-            pm(&self.q_slope, 3),
+            "D/Gs^4 rises at every sheared snapshot in {} of {} seeds, turns positive at gamma/Delta0 = {}; onset before the peak of q in {} of {} seeds\n",
             self.discriminant_monotonic_seeds[0],
             self.discriminant_monotonic_seeds[1],
             pm(&self.discriminant_zero, 3),
