@@ -48,10 +48,11 @@ pub struct FireParams {
     /// Background viscous damping of the damped-dynamics scheme: the fraction
     /// of every velocity and spin removed per engine step, in [0, 0.1). Local
     /// damping scales with the net force, so a motion that meets no force is
-    /// never damped by it: a sphere held by two opposed contacts spins freely
-    /// about their common normal (Hertz-Mindlin has no twisting resistance),
-    /// and such spins kept K/E at 1e-10 under a probe, never meeting the
-    /// kinetic criterion (docs/physics.md). 1e-3 per step is a damping ratio
+    /// never damped by it: rattlers resting on two nearly unloaded contacts
+    /// kept spinning and K/E at 1e-10 under a probe, which then missed the
+    /// kinetic criterion (docs/physics.md); a sphere between two opposed
+    /// contacts spinning about their line meets no torque at all
+    /// (Hertz-Mindlin has no twisting resistance). 1e-3 per step is a damping ratio
     /// of ~3% at the contact frequency (~430 steps per period at 200 kPa),
     /// small beside local damping's, and removes a free spin's energy by
     /// 1e-2 in 2300 steps.
@@ -157,6 +158,7 @@ impl Scheme {
 
 /// Default of [`FireParams::local_damping`].
 pub const DEFAULT_LOCAL_DAMPING: f64 = 0.7;
+
 fn is_default_damping(v: &f64) -> bool {
     *v == DEFAULT_LOCAL_DAMPING
 }

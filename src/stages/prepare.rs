@@ -111,9 +111,10 @@ pub enum Stage1Protocol {
     /// Compress towards `stage1_solid_fraction` until the pressure reaches
     /// the compaction pressure (p0 unless set) and relax there, then unload
     /// to `stage1_pressure_cap` and relax again. Held at p0 the frictionless
-    /// packing compacts and relaxes within about 1.2e5 iterations at
-    /// N = 4000; unloading takes about 8e4 more, and every relaxation meets
-    /// its tolerances, so the state does not depend on an iteration cap.
+    /// packing compacts and relaxes in 1.2e5-2.4e5 iterations at N = 4000
+    /// (the paper pipeline's seeds), unloading takes 0.8e5-1.2e5 more, and
+    /// every relaxation meets its tolerances, so the state does not depend
+    /// on an iteration cap.
     #[default]
     CompactAndUnload,
     /// Compress towards `stage1_solid_fraction` until the pressure reaches
