@@ -812,9 +812,27 @@ fn mean_sd(v: &[f64]) -> (f64, f64) {
 /// the seeds' own reports (and match its schema).
 #[test]
 fn a_seed_ensemble_aggregates_its_seeds_and_reuses_them() {
-    let (dir, _) = setup(&tiny_ensemble("[7, 8]"));
+    // first one seed under the same name: its single-run results must not
+    // stay beside the ensemble's
+    let (dir, _) = setup(TINY);
     let d = dir.path();
     run_ok(d, &["run", "p.toml", "--jobs", "2"]);
+    assert!(d.join("results/tiny/report.json").is_file());
+    std::fs::write(d.join("p.toml"), tiny_ensemble("[7, 8]")).unwrap();
+    let out = run_ok(d, &["run", "p.toml", "--jobs", "2"]);
+    assert!(
+        out.contains("what an earlier run of another shape left"),
+        "{out}"
+    );
+    for stale in [
+        "report.json",
+        "prepared.json",
+        "trajectory.csv",
+        "run.json",
+        "logs",
+    ] {
+        assert!(!d.join("results/tiny").join(stale).exists(), "{stale} left");
+    }
     std::fs::write(d.join("p.toml"), tiny_ensemble("[7, 8, 9]")).unwrap();
     let out = run_ok(d, &["run", "p.toml", "--jobs", "2"]);
     assert!(out.contains("ensemble tiny: seeds [7, 8, 9]"), "{out}");

@@ -107,4 +107,13 @@ fn viscous_damping_is_refused_with_fire() {
     assert_eq!(damped.shear.fire.viscous_damping, 0.01);
     let json = serde_json::to_string(&damped.shear.fire).unwrap();
     assert!(json.contains("\"viscous_damping\":0.01"), "{json}");
+    // out of range: refused when the file is read, with the key
+    let e = load(
+        "name = \"q\"\n[probe.relax.fire]\nscheme = \"damped_dynamics\"\nviscous_damping = 0.5",
+    )
+    .unwrap_err();
+    assert!(
+        e.contains("probe.relax.fire.viscous_damping") && e.contains("[0, 0.1)"),
+        "{e}"
+    );
 }

@@ -208,10 +208,6 @@ fn window_fit(values: &[f64], rel_tol: f64) -> Option<(f64, f64)> {
     (spread <= rel_tol).then_some((m, spread))
 }
 
-/// Runs (plateaus) of at least `min_points` consecutive points whose values
-/// stay within `rel_tol` of the run's median, searched from index `start` on,
-/// grown greedily left to right and not overlapping. No validation of the
-/// sweep; see [`find_plateaus`].
 /// The run made of the sweep points `indices` (consecutive), if they lie
 /// within `rel_tol` of their median.
 fn run_of(sweep: &[(f64, f64)], indices: &[usize], rel_tol: f64) -> Option<Plateau> {
@@ -228,6 +224,10 @@ fn run_of(sweep: &[(f64, f64)], indices: &[usize], rel_tol: f64) -> Option<Plate
     })
 }
 
+/// Runs (plateaus) of at least `min_points` consecutive points whose values
+/// stay within `rel_tol` of the run's median, searched from index `start` on,
+/// grown greedily left to right and not overlapping. No validation of the
+/// sweep; see [`find_plateaus`].
 pub fn find_runs(
     sweep: &[(f64, f64)],
     rel_tol: f64,
@@ -433,17 +433,6 @@ pub fn find_plateaus_with_sliding(
             None
         }
         Some(run) => {
-            let mut reasons = Vec::new();
-            if run.indices[0] != 0 {
-                reasons.push(format!(
-                    "starts at amplitude {:e} (index {}), not at the smallest amplitude {:e} \
-                     of the sweep, which is not flat from its first point",
-                    run.first_amplitude, run.indices[0], sweep[0].0
-                ));
-            }
-            if let Some(r) = slope_reason(&run, params) {
-                reasons.push(r);
-            }
             // the elastic range ends where contacts start sliding: a run
             // that starts at the first amplitude keeps its points before the
             // first such probe when they are enough for a plateau
@@ -463,6 +452,17 @@ pub fn find_plateaus_with_sliding(
                     run.last_amplitude
                 ));
                 run = cut;
+            }
+            let mut reasons = Vec::new();
+            if run.indices[0] != 0 {
+                reasons.push(format!(
+                    "starts at amplitude {:e} (index {}), not at the smallest amplitude {:e} \
+                     of the sweep, which is not flat from its first point",
+                    run.first_amplitude, run.indices[0], sweep[0].0
+                ));
+            }
+            if let Some(r) = slope_reason(&run, params) {
+                reasons.push(r);
             }
             if let Some(s) = started_sliding {
                 let sliding: Vec<usize> = run.indices.iter().map(|&k| s[k]).collect();

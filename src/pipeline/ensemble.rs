@@ -90,7 +90,10 @@ pub struct SeedSummary {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PaperChecks {
     /// qT's flatness up to the peak of q (the pre-peak regime the paper
-    /// describes; the end of the shear when it has no peak).
+    /// describes). For a seed without a peak in its sheared range (its
+    /// largest q in the last tenth of the shear: q still rises, or is flat,
+    /// there) the window ends at the end of the shear, which is then all
+    /// pre-peak.
     pub qt_to_peak: Option<Flatness>,
     /// The same up to the last snapshot (the range of the paper's states).
     pub qt_to_last_state: Option<Flatness>,
@@ -102,8 +105,9 @@ pub struct PaperChecks {
     /// The steps between sheared snapshots where D/Gs^4 falls: [from, to]
     /// in gamma/Delta0.
     pub discriminant_falls: Vec<[f64; 2]>,
-    /// Where D/Gs^4 first turns positive over every evaluated state, linear
-    /// between the two states around the sign change.
+    /// Where D/Gs^4 first turns positive over the sheared states (every
+    /// evaluated state but the isotropic one, where D sits at its isotropy
+    /// baseline), linear between the two states around the sign change.
     pub discriminant_zero: Option<f64>,
     /// Whether the onset comes before the peak of q (true too when q still
     /// rises at the end of the shear, past the onset; None without an onset).
@@ -171,12 +175,17 @@ impl Flatness {
                 (a.min(v), b.max(v))
             });
         let mean = qt.iter().sum::<f64>() / qt.len() as f64;
-        Some(Flatness {
+        let f = Flatness {
             window: [QT_FLAT_FROM, end],
             qt_relative_range: (hi - lo) / mean,
             qt_slope: slope(&x, &qt)?,
             q_slope: slope(&x, &q)?,
-        })
+        };
+        // a mean qT of 0 (or a non-finite row) has no relative range
+        [f.qt_relative_range, f.qt_slope, f.q_slope]
+            .iter()
+            .all(|v| v.is_finite())
+            .then_some(f)
     }
 }
 
@@ -198,26 +207,26 @@ impl PaperChecks {
             .iter()
             .find(|s| s.target_gamma_over_delta0 == last_state)
             .map(|s| s.gamma_over_delta0);
-        let d_of = |only_snapshots: bool| {
-            let mut d: Vec<(f64, f64)> = states
-                .iter()
-                .filter(|s| {
-                    !only_snapshots
-                        || (s.target_gamma_over_delta0 > 0.0
-                            && snapshots.contains(&s.target_gamma_over_delta0))
-                })
-                .filter_map(|s| Some((s.gamma_over_delta0, s.discriminant_over_gs4?)))
-                .collect();
-            d.sort_by(|a, b| a.0.total_cmp(&b.0));
-            d
-        };
-        let sheared = d_of(true);
+        let mut sheared: Vec<(f64, f64)> = states
+            .iter()
+            .filter(|s| {
+                s.target_gamma_over_delta0 > 0.0 && snapshots.contains(&s.target_gamma_over_delta0)
+            })
+            .filter_map(|s| Some((s.gamma_over_delta0, s.discriminant_over_gs4?)))
+            .collect();
+        sheared.sort_by(|a, b| a.0.total_cmp(&b.0));
         let discriminant_falls: Vec<[f64; 2]> = sheared
             .windows(2)
             .filter(|w| w[1].1 <= w[0].1)
             .map(|w| [w[0].0, w[1].0])
             .collect();
-        let discriminant_zero = d_of(false).windows(2).find_map(|w| {
+        let mut sheared_states: Vec<(f64, f64)> = states
+            .iter()
+            .filter(|s| s.target_gamma_over_delta0 > 0.0)
+            .filter_map(|s| Some((s.gamma_over_delta0, s.discriminant_over_gs4?)))
+            .collect();
+        sheared_states.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let discriminant_zero = sheared_states.windows(2).find_map(|w| {
             let ((xa, ya), (xb, yb)) = (w[0], w[1]);
             (ya <= 0.0 && yb > 0.0).then(|| xa + (xb - xa) * (-ya) / (yb - ya))
         });
@@ -295,7 +304,9 @@ pub struct EnsembleReport {
     /// Seeds whose discriminant rises at every sheared snapshot, of the
     /// seeds with two or more.
     pub discriminant_monotonic_seeds: [usize; 2],
-    /// Seeds whose onset comes before their peak of q, of the seeds with both.
+    /// Seeds whose onset comes before their peak of q, of the seeds with an
+    /// onset (one without a peak in its sheared range counts when its onset
+    /// comes before the end of the shear).
     pub onset_before_peak_seeds: [usize; 2],
     pub notes: Vec<String>,
 }
@@ -339,6 +350,7 @@ pub fn run_ensemble(
     let report = aggregate(spec, &outputs);
     let dir = results_root.join(&spec.name);
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    super::results::remove_stale(&dir, &super::results::SINGLE_RUN_ONLY)?;
     let json = serde_json::to_vec_pretty(&report)?;
     super::results::write_file(&dir, "ensemble.json", &json)?;
     figure2(&outputs, &dir.join("figure2"))?;
@@ -446,7 +458,7 @@ pub fn aggregate(spec: &PipelineSpec, outputs: &[(u64, PathBuf, RunOutput)]) -> 
         .collect();
     if !no_peak.is_empty() {
         notes.push(format!(
-            "q still rises at the end of the shear of seed(s) {}: the peak's statistics are over the others",
+            "no peak of q in the sheared range of seed(s) {} (the largest q lies in the last tenth of the shear): the peak's statistics are over the others",
             no_peak.join(", ")
         ));
     }
@@ -458,7 +470,7 @@ pub fn aggregate(spec: &PipelineSpec, outputs: &[(u64, PathBuf, RunOutput)]) -> 
         seeds: spec.seed_list(),
         onset_gamma_over_delta0: over(&|s| s.onset_gamma_over_delta0),
         psi_deg_at_onset: over(&|s| s.psi_deg_at_onset),
-        // a seed whose q still rises at the end of its shear has no peak
+        // a seed whose largest q lies at the end of its shear has no peak
         peak_q_over_p0: over(&|s| s.peak_q_over_p0.filter(|_| s.peak_reached)),
         peak_gamma_over_delta0: over(&|s| s.peak_gamma_over_delta0.filter(|_| s.peak_reached)),
         phi: over(&|s| Some(s.phi)),

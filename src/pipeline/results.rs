@@ -30,8 +30,53 @@ pub(crate) fn write_file(dir: &Path, name: &str, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// What a single run writes in its results folder and an ensemble's folder
+/// does not hold (the ensemble writes its own figures 2-4 over them).
+pub(crate) const SINGLE_RUN_ONLY: [&str; 11] = [
+    "prepared.json",
+    "trajectory.csv",
+    "run.json",
+    "report.json",
+    "moduli.csv",
+    "sweeps.csv",
+    "figure_psi.svg",
+    "figure_psi.png",
+    "figure_onset_amplitude.svg",
+    "figure_onset_amplitude.png",
+    "logs",
+];
+
+/// Remove `names` under `dir` where present, saying so: results of a run of
+/// another shape (one seed or an ensemble) under the same pipeline name,
+/// which would otherwise sit beside the new ones and be read as theirs.
+pub(crate) fn remove_stale(dir: &Path, names: &[&str]) -> Result<()> {
+    let mut removed = Vec::new();
+    for name in names {
+        let path = dir.join(name);
+        let gone = if path.is_dir() {
+            std::fs::remove_dir_all(&path)
+        } else if path.exists() {
+            std::fs::remove_file(&path)
+        } else {
+            continue;
+        };
+        gone.with_context(|| format!("removing the stale {}", path.display()))?;
+        removed.push(*name);
+    }
+    if !removed.is_empty() {
+        eprintln!(
+            "removed from {} what an earlier run of another shape left: {}",
+            dir.display(),
+            removed.join(", ")
+        );
+    }
+    Ok(())
+}
+
 pub fn write(runner: &Runner, out: &RunOutput) -> Result<()> {
     let dir = &runner.results;
+    // an ensemble's results, from an earlier run with prepare.seeds
+    remove_stale(dir, &["ensemble.json", "seeds"])?;
     std::fs::create_dir_all(dir.join("logs"))
         .with_context(|| format!("creating {}", dir.display()))?;
     write_file(

@@ -577,6 +577,30 @@ impl PipelineSpec {
             ));
         }
         let s = &self.shear;
+        // the damped-dynamics constants, checked here rather than by the
+        // first relaxation that uses them, after the preparation
+        for (table, fire) in [
+            ("prepare.fire", &self.prepare.fire),
+            ("shear.fire", &s.fire),
+            ("probe.relax.fire", &self.probe.relax.fire),
+        ] {
+            if fire.scheme == crate::physics::relax::Scheme::DampedDynamics {
+                if !(fire.local_damping > 0.0 && fire.local_damping < 1.0) {
+                    return Err(invalid(
+                        &format!("{table}.local_damping"),
+                        fire.local_damping.to_string(),
+                        "must lie in (0, 1)",
+                    ));
+                }
+                if !(0.0..0.1).contains(&fire.viscous_damping) {
+                    return Err(invalid(
+                        &format!("{table}.viscous_damping"),
+                        fire.viscous_damping.to_string(),
+                        "must lie in [0, 0.1)",
+                    ));
+                }
+            }
+        }
         if !(s.strain_step < 0.0 && s.strain_step > -1e-3) {
             return Err(invalid(
                 "shear.strain_step",
