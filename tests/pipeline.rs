@@ -2,34 +2,13 @@
 //! reruns, what each change recomputes, determinism of the checkpoints across
 //! thread counts, corrupt objects, bad input, and the independent MCAP reader.
 
+mod common;
+
+use common::cli::{run_ok, shearband, text};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 
 const TINY: &str = include_str!("data/tiny.toml");
-
-fn shearband(dir: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_shearband"))
-        .current_dir(dir)
-        .args(args)
-        .env_remove("SHEARBAND_STORE")
-        .output()
-        .expect("run shearband")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn run_ok(dir: &Path, args: &[&str]) -> String {
-    let o = shearband(dir, args);
-    let t = text(&o);
-    assert!(o.status.success(), "shearband {args:?} failed:\n{t}");
-    t
-}
 
 /// The tasks the last run computed, from its run.json, with each state's
 /// probes counted (e.g. "probe@0.050 x35") rather than listed.

@@ -2,26 +2,14 @@
 //! inputs refused before any work, a full disk, kill -9 at random moments of
 //! a run, and concurrent runs with a `store gc` on one store.
 
+mod common;
+
+use common::cli::{command, run_ok, shearband, text};
 use std::path::Path;
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
 const TINY: &str = include_str!("data/tiny.toml");
-
-fn command(dir: &Path, args: &[&str]) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_shearband"));
-    c.current_dir(dir)
-        .args(args)
-        .env_remove("SHEARBAND_STORE")
-        .env_remove("RUST_BACKTRACE")
-        .env_remove("RUST_LIB_BACKTRACE")
-        .env_remove(shearband::store::DISK_FULL_ENV);
-    c
-}
-
-fn shearband(dir: &Path, args: &[&str]) -> Output {
-    command(dir, args).output().expect("run shearband")
-}
 
 fn spawn(dir: &Path, args: &[&str]) -> Child {
     command(dir, args)
@@ -29,21 +17,6 @@ fn spawn(dir: &Path, args: &[&str]) -> Child {
         .stderr(Stdio::null())
         .spawn()
         .expect("start shearband")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn run_ok(dir: &Path, args: &[&str]) -> String {
-    let o = shearband(dir, args);
-    let t = text(&o);
-    assert!(o.status.success(), "shearband {args:?} failed:\n{t}");
-    t
 }
 
 /// Every file of a store's `sub` (objects or manifests), by name, with its bytes.

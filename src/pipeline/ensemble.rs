@@ -593,6 +593,18 @@ fn grid(outputs: &[(u64, PathBuf, RunOutput)]) -> Vec<f64> {
     (0..=200).map(|k| end * k as f64 / 200.0).collect()
 }
 
+/// The band of one standard deviation about the mean, (x, low, high) for
+/// each (x, statistics); zero width where there is no deviation (one seed).
+fn sd_band(stats: &[(f64, Stats)]) -> Vec<(f64, f64, f64)> {
+    stats
+        .iter()
+        .map(|(x, s)| {
+            let sd = s.sd.unwrap_or(0.0);
+            (*x, s.mean - sd, s.mean + sd)
+        })
+        .collect()
+}
+
 /// y at x on a polyline (x ascending), linear between its points.
 fn interpolate(points: &[(f64, f64)], x: f64) -> Option<f64> {
     let k = points.partition_point(|p| p.0 < x);
@@ -638,13 +650,7 @@ fn figure2(outputs: &[(u64, PathBuf, RunOutput)], stem: &Path) -> Result<()> {
                 "qT/p0 mean +- 1 sd"
             },
             color,
-            points: stats
-                .iter()
-                .map(|(x, s)| {
-                    let sd = s.sd.unwrap_or(0.0);
-                    (*x, s.mean - sd, s.mean + sd)
-                })
-                .collect(),
+            points: sd_band(&stats),
         });
         series.push(Series {
             name,
@@ -749,13 +755,7 @@ fn figure3(outputs: &[(u64, PathBuf, RunOutput)], wanted: f64, stem: &Path) -> R
         areas: vec![Area {
             name: "mean +- 1 sd",
             color: BLACK,
-            points: stats
-                .iter()
-                .map(|(x, s)| {
-                    let sd = s.sd.unwrap_or(0.0);
-                    (*x, s.mean - sd, s.mean + sd)
-                })
-                .collect(),
+            points: sd_band(&stats),
         }],
         legend: SeriesLabelPosition::UpperRight,
     }
@@ -807,13 +807,7 @@ fn figure4(
         areas: vec![Area {
             name: "mean +- 1 sd",
             color: BLACK,
-            points: stats
-                .iter()
-                .map(|(x, s)| {
-                    let sd = s.sd.unwrap_or(0.0);
-                    (*x, s.mean - sd, s.mean + sd)
-                })
-                .collect(),
+            points: sd_band(&stats),
         }],
         legend: SeriesLabelPosition::LowerRight,
     }

@@ -1,5 +1,8 @@
-//! Shared helpers for the integration tests: small packings built quickly.
+//! Shared helpers for the integration tests: small packings built quickly,
+//! and the binary run from a test (`cli`).
 #![allow(dead_code)]
+
+pub mod cli;
 
 use nalgebra::Vector3;
 use shearband::physics::packing::{PackingSpec, compressed_packing};

@@ -1,0 +1,40 @@
+//! Running the `shearband` binary from a test: in a folder of the test's own,
+//! with no store, backtrace or fault-injection setting inherited from the
+//! environment of the test run.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+/// The binary with `args`, in `dir`, not yet started.
+pub fn command(dir: &Path, args: &[&str]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_shearband"));
+    c.current_dir(dir)
+        .args(args)
+        .env_remove("SHEARBAND_STORE")
+        .env_remove("RUST_BACKTRACE")
+        .env_remove("RUST_LIB_BACKTRACE")
+        .env_remove(shearband::store::DISK_FULL_ENV);
+    c
+}
+
+/// Run it to the end.
+pub fn shearband(dir: &Path, args: &[&str]) -> Output {
+    command(dir, args).output().expect("run shearband")
+}
+
+/// Its stdout and stderr together.
+pub fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// Run it, fail the test unless it succeeds, and return its output.
+pub fn run_ok(dir: &Path, args: &[&str]) -> String {
+    let o = shearband(dir, args);
+    let t = text(&o);
+    assert!(o.status.success(), "shearband {args:?} failed:\n{t}");
+    t
+}
