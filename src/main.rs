@@ -324,8 +324,8 @@ fn run_cli() -> Result<()> {
             }
             let root = Store::resolve_root(cli.store.as_deref());
             let _lock = lock_store(&Store::open(&root)?, false)?;
-            let rows = tradeoff::run_study(&study, &root, &results, threads)?;
-            print!("{}", tradeoff::markdown(&rows));
+            let (rows, scatter) = tradeoff::run_study(&study, &root, &results, threads)?;
+            print!("{}", tradeoff::markdown(&rows, scatter.as_ref()));
         }
         Command::Probe {
             snapshot,
@@ -403,7 +403,7 @@ fn run_cli() -> Result<()> {
                     for p in &pipelines {
                         // a study keeps every variant's objects
                         let specs = if tradeoff::is_study(p) {
-                            tradeoff::StudySpec::load(p)?.variant_pipelines(p)?
+                            tradeoff::StudySpec::load(p)?.all_pipelines(p)?
                         } else {
                             vec![PipelineSpec::load(p)?]
                         };

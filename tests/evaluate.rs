@@ -89,7 +89,7 @@ fn moduli_at(t: f64, psi_star: f64) -> Moduli {
 
 fn tensor_state(a: &StiffnessTensor, state: &str) -> StateTensor {
     let params = PlateauParams::default();
-    assemble(&probes_of(a, state), &params, PlateauChoice::Elastic).unwrap()
+    assemble(&probes_of(a, state), &params, PlateauChoice::Elastic, false).unwrap()
 }
 
 #[test]
@@ -305,7 +305,13 @@ fn unconverged_probes_are_left_out_and_named() {
     probes[3].result.probed.converged = false;
     probes[3].result.dsigma *= 5.0; // a wrong value that must not be used
     let name = probes[3].label.clone();
-    let t = assemble(&probes, &PlateauParams::default(), PlateauChoice::Elastic).unwrap();
+    let t = assemble(
+        &probes,
+        &PlateauParams::default(),
+        PlateauChoice::Elastic,
+        false,
+    )
+    .unwrap();
     assert_eq!(t.unconverged, [name]);
     let s = t.forward("A1111").unwrap();
     assert_eq!(s.excluded.len(), 1);
@@ -337,6 +343,7 @@ fn at_reference_reads_the_sweep_at_5e5_whatever_its_spacing() {
             &probes,
             &PlateauParams::default(),
             PlateauChoice::AtReference,
+            false,
         )
         .unwrap();
         let s = t.forward("A1111").unwrap();
@@ -369,7 +376,13 @@ fn plateaus_carry_their_contact_changes_and_sliding_is_not_elastic() {
         .filter(|&k| probes[k].result.direction == Direction::E11)
         .collect();
     probes[e11[2]].result.changes.started_sliding = 3;
-    let t = assemble(&probes, &PlateauParams::default(), PlateauChoice::Elastic).unwrap();
+    let t = assemble(
+        &probes,
+        &PlateauParams::default(),
+        PlateauChoice::Elastic,
+        false,
+    )
+    .unwrap();
     let s = t.forward("A1212").unwrap();
     assert!(s.plateaus.elastic.is_some());
     let c = s.plateau_changes.elastic.expect("elastic changes");

@@ -264,6 +264,85 @@ fn checkpoints_are_bit_identical_on_one_and_two_threads() {
 }
 
 /// A corrupt checkpoint is reported and recomputed, never used.
+/// Every state's used moduli, in report order.
+fn used_moduli(report: &serde_json::Value) -> Vec<(f64, String, Option<f64>)> {
+    let mut out = Vec::new();
+    for st in report["states"].as_array().unwrap() {
+        let g = st["target_gamma_over_delta0"].as_f64().unwrap();
+        for (name, m) in st["moduli"].as_object().unwrap() {
+            out.push((g, name.clone(), m["used"].as_f64()));
+        }
+    }
+    out
+}
+
+#[test]
+fn a_restricted_sweep_gives_the_full_sweeps_moduli_and_widens_by_reuse() {
+    // "figures": every amplitude at Figure 3's state (the snapshot nearest
+    // 0.4: 0.1), the two amplitudes 5e-5 lies between (3.16e-5, 1e-4)
+    // elsewhere
+    let restricted = TINY.replace("sweep = \"full\"", "sweep = \"figures\"");
+    assert_ne!(restricted, TINY);
+    let (dir, path) = setup(&restricted);
+    let d = dir.path();
+    run_ok(d, &["run", "p.toml", "--jobs", "2"]);
+    let probes: Vec<String> = computed_tasks(d)
+        .into_iter()
+        .filter(|t| t.starts_with("probe@"))
+        .collect();
+    assert_eq!(
+        probes,
+        ["probe@0.000 x10", "probe@0.050 x10", "probe@0.100 x35"],
+        "5 components x 2 amplitudes, and the full 5 x 7 at Figure 3's state"
+    );
+    let report = json(&d.join("results/tiny/report.json"));
+    // no plateau is sought in a restricted sweep; the full one has its own
+    let a1111 = |r: &serde_json::Value, k: usize| r["states"][k]["moduli"]["A1111"].clone();
+    assert!(
+        a1111(&report, 0)["elastic"].is_null(),
+        "{}",
+        a1111(&report, 0)
+    );
+    let why = run_ok(d, &["explain", "p.toml", "A1111@0.05"]);
+    assert!(why.contains("no plateaus sought"), "{why}");
+
+    // widened to every amplitude: only the missing probes, the two
+    // restricted states' tensors and the evaluation are computed, and every
+    // used modulus and the onset are the restricted run's, bit for bit
+    std::fs::write(&path, TINY).unwrap();
+    run_ok(d, &["run", "p.toml", "--jobs", "2"]);
+    assert_eq!(
+        computed_tasks(d),
+        [
+            "assemble@0.000",
+            "assemble@0.050",
+            "evaluate",
+            "probe@0.000 x25",
+            "probe@0.050 x25"
+        ]
+    );
+    let full = json(&d.join("results/tiny/report.json"));
+    assert_eq!(used_moduli(&full), used_moduli(&report));
+    assert!(used_moduli(&full).iter().all(|m| m.2.is_some()));
+    assert_eq!(
+        full["onset_gamma_over_delta0"],
+        report["onset_gamma_over_delta0"]
+    );
+    assert!(
+        a1111(&full, 0)["elastic"].is_number(),
+        "{}",
+        a1111(&full, 0)
+    );
+
+    // "tensor": the two amplitudes at every state, all of them stored now
+    let tensor_only = TINY.replace("sweep = \"full\"", "sweep = \"tensor\"");
+    std::fs::write(&path, tensor_only).unwrap();
+    run_ok(d, &["run", "p.toml"]);
+    assert_eq!(computed_tasks(d), ["assemble@0.100", "evaluate"]);
+    let t = json(&d.join("results/tiny/report.json"));
+    assert_eq!(used_moduli(&t), used_moduli(&report));
+}
+
 #[test]
 fn a_corrupt_checkpoint_is_recomputed() {
     let (dir, _) = setup(TINY);
@@ -285,7 +364,7 @@ fn a_corrupt_checkpoint_is_recomputed() {
 /// a non-zero exit; the store unchanged.
 #[test]
 fn bad_pipelines_are_refused_with_a_named_error() {
-    let cases: [(&str, &[&str]); 9] = [
+    let cases: [(&str, &[&str]); 11] = [
         (
             "name = \"x\"\n[probe]\namplitude_min = 0.0",
             &["p.toml", "probe.amplitude_min", "(0, 0.1]"],
@@ -306,6 +385,20 @@ fn bad_pipelines_are_refused_with_a_named_error() {
         (
             "name = \"x\"\n[analysis]\nplateau_used = \"third\"",
             &["p.toml", "plateau_used", "`elastic`"],
+        ),
+        // a plateau needs every amplitude
+        (
+            "name = \"x\"\n[probe]\nsweep = \"figures\"\n[analysis]\nplateau_used = \"inelastic\"",
+            &[
+                "p.toml",
+                "probe.sweep",
+                "\"full\" when analysis.plateau_used",
+            ],
+        ),
+        // a restricted sweep reads the tensor inside the grid
+        (
+            "name = \"x\"\n[probe]\namplitude_max = 1e-5",
+            &["p.toml", "probe.sweep", "reference_amplitude = 5e-5"],
         ),
         ("name = \"x\"\n[prepare\nparticles = 5", &["p.toml", "line"]),
         (
@@ -597,11 +690,17 @@ base = "p.toml"
 reference = "tight"
 state = 0.05
 
+[scatter]
+variant = "tight"
+seeds = [7, 8]
+
 [[variant]]
 name = "tight"
-knob = "strain step -1e-6"
+knob = "strain step -5e-7 and probes 0.01 a"
 [variant.set.shear]
-strain_step = -1e-6
+strain_step = -5e-7
+[variant.set.probe.relax]
+unbalanced_per_amplitude = 0.01
 
 [[variant]]
 name = "default"
@@ -617,12 +716,14 @@ quality = "fast"
     let out = run_ok(d, &["tradeoff", "study.toml", "--jobs", "2"]);
     println!("{out}");
     let csv = std::fs::read_to_string(d.join("results/study/tradeoff.csv")).unwrap();
+    // no field of this study holds a comma (the knobs' texts are plain)
     let rows: Vec<Vec<&str>> = csv
         .lines()
         .skip(1)
         .map(|l| l.split(',').collect())
         .collect();
-    assert_eq!(rows.len(), 3, "{csv}");
+    // the three variants and the scatter row
+    assert_eq!(rows.len(), 4, "{csv}");
     let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
     // the reference compares with itself at zero error
@@ -634,14 +735,43 @@ quality = "fast"
     for r in &rows {
         assert!(r[col("cost_s")].parse::<f64>().unwrap() > 0.0, "{r:?}");
     }
+    // the scatter: mean and relative sd of the reference's A1111 over seed 7
+    // (the reference's own row) and seed 8 (its run's report)
+    let scatter = &rows[3];
+    assert_eq!(scatter[0], "seed scatter");
+    let seed8 = json(&d.join("results/study/variants/study-00-seed8/report.json"));
+    let a8 = seed8["states"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["target_gamma_over_delta0"] == 0.05)
+        .unwrap()["moduli"]["A1111"]["used"]
+        .as_f64()
+        .unwrap();
+    let a7: f64 = rows[0][col("a1111_used_pa")].parse().unwrap();
+    let (mean, sd) = mean_sd(&[a7, a8]);
+    let got = |c: &str| scatter[col(c)].parse::<f64>().unwrap();
+    assert!(
+        (got("a1111_used_pa") / mean - 1.0).abs() < 1e-12,
+        "{scatter:?}"
+    );
+    assert!(
+        (got("err_a1111_used") - sd / mean).abs() < 1e-12,
+        "{scatter:?}"
+    );
+    assert!(a7 != a8, "two packings gave the same modulus");
+    let md = std::fs::read_to_string(d.join("results/study/tradeoff.md")).unwrap();
+    assert!(md.contains("| seed scatter |"), "{md}");
     // the work (iterations x particles) falls from tight to default to fast
     let work: Vec<f64> = rows
         .iter()
         .map(|r| r[col("work_gpi")].parse().unwrap())
         .collect();
     assert!(work[0] > work[1] && work[1] > work[2], "{work:?}");
+    // the scatter's work is its two seeds' runs
+    assert!(work[3] > work[0], "{work:?}");
     // the split by stage adds up, and the variants share the preparation
-    for r in &rows {
+    for r in &rows[..3] {
         let part = |c: &str| r[col(c)].parse::<f64>().unwrap();
         let sum = part("work_prepare_gpi") + part("work_shear_gpi") + part("work_probe_gpi");
         assert!((sum - part("work_gpi")).abs() <= 1e-9 * sum, "{r:?}");

@@ -1,7 +1,8 @@
 //! Quality presets: a preset fills the knobs a file leaves out, a knob set by
 //! hand wins, and a bad preset name is a named error.
 
-use shearband::pipeline::spec::{PipelineSpec, Quality};
+use shearband::pipeline::spec::{PipelineSpec, Quality, Sweep};
+use shearband::stages::assemble::PlateauChoice;
 
 fn load(text: &str) -> Result<PipelineSpec, String> {
     let dir = tempfile::tempdir().unwrap();
@@ -29,9 +30,18 @@ fn presets_fill_what_the_file_leaves_out() {
     assert!(accurate.shear.relax.unbalanced < default.shear.relax.unbalanced);
     let per_amp = |s: &PipelineSpec| s.probe.relax.unbalanced_per_amplitude;
     assert!(per_amp(&fast) > per_amp(&default) && per_amp(&accurate) < per_amp(&default));
+    // the sweep: the tensor's amplitudes (fast), those and Figure 3's
+    // state in full (default), every amplitude (accurate); all read the
+    // tensor at the reference amplitude
+    assert_eq!(fast.probe.sweep, Sweep::Tensor);
+    assert_eq!(default.probe.sweep, Sweep::Figures);
+    assert_eq!(accurate.probe.sweep, Sweep::Full);
+    assert_eq!(default.analysis.plateau_used, PlateauChoice::AtReference);
+    assert!(fast.probe.relax.kinetic > default.probe.relax.kinetic);
     // what the preset does not name keeps its default
     assert_eq!(fast.prepare, default.prepare);
     assert_eq!(fast.shear.relax.kinetic, default.shear.relax.kinetic);
+    assert_eq!(accurate.probe.relax.kinetic, default.probe.relax.kinetic);
 }
 
 #[test]
@@ -44,6 +54,24 @@ fn a_knob_set_by_hand_wins_over_the_preset() {
     assert_eq!(s.shear.relax.kinetic, 1e-7);
     // the preset still sets the rest of the table
     assert_eq!(s.shear.relax.unbalanced, 3e-3);
+}
+
+#[test]
+fn a_tensor_fed_by_a_plateau_gets_the_full_sweep() {
+    // a plateau needs every amplitude: unless the file says otherwise, the
+    // sweep is full whatever the preset
+    for quality in ["fast", "default", "accurate"] {
+        let s = load(&format!(
+            "name = \"q\"\nquality = \"{quality}\"\n[analysis]\nplateau_used = \"inelastic\""
+        ))
+        .unwrap();
+        assert_eq!(s.probe.sweep, Sweep::Full, "{quality}");
+    }
+    // said otherwise, it is refused with the key
+    let e =
+        load("name = \"q\"\n[probe]\nsweep = \"tensor\"\n[analysis]\nplateau_used = \"elastic\"")
+            .unwrap_err();
+    assert!(e.contains("q.toml") && e.contains("probe.sweep"), "{e}");
 }
 
 #[test]

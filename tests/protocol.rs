@@ -6,7 +6,7 @@
 use shearband::analysis::acoustic::Verdict;
 use shearband::analysis::plateau::Withheld;
 use shearband::pipeline::Runner;
-use shearband::pipeline::spec::PipelineSpec;
+use shearband::pipeline::spec::{PipelineSpec, Sweep};
 use shearband::stages::assemble::ComponentSweep;
 use shearband::stages::prepare::PrepareReport;
 use shearband::store::Store;
@@ -35,11 +35,19 @@ fn first_level(s: &ComponentSweep) -> Option<Withheld> {
 
 #[test]
 fn smoke_pipeline_reproduces_the_paper_protocol() {
-    let spec = PipelineSpec::load(std::path::Path::new(concat!(
+    let mut spec = PipelineSpec::load(std::path::Path::new(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/pipelines/smoke.toml"
     )))
     .unwrap();
+    // every state's plateaus are checked below: every amplitude everywhere
+    spec.probe.sweep = Sweep::Full;
+    // the sample the comments below describe: sheared at -2e-6, the default
+    // step until the trade-off study of docs/tradeoff.md. At the default
+    // -1e-6 the state at 0.5, past that trajectory's onset (0.384), softens
+    // from its first point (-0.9% from 1e-8 to 2.15e-8, -2.4% to 4.64e-8)
+    // with no flat run at all, so it has no first level to check
+    spec.shear.strain_step = -2e-6;
     let dir = tempfile::tempdir().unwrap();
     let store = Store::open(&dir.path().join("store")).unwrap();
     let tol = spec.shear.relax.stress;

@@ -354,7 +354,8 @@ pub fn run_ensemble(
     let json = serde_json::to_vec_pretty(&report)?;
     super::results::write_file(&dir, "ensemble.json", &json)?;
     figure2(&outputs, &dir.join("figure2"))?;
-    figure3(&outputs, spec.analysis.figure3_state, &dir.join("figure3"))?;
+    let figure3_state = super::plan::figure3_target(spec).unwrap_or(spec.analysis.figure3_state);
+    figure3(&outputs, figure3_state, &dir.join("figure3"))?;
     figure4(&report, &outputs, &dir.join("figure4"))?;
     Ok((
         report,

@@ -714,7 +714,7 @@ impl Runner {
         let started = Instant::now();
         let (mut monitor, log) = self.open_log(task, false)?;
         let a = &self.spec.analysis;
-        let result = assemble(probes, &a.plateau, a.plateau_used);
+        let result = assemble(probes, &a.plateau, a.plateau_used, task.restricted);
         if let Ok(t) = &result {
             for s in &t.sweeps {
                 let show = |p: &Option<crate::analysis::plateau::Plateau>| {
@@ -745,6 +745,7 @@ impl Runner {
             analysis_version: crate::analysis::ANALYSIS_VERSION,
             plateau: &a.plateau,
             plateau_used: a.plateau_used,
+            restricted: task.restricted,
         };
         let notes = tensor
             .unconverged

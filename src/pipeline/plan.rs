@@ -47,6 +47,11 @@ pub(crate) struct AssembleKey<'a> {
     pub analysis_version: u32,
     pub plateau: &'a PlateauParams,
     pub plateau_used: PlateauChoice,
+    /// A sweep of only the tensor's amplitudes (`probe.sweep`), where no
+    /// plateau is sought; left out of the key of a full sweep, whose key is
+    /// as it was before sweeps could be restricted.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub restricted: bool,
 }
 
 /// The key of the evaluation (prepare, every shear stretch and every
@@ -85,6 +90,10 @@ pub struct Task {
     /// the onset's refinement: its rows are not the trajectory's.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub branch: bool,
+    /// An assembled tensor whose sweep holds only the tensor's amplitudes
+    /// (`probe.sweep`): no plateaus are sought.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub restricted: bool,
 }
 
 impl Task {
@@ -105,6 +114,7 @@ impl Task {
             end,
             probe: None,
             branch: false,
+            restricted: false,
         })
     }
 }
@@ -131,6 +141,36 @@ pub fn state_targets(spec: &PipelineSpec, refined: &[f64]) -> Vec<f64> {
     g.sort_by(f64::total_cmp);
     g.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
     g
+}
+
+/// gamma/Delta0 of Figure 3's state: the snapshot nearest
+/// `analysis.figure3_state` (states the onset's refinement adds are not
+/// candidates, so refining never moves the figure).
+pub fn figure3_target(spec: &PipelineSpec) -> Option<f64> {
+    let wanted = spec.analysis.figure3_state;
+    spec.states
+        .snapshots
+        .iter()
+        .copied()
+        .min_by(|a, b| (a - wanted).abs().total_cmp(&(b - wanted).abs()))
+}
+
+/// The amplitudes state `g` probes (`probe.sweep`), and whether that is
+/// less than the whole grid.
+fn sweep_at(spec: &PipelineSpec, g: f64) -> (Vec<f64>, bool) {
+    use super::spec::Sweep;
+    let probe = &spec.probe;
+    let full = match probe.sweep {
+        Sweep::Full => true,
+        Sweep::Figures => figure3_target(spec).is_some_and(|f| (f - g).abs() < 1e-9),
+        Sweep::Tensor => false,
+    };
+    if full {
+        return (probe.amplitudes(), false);
+    }
+    let read = probe.amplitudes_read_at(spec.analysis.plateau.reference_amplitude);
+    let restricted = read.len() < probe.amplitudes().len();
+    (read, restricted)
 }
 
 /// A state's gamma/Delta0 in task names: three decimals, more where the
@@ -260,7 +300,10 @@ pub fn plan_with(spec: &PipelineSpec, refined: &[f64]) -> Result<Vec<Task>> {
     if probe.directions.is_empty() {
         return Ok(tasks);
     }
-    let amplitudes = probe.amplitudes();
+    // every state's reference relaxes to the tolerance of the grid's
+    // smallest amplitude, restricted sweep or not, so the probes a
+    // restricted sweep runs are the full sweep's own tasks
+    let smallest = probe.amplitudes()[0];
     let targets = state_targets(spec, refined);
     let mut assembled = Vec::new();
     for &g in &targets {
@@ -278,13 +321,14 @@ pub fn plan_with(spec: &PipelineSpec, refined: &[f64]) -> Result<Vec<Task>> {
             "reference",
             &ReferenceKey {
                 relax: &probe.relax,
-                amplitude: amplitudes[0],
+                amplitude: smallest,
             },
             vec![snapshot],
             Some(g),
         )?;
         let reference_id = reference.id;
         tasks.push(reference);
+        let (amplitudes, restricted) = sweep_at(spec, g);
         let mut probe_ids = Vec::new();
         for &direction in &probe.directions {
             for &sign in &probe.signs {
@@ -317,17 +361,19 @@ pub fn plan_with(spec: &PipelineSpec, refined: &[f64]) -> Result<Vec<Task>> {
                 }
             }
         }
-        let a = Task::new(
+        let mut a = Task::new(
             format!("assemble@{}", state_label(g)),
             "assemble",
             &AssembleKey {
                 analysis_version: crate::analysis::ANALYSIS_VERSION,
                 plateau: &spec.analysis.plateau,
                 plateau_used: spec.analysis.plateau_used,
+                restricted,
             },
             probe_ids,
             Some(g),
         )?;
+        a.restricted = restricted;
         assembled.push(a.id);
         tasks.push(a);
     }

@@ -114,7 +114,10 @@ pub fn write(runner: &Runner, out: &RunOutput) -> Result<()> {
         write_file(dir, "report.json", &serde_json::to_vec_pretty(report)?)?;
         write_file(dir, "moduli.csv", moduli_csv(report).as_bytes())?;
         write_file(dir, "sweeps.csv", sweeps_csv(&out.tensors).as_bytes())?;
-        let wanted = runner.spec.analysis.figure3_state;
+        // the snapshot nearest analysis.figure3_state: the state whose sweep
+        // is full under probe.sweep = "figures"
+        let wanted =
+            super::plan::figure3_target(&runner.spec).unwrap_or(runner.spec.analysis.figure3_state);
         if let Some((g, tensor)) = out
             .tensors
             .iter()

@@ -52,8 +52,33 @@ pub struct ProbeSpec {
     pub amplitude_max: f64,
     /// Log-spaced amplitudes per decade.
     pub per_decade: u32,
+    /// Which amplitudes of that grid each state probes: "full" (all),
+    /// "figures" (all at Figure 3's state, the tensor's elsewhere) or
+    /// "tensor" (the tensor's everywhere).
+    pub sweep: Sweep,
     /// Relaxation of probes and of their reference (tolerance rule).
     pub relax: ProbeParams,
+}
+
+/// Which amplitudes of the grid (`probe.amplitude_min` ..
+/// `probe.amplitude_max` at `probe.per_decade`) a state probes. A sweep needs
+/// every amplitude only where a figure or a plateau reads it: the acoustic
+/// tensor read at the reference amplitude (`analysis.plateau_used =
+/// "at_reference"`) needs only the one or two grid amplitudes it is
+/// interpolated between. The tensor's probes are the same tasks as the full
+/// sweep's (same amplitudes, same reference relaxation at the grid's
+/// smallest amplitude), so a restricted sweep gives the full sweep's moduli
+/// bit for bit, and widening it later reuses every probe.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Sweep {
+    /// Every amplitude at every state: both plateaus everywhere.
+    Full,
+    /// Every amplitude at Figure 3's state (`analysis.figure3_state`), the
+    /// tensor's amplitudes at the others.
+    Figures,
+    /// The tensor's amplitudes at every state (Figure 3 shows those).
+    Tensor,
 }
 
 impl Default for ProbeSpec {
@@ -64,14 +89,29 @@ impl Default for ProbeSpec {
             amplitude_min: 1e-8,
             amplitude_max: 1e-3,
             per_decade: 3,
+            sweep: Sweep::Figures,
             relax: ProbeParams::default(),
         }
     }
 }
 
 impl ProbeSpec {
+    /// The grid of amplitudes: every amplitude a full sweep probes.
     pub fn amplitudes(&self) -> Vec<f64> {
         crate::stages::probe::amplitudes(self.amplitude_min, self.amplitude_max, self.per_decade)
+    }
+
+    /// The grid amplitudes a reading at `reference` needs: the one equal to
+    /// it, else the two it lies between (the interpolation of
+    /// `stages::assemble`); empty when it lies outside the grid.
+    pub fn amplitudes_read_at(&self, reference: f64) -> Vec<f64> {
+        let grid = self.amplitudes();
+        if let Some(&a) = grid.iter().find(|&&a| a == reference) {
+            return vec![a];
+        }
+        grid.windows(2)
+            .find(|w| w[0] < reference && reference < w[1])
+            .map_or_else(Vec::new, |w| w.to_vec())
     }
 }
 
@@ -81,9 +121,10 @@ impl ProbeSpec {
 #[serde(deny_unknown_fields, default)]
 pub struct AnalysisSpec {
     pub plateau: PlateauParams,
-    /// What feeds the acoustic tensor: "inelastic" (default), "elastic" or
-    /// "at_reference" (each sweep read at the reference amplitude, the
-    /// paper's stated practice).
+    /// What feeds the acoustic tensor: "at_reference" (default: each sweep
+    /// read at the reference amplitude, the paper's stated practice),
+    /// "inelastic" or "elastic" (the plateaus, which need `probe.sweep =
+    /// "full"`).
     pub plateau_used: PlateauChoice,
     /// |T1|, |T2| below this fraction of the squared largest modulus is the
     /// isotropic degeneracy (no band, discriminant 0).
@@ -99,7 +140,7 @@ impl Default for AnalysisSpec {
         let l = crate::analysis::acoustic::LocalizationParams::default();
         Self {
             plateau: PlateauParams::default(),
-            plateau_used: PlateauChoice::Inelastic,
+            plateau_used: PlateauChoice::AtReference,
             isotropy_rel_tol: l.isotropy_rel_tol,
             double_root_rel_tol: l.double_root_rel_tol,
             figure3_state: 0.4,
@@ -123,15 +164,22 @@ impl Quality {
     /// The preset's keys, as pipeline TOML.
     pub fn preset(self) -> &'static str {
         match self {
-            // the paper's strain step, 3x looser relaxations
+            // the paper's strain step, 3x looser relaxations, probes that
+            // stop at kinetic/elastic 1e-10 (A1111 moves by 1e-4 of itself,
+            // docs/tradeoff.md), only the tensor's amplitudes
             Quality::Fast => {
                 "[shear]\nstrain_step = -4e-6\n[shear.relax]\nunbalanced = 3e-3\n\
-                 [probe.relax]\nunbalanced_per_amplitude = 0.3\nunbalanced_max = 3e-4\n"
+                 [probe]\nsweep = \"tensor\"\n\
+                 [probe.relax]\nunbalanced_per_amplitude = 0.3\nunbalanced_max = 3e-4\nkinetic = 1e-10\n"
             }
+            // the stages' defaults: strain step -1e-6, the full sweep at
+            // Figure 3's state only
             Quality::Default => "",
-            // half the strain step, 3x tighter relaxations
+            // half the strain step, 3x tighter relaxations, every amplitude
+            // at every state
             Quality::Accurate => {
-                "[shear]\nstrain_step = -1e-6\n[shear.relax]\nunbalanced = 3e-4\nstress = 3e-4\n\
+                "[shear]\nstrain_step = -5e-7\n[shear.relax]\nunbalanced = 3e-4\nstress = 3e-4\n\
+                 [probe]\nsweep = \"full\"\n\
                  [probe.relax]\nunbalanced_per_amplitude = 0.03\nunbalanced_max = 3e-5\n"
             }
         }
@@ -149,6 +197,28 @@ fn fill_missing(user: &mut toml::Table, preset: &toml::Table) {
             (Some(toml::Value::Table(u)), toml::Value::Table(p)) => fill_missing(u, p),
             _ => {}
         }
+    }
+}
+
+/// Plateaus need every amplitude: a file that feeds the tensor from a
+/// plateau (`analysis.plateau_used = "elastic"` or `"inelastic"`) and says
+/// nothing of `probe.sweep` gets the full sweep, whatever its preset.
+fn full_sweep_for_plateaus(table: &mut toml::Table) {
+    let plateau = table
+        .get("analysis")
+        .and_then(|a| a.get("plateau_used"))
+        .and_then(|v| v.as_str())
+        .is_some_and(|v| v != "at_reference");
+    if !plateau {
+        return;
+    }
+    let probe = table
+        .entry("probe")
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    if let toml::Value::Table(probe) = probe {
+        probe
+            .entry("sweep")
+            .or_insert_with(|| toml::Value::String("full".into()));
     }
 }
 
@@ -212,9 +282,9 @@ fn stage_defaults() -> toml::Table {
 
 /// Shortest stretch of shear stored as one checkpoint (gamma/Delta0): at
 /// most `states.until` / this = 2000 stretches (each a checkpoint of the
-/// whole packing, all held in memory during a run), and still ~10 strain
+/// whole packing, all held in memory during a run), and still ~20 strain
 /// steps each at the default `shear.strain_step` (a step moves gamma/Delta0
-/// by ~1e-3 for Delta0 ~ 1.5e-3). A segment of 1e-300 would loop, adding
+/// by ~5e-4 for Delta0 ~ 1.5e-3). A segment of 1e-300 would loop, adding
 /// ends, until the memory ran out.
 pub const MIN_SEGMENT: f64 = 0.01;
 
@@ -414,6 +484,7 @@ impl PipelineSpec {
                 allowed: "one of \"fast\", \"default\", \"accurate\"".into(),
             })?,
         };
+        full_sweep_for_plateaus(&mut table);
         let preset: toml::Table = quality.preset().parse().expect("presets are valid TOML");
         fill_missing(&mut table, &preset);
         default_stage1_cap(&mut table);
@@ -700,6 +771,28 @@ impl PipelineSpec {
                 &format!("analysis.plateau.{name}"),
                 value.to_string(),
                 reason,
+            ));
+        }
+        if pr.sweep != Sweep::Full && an.plateau_used != PlateauChoice::AtReference {
+            return Err(invalid(
+                "probe.sweep",
+                format!("{:?}", pr.sweep).to_lowercase(),
+                "\"full\" when analysis.plateau_used is \"elastic\" or \"inelastic\" (a plateau needs every amplitude)",
+            ));
+        }
+        if pr.sweep != Sweep::Full
+            && !pr.directions.is_empty()
+            && pr
+                .amplitudes_read_at(an.plateau.reference_amplitude)
+                .is_empty()
+        {
+            return Err(invalid(
+                "probe.sweep",
+                format!("{:?}", pr.sweep).to_lowercase(),
+                &format!(
+                    "\"full\", or a grid (probe.amplitude_min .. probe.amplitude_max) that holds analysis.plateau.reference_amplitude = {:e}",
+                    an.plateau.reference_amplitude
+                ),
             ));
         }
         let points = pr.amplitudes().len();

@@ -29,7 +29,21 @@ pub struct StudySpec {
     pub reference: String,
     /// gamma/Delta0 of the state whose A1111 is compared.
     pub state: f64,
+    /// The seed-to-seed scatter: one variant rerun with other packings.
+    #[serde(default)]
+    pub scatter: Option<ScatterSpec>,
     pub variant: Vec<VariantSpec>,
+}
+
+/// `[scatter]`: rerun `variant` for each of `seeds` (its own seed among
+/// them or not) and tabulate the standard deviation over them of every
+/// compared quantity: a knob whose error is below it moves the result less
+/// than the choice of packing does.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScatterSpec {
+    pub variant: String,
+    pub seeds: Vec<u64>,
 }
 
 /// One variant: a name, the knob it turns, and the pipeline keys it sets.
@@ -59,6 +73,9 @@ pub struct TradeoffRow {
     pub work_prepare_gpi: f64,
     pub work_shear_gpi: f64,
     pub work_probe_gpi: f64,
+    /// The part of `work_probe_gpi` spent relaxing each state's reference
+    /// (to the tolerance of the sweep's smallest amplitude).
+    pub work_reference_gpi: f64,
     pub tasks: usize,
     pub converged: bool,
     pub a1111_elastic: Option<f64>,
@@ -66,6 +83,8 @@ pub struct TradeoffRow {
     pub a1111_used: Option<f64>,
     pub onset: Option<f64>,
     pub delta0: f64,
+    /// q/p0 at the compared state.
+    pub q_over_p0: Option<f64>,
     pub peak_q_over_p0: Option<f64>,
     /// Relative errors against the reference (onset: absolute, gamma/Delta0).
     pub err_a1111_elastic: Option<f64>,
@@ -73,12 +92,15 @@ pub struct TradeoffRow {
     pub err_a1111_used: Option<f64>,
     pub err_onset: Option<f64>,
     pub err_delta0: Option<f64>,
+    pub err_q: Option<f64>,
     pub err_peak_q: Option<f64>,
     pub speedup: Option<f64>,
     /// The reference's work after its preparation over this variant's: the
     /// speed-up of what a variant recomputes when it reuses a stored
     /// preparation.
     pub speedup_after_prepare: Option<f64>,
+    /// Whether this is the study's reference (set with the errors).
+    pub is_reference: bool,
 }
 
 impl StudySpec {
@@ -104,6 +126,25 @@ impl StudySpec {
                 s.reference.clone(),
                 "must name one of the variants",
             ));
+        }
+        if let Some(sc) = &s.scatter {
+            if !s.variant.iter().any(|v| v.name == sc.variant) {
+                return Err(invalid(
+                    "scatter.variant",
+                    sc.variant.clone(),
+                    "must name one of the variants",
+                ));
+            }
+            let mut seeds = sc.seeds.clone();
+            seeds.sort_unstable();
+            seeds.dedup();
+            if seeds.len() < 2 || seeds.len() != sc.seeds.len() {
+                return Err(invalid(
+                    "scatter.seeds",
+                    format!("{:?}", sc.seeds),
+                    "two or more distinct seeds",
+                ));
+            }
         }
         if !(s.state >= 0.0 && s.state.is_finite()) {
             return Err(invalid(
@@ -135,6 +176,52 @@ impl StudySpec {
     }
 }
 
+impl StudySpec {
+    /// The scatter's runs, given the variants' pipelines: each seed with
+    /// the pipeline it runs, None for the variant's own seed (its row is
+    /// the variant's). The compared quantities read only the tensor's
+    /// amplitudes and Figure 3's state, so a scatter run of a variant read
+    /// at the reference amplitude probes `probe.sweep = "figures"`, which
+    /// gives them bit for bit at a fraction of the probes.
+    pub fn scatter_pipelines(&self, variants: &[PipelineSpec]) -> Vec<(u64, Option<PipelineSpec>)> {
+        let Some(sc) = &self.scatter else {
+            return Vec::new();
+        };
+        let k = self
+            .variant
+            .iter()
+            .position(|v| v.name == sc.variant)
+            .expect("checked when the study was read");
+        let spec = &variants[k];
+        sc.seeds
+            .iter()
+            .map(|&seed| {
+                if seed == spec.prepare.seed {
+                    return (seed, None);
+                }
+                let mut s = spec.for_seed(seed);
+                s.name = format!("{}-{k:02}-seed{seed}", self.name);
+                if s.analysis.plateau_used == crate::stages::assemble::PlateauChoice::AtReference {
+                    s.probe.sweep = super::spec::Sweep::Figures;
+                }
+                (seed, Some(s))
+            })
+            .collect()
+    }
+
+    /// Every pipeline the study runs: the variants' and the scatter's.
+    pub fn all_pipelines(&self, study_path: &Path) -> Result<Vec<PipelineSpec>> {
+        let mut specs = self.variant_pipelines(study_path)?;
+        let extra: Vec<PipelineSpec> = self
+            .scatter_pipelines(&specs)
+            .into_iter()
+            .filter_map(|(_, p)| p)
+            .collect();
+        specs.extend(extra);
+        Ok(specs)
+    }
+}
+
 /// Whether a TOML file is a study (it has `[[variant]]`s) rather than a pipeline.
 pub fn is_study(path: &Path) -> bool {
     std::fs::read_to_string(path)
@@ -149,82 +236,176 @@ pub fn run_study(
     store_root: &Path,
     results_root: &Path,
     threads: usize,
-) -> Result<Vec<TradeoffRow>> {
+) -> Result<(Vec<TradeoffRow>, Option<TradeoffRow>)> {
     let study = StudySpec::load(study_path)?;
     let out_dir = results_root.join(&study.name);
-    let mut rows = Vec::new();
+    let mut rows: Vec<TradeoffRow> = Vec::new();
+    let mut scatter = None;
     let specs = study.variant_pipelines(study_path)?;
-    for (k, (v, spec)) in study.variant.iter().zip(specs).enumerate() {
+    for (k, (v, spec)) in study.variant.iter().zip(&specs).enumerate() {
         eprintln!("== variant {} ({}): {}", k, v.name, v.knob);
-        let store = Store::open(store_root)?;
-        let runner = Runner::new(spec, store, &out_dir.join("variants"), threads);
-        let out = runner.run()?;
-        let tasks = runner.plan()?;
-        let mut cost = 0.0;
-        // particle-iterations by stage: prepare, shear, probes and references
-        let mut by_stage = [0u64; 3];
-        let mut converged = true;
-        for t in &tasks {
-            let m = runner
-                .store
-                .manifest(t.id)?
-                .with_context(|| format!("{} missing after its run", t.name))?;
-            cost += m.wall_time_s;
-            converged &= m.status == crate::store::Status::Ok;
-            let stage = match t.kind.as_str() {
-                "prepare" => 0,
-                "shear" => 1,
-                _ => 2,
-            };
-            by_stage[stage] += task_iterations(&runner.store, t)?;
+        rows.push(measure(
+            &study,
+            v,
+            spec.clone(),
+            store_root,
+            &out_dir,
+            threads,
+        )?);
+        // the scatter right after its variant, so a long study has it early
+        if let Some(sc) = study.scatter.as_ref().filter(|sc| sc.variant == v.name) {
+            let mut seeds = Vec::new();
+            for (seed, pipeline) in study.scatter_pipelines(&specs) {
+                eprintln!("== scatter: variant {} with seed {seed}", v.name);
+                seeds.push(match pipeline {
+                    None => rows[k].clone(),
+                    Some(p) => measure(&study, v, p, store_root, &out_dir, threads)?,
+                });
+            }
+            scatter = Some(scatter_row(sc, &seeds));
         }
-        let gpi = |it: u64| it as f64 * runner.spec.prepare.particles as f64 / 1e9;
-        let work_gpi = gpi(by_stage.iter().sum());
-        let Some(report) = &out.report else {
-            bail!("variant {:?} probes nothing: no moduli to compare", v.name);
-        };
-        let state = report
-            .states
-            .iter()
-            .min_by(|a, b| {
-                (a.target_gamma_over_delta0 - study.state)
-                    .abs()
-                    .total_cmp(&(b.target_gamma_over_delta0 - study.state).abs())
-            })
-            .context("no states")?;
-        let a = state.moduli.get("A1111");
-        rows.push(TradeoffRow {
-            variant: v.name.clone(),
-            knob: v.knob.clone(),
-            cost_s: cost,
-            work_gpi,
-            work_prepare_gpi: gpi(by_stage[0]),
-            work_shear_gpi: gpi(by_stage[1]),
-            work_probe_gpi: gpi(by_stage[2]),
-            tasks: tasks.len(),
-            converged,
-            a1111_elastic: a.and_then(|m| m.elastic),
-            a1111_inelastic: a.and_then(|m| m.inelastic),
-            a1111_used: a.and_then(|m| m.used),
-            onset: report.onset_gamma_over_delta0,
-            delta0: report.prepared.delta0,
-            peak_q_over_p0: report.peak_q_over_p0,
-            err_a1111_elastic: None,
-            err_a1111_inelastic: None,
-            err_a1111_used: None,
-            err_onset: None,
-            err_delta0: None,
-            err_peak_q: None,
-            speedup: None,
-            speedup_after_prepare: None,
-        });
         // tables after every variant, so a long study shows its progress
         if let Some(reference) = rows.iter().find(|r| r.variant == study.reference).cloned() {
             compare(&mut rows, &reference);
-            write_outputs(&study, &out_dir, &rows)?;
+            write_outputs(&study, &out_dir, &rows, scatter.as_ref())?;
         }
     }
-    Ok(rows)
+    Ok((rows, scatter))
+}
+
+/// Run one variant's pipeline and read its cost and compared quantities.
+fn measure(
+    study: &StudySpec,
+    v: &VariantSpec,
+    spec: PipelineSpec,
+    store_root: &Path,
+    out_dir: &Path,
+    threads: usize,
+) -> Result<TradeoffRow> {
+    let store = Store::open(store_root)?;
+    let runner = Runner::new(spec, store, &out_dir.join("variants"), threads);
+    let out = runner.run()?;
+    let tasks = runner.plan()?;
+    let mut cost = 0.0;
+    // particle-iterations by stage: prepare, shear, probes and references,
+    // and of those the references alone
+    let mut by_stage = [0u64; 3];
+    let mut references = 0u64;
+    let mut converged = true;
+    for t in &tasks {
+        let m = runner
+            .store
+            .manifest(t.id)?
+            .with_context(|| format!("{} missing after its run", t.name))?;
+        cost += m.wall_time_s;
+        converged &= m.status == crate::store::Status::Ok;
+        let stage = match t.kind.as_str() {
+            "prepare" => 0,
+            "shear" => 1,
+            _ => 2,
+        };
+        let iterations = task_iterations(&runner.store, t)?;
+        by_stage[stage] += iterations;
+        if t.kind == "reference" {
+            references += iterations;
+        }
+    }
+    let gpi = |it: u64| it as f64 * runner.spec.prepare.particles as f64 / 1e9;
+    let Some(report) = &out.report else {
+        bail!("variant {:?} probes nothing: no moduli to compare", v.name);
+    };
+    let state = report
+        .states
+        .iter()
+        .min_by(|a, b| {
+            (a.target_gamma_over_delta0 - study.state)
+                .abs()
+                .total_cmp(&(b.target_gamma_over_delta0 - study.state).abs())
+        })
+        .context("no states")?;
+    let a = state.moduli.get("A1111");
+    Ok(TradeoffRow {
+        variant: v.name.clone(),
+        knob: v.knob.clone(),
+        cost_s: cost,
+        work_gpi: gpi(by_stage.iter().sum()),
+        work_prepare_gpi: gpi(by_stage[0]),
+        work_shear_gpi: gpi(by_stage[1]),
+        work_probe_gpi: gpi(by_stage[2]),
+        work_reference_gpi: gpi(references),
+        tasks: tasks.len(),
+        converged,
+        a1111_elastic: a.and_then(|m| m.elastic),
+        a1111_inelastic: a.and_then(|m| m.inelastic),
+        a1111_used: a.and_then(|m| m.used),
+        onset: report.onset_gamma_over_delta0,
+        delta0: report.prepared.delta0,
+        q_over_p0: Some(state.q_over_p0),
+        peak_q_over_p0: report.peak_q_over_p0,
+        err_a1111_elastic: None,
+        err_a1111_inelastic: None,
+        err_a1111_used: None,
+        err_onset: None,
+        err_delta0: None,
+        err_q: None,
+        err_peak_q: None,
+        speedup: None,
+        speedup_after_prepare: None,
+        is_reference: false,
+    })
+}
+
+/// The scatter row: each quantity's mean over the seeds in the value
+/// columns and its sample standard deviation in the error columns
+/// (relative to the mean; the onset's in gamma/Delta0), over the seeds that
+/// have it (two or more); work and wall time summed over the seeds.
+fn scatter_row(sc: &ScatterSpec, seeds: &[TradeoffRow]) -> TradeoffRow {
+    use super::ensemble::Stats;
+    let stats = |f: &dyn Fn(&TradeoffRow) -> Option<f64>| {
+        Stats::of(seeds.iter().filter_map(f)).filter(|s| s.n >= 2)
+    };
+    let mean = |f: &dyn Fn(&TradeoffRow) -> Option<f64>| stats(f).map(|s| s.mean);
+    let rel_sd = |f: &dyn Fn(&TradeoffRow) -> Option<f64>| {
+        stats(f).and_then(|s| (s.mean != 0.0).then(|| s.sd.unwrap_or(0.0) / s.mean.abs()))
+    };
+    let sum = |f: &dyn Fn(&TradeoffRow) -> f64| seeds.iter().map(f).sum::<f64>();
+    TradeoffRow {
+        variant: "seed scatter".into(),
+        knob: format!(
+            "sd over seeds {} of `{}`; mean in the value columns",
+            sc.seeds
+                .iter()
+                .map(u64::to_string)
+                .collect::<Vec<_>>()
+                .join(" "),
+            sc.variant
+        ),
+        cost_s: sum(&|r| r.cost_s),
+        work_gpi: sum(&|r| r.work_gpi),
+        work_prepare_gpi: sum(&|r| r.work_prepare_gpi),
+        work_shear_gpi: sum(&|r| r.work_shear_gpi),
+        work_probe_gpi: sum(&|r| r.work_probe_gpi),
+        work_reference_gpi: sum(&|r| r.work_reference_gpi),
+        tasks: seeds.iter().map(|r| r.tasks).sum(),
+        converged: seeds.iter().all(|r| r.converged),
+        a1111_elastic: mean(&|r| r.a1111_elastic),
+        a1111_inelastic: mean(&|r| r.a1111_inelastic),
+        a1111_used: mean(&|r| r.a1111_used),
+        onset: mean(&|r| r.onset),
+        delta0: mean(&|r| Some(r.delta0)).unwrap_or(f64::NAN),
+        q_over_p0: mean(&|r| r.q_over_p0),
+        peak_q_over_p0: mean(&|r| r.peak_q_over_p0),
+        err_a1111_elastic: rel_sd(&|r| r.a1111_elastic),
+        err_a1111_inelastic: rel_sd(&|r| r.a1111_inelastic),
+        err_a1111_used: rel_sd(&|r| r.a1111_used),
+        err_onset: stats(&|r| r.onset).and_then(|s| s.sd),
+        err_delta0: rel_sd(&|r| Some(r.delta0)),
+        err_q: rel_sd(&|r| r.q_over_p0),
+        err_peak_q: rel_sd(&|r| r.peak_q_over_p0),
+        speedup: None,
+        speedup_after_prepare: None,
+        is_reference: false,
+    }
 }
 
 /// Fill each row's errors against the reference row.
@@ -234,6 +415,7 @@ fn compare(rows: &mut [TradeoffRow], reference: &TradeoffRow) {
         _ => None,
     };
     for row in rows.iter_mut() {
+        row.is_reference = row.variant == reference.variant;
         row.err_a1111_elastic = rel(row.a1111_elastic, reference.a1111_elastic);
         row.err_a1111_inelastic = rel(row.a1111_inelastic, reference.a1111_inelastic);
         row.err_a1111_used = rel(row.a1111_used, reference.a1111_used);
@@ -242,6 +424,7 @@ fn compare(rows: &mut [TradeoffRow], reference: &TradeoffRow) {
             _ => None,
         };
         row.err_delta0 = rel(Some(row.delta0), Some(reference.delta0));
+        row.err_q = rel(row.q_over_p0, reference.q_over_p0);
         row.err_peak_q = rel(row.peak_q_over_p0, reference.peak_q_over_p0);
         // the deterministic work, not the noisy wall time, gives the speed-up
         row.speedup = (row.work_gpi > 0.0).then(|| reference.work_gpi / row.work_gpi);
@@ -285,46 +468,75 @@ fn cell(v: Option<f64>, f: impl Fn(f64) -> String) -> String {
     v.map_or_else(|| "-".to_string(), f)
 }
 
-/// The markdown table (also printed by the command).
-pub fn markdown(rows: &[TradeoffRow]) -> String {
+/// The markdown table (also printed by the command). With a scatter row,
+/// an error below the seed-to-seed standard deviation of its quantity is
+/// marked `(<sd)`: that knob moves the result less than the packing does.
+pub fn markdown(rows: &[TradeoffRow], scatter: Option<&TradeoffRow>) -> String {
     let mut s = String::from(
-        "| variant | knob | work (1e9 particle-it.) | prepare / shear / probes | speed-up | after prepare | wall (s) | A1111 elastic (MPa) | err | A1111 inelastic (MPa) | err | A1111 used (MPa) | err | onset | err | Delta0 err | peak q/p0 | err | converged |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| variant | knob | work (1e9 particle-it.) | prepare / shear / probes (references) | speed-up | after prepare | wall (s) | A1111 elastic (MPa) | err | A1111 inelastic (MPa) | err | A1111 used (MPa) | err | onset | err | Delta0 err | q/p0 at state | err | peak q/p0 | err | converged |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
-    let pct = |v: Option<f64>| cell(v, |x| format!("{:.2}%", 100.0 * x));
     let mpa = |v: Option<f64>| cell(v, |x| format!("{:.1}", x / 1e6));
-    for r in rows {
-        s.push_str(&format!(
-            "| {} | {} | {:.2} | {:.2} / {:.2} / {:.2} | {} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+    let row = |r: &TradeoffRow, unmarked: bool| {
+        // an error and whether it lies below the scatter's
+        let mark = |e: Option<f64>, sd: Option<f64>, text: String| match (e, sd) {
+            (Some(e), Some(sd)) if !unmarked && e < sd => format!("{text} (<sd)"),
+            _ => text,
+        };
+        let sd = |f: fn(&TradeoffRow) -> Option<f64>| scatter.and_then(f);
+        let pct = |e: Option<f64>, f: fn(&TradeoffRow) -> Option<f64>| {
+            mark(e, sd(f), cell(e, |x| format!("{:.2}%", 100.0 * x)))
+        };
+        format!(
+            "| {} | {} | {:.2} | {:.2} / {:.2} / {:.2} ({:.2}) | {} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             r.variant,
             r.knob,
             r.work_gpi,
             r.work_prepare_gpi,
             r.work_shear_gpi,
             r.work_probe_gpi,
+            r.work_reference_gpi,
             cell(r.speedup, |x| format!("{x:.2}x")),
             cell(r.speedup_after_prepare, |x| format!("{x:.2}x")),
             r.cost_s,
             mpa(r.a1111_elastic),
-            pct(r.err_a1111_elastic),
+            pct(r.err_a1111_elastic, |s| s.err_a1111_elastic),
             mpa(r.a1111_inelastic),
-            pct(r.err_a1111_inelastic),
+            pct(r.err_a1111_inelastic, |s| s.err_a1111_inelastic),
             mpa(r.a1111_used),
-            pct(r.err_a1111_used),
+            pct(r.err_a1111_used, |s| s.err_a1111_used),
             cell(r.onset, |x| format!("{x:.3}")),
-            cell(r.err_onset, |x| format!("{x:.3}")),
-            pct(r.err_delta0),
+            mark(
+                r.err_onset,
+                sd(|s| s.err_onset),
+                cell(r.err_onset, |x| format!("{x:.3}"))
+            ),
+            pct(r.err_delta0, |s| s.err_delta0),
+            cell(r.q_over_p0, |x| format!("{x:.4}")),
+            pct(r.err_q, |s| s.err_q),
             cell(r.peak_q_over_p0, |x| format!("{x:.4}")),
-            pct(r.err_peak_q),
+            pct(r.err_peak_q, |s| s.err_peak_q),
             r.converged
-        ));
+        )
+    };
+    // the reference's own errors are zero by definition: nothing to mark
+    for r in rows {
+        s.push_str(&row(r, r.is_reference));
+    }
+    if let Some(sc) = scatter {
+        s.push_str(&row(sc, true));
     }
     s
 }
 
-fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<()> {
+fn write_outputs(
+    study: &StudySpec,
+    dir: &Path,
+    rows: &[TradeoffRow],
+    scatter: Option<&TradeoffRow>,
+) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut csv = String::from(
-        "variant,knob,work_gpi,cost_s,speedup,tasks,converged,a1111_elastic_pa,a1111_inelastic_pa,a1111_used_pa,onset,delta0,peak_q_over_p0,err_a1111_elastic,err_a1111_inelastic,err_a1111_used,err_onset,err_delta0,err_peak_q,work_prepare_gpi,work_shear_gpi,work_probe_gpi,speedup_after_prepare\n",
+        "variant,knob,work_gpi,cost_s,speedup,tasks,converged,a1111_elastic_pa,a1111_inelastic_pa,a1111_used_pa,onset,delta0,peak_q_over_p0,err_a1111_elastic,err_a1111_inelastic,err_a1111_used,err_onset,err_delta0,err_peak_q,work_prepare_gpi,work_shear_gpi,work_probe_gpi,work_reference_gpi,speedup_after_prepare,q_over_p0,err_q\n",
     );
     let o = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:e}"));
     // RFC 4180: a field with a comma or a quote is quoted, quotes doubled
@@ -335,9 +547,10 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
             s.to_string()
         }
     };
-    for r in rows {
+    // the scatter row last: its error columns hold standard deviations
+    for r in rows.iter().chain(scatter) {
         csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             text(&r.variant),
             text(&r.knob),
             r.work_gpi,
@@ -360,16 +573,24 @@ fn write_outputs(study: &StudySpec, dir: &Path, rows: &[TradeoffRow]) -> Result<
             r.work_prepare_gpi,
             r.work_shear_gpi,
             r.work_probe_gpi,
+            r.work_reference_gpi,
             o(r.speedup_after_prepare),
+            o(r.q_over_p0),
+            o(r.err_q),
         ));
     }
     std::fs::write(dir.join("tradeoff.csv"), csv)?;
     let md = format!(
-        "# Speed against accuracy: study `{}`\n\nErrors against the variant `{}`; A1111 at gamma/Delta0 = {}; work = relaxation iterations x particles of every task of the variant (speed-up = reference work / work); wall = summed wall time of its tasks as measured when each was computed.\n\n{}",
+        "# Speed against accuracy: study `{}`\n\nErrors against the variant `{}`; A1111 and q/p0 at gamma/Delta0 = {}; work = relaxation iterations x particles of every task of the variant (speed-up = reference work / work); wall = summed wall time of its tasks as measured when each was computed.{}\n\n{}",
         study.name,
         study.reference,
         study.state,
-        markdown(rows)
+        if scatter.is_some() {
+            " The last row is the seed-to-seed scatter: its error columns hold standard deviations over the seeds, and `(<sd)` marks an error below that of its quantity."
+        } else {
+            ""
+        },
+        markdown(rows, scatter)
     );
     std::fs::write(dir.join("tradeoff.md"), md)?;
     // one series per variant so the legend names each point

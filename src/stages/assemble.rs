@@ -240,11 +240,14 @@ pub const AXISYMMETRY_PAIRS: [(&str, &str); 4] = [
     ("A1212", "A1313"),
 ];
 
-/// Build every sweep of a state from its probes (any order).
+/// Build every sweep of a state from its probes (any order). A `restricted`
+/// sweep holds only the amplitudes the reading at the reference amplitude
+/// needs (`probe.sweep`): no plateau is sought in it.
 pub fn assemble(
     probes: &[LabelledProbe],
     params: &PlateauParams,
     plateau_used: PlateauChoice,
+    restricted: bool,
 ) -> Result<StateTensor, StageError> {
     let fail = |message: String| StageError::Failed {
         stage: "assemble",
@@ -291,8 +294,20 @@ pub fn assemble(
             }
             let sweep: Vec<(f64, f64)> = points.iter().map(|p| (p.amplitude, p.value)).collect();
             let sliding: Vec<usize> = changes.iter().map(|c| c.started_sliding).collect();
-            let mut plateaus = find_plateaus_with_sliding(&sweep, Some(&sliding), params)
-                .map_err(|e| fail(format!("{}: {e}", component_name(i, j, p, q))))?;
+            let mut plateaus = if restricted {
+                PlateauReport {
+                    elastic: None,
+                    inelastic: None,
+                    candidates: Vec::new(),
+                    withheld: Vec::new(),
+                    notes: vec![
+                        "no plateaus sought: the sweep holds only the amplitudes read at the reference amplitude (probe.sweep)".into(),
+                    ],
+                }
+            } else {
+                find_plateaus_with_sliding(&sweep, Some(&sliding), params)
+                    .map_err(|e| fail(format!("{}: {e}", component_name(i, j, p, q))))?
+            };
             let plateau_changes = PlateauChanges::of(&plateaus, &changes);
             if !excluded.is_empty() {
                 plateaus.notes.push(format!(

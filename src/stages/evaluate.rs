@@ -565,6 +565,17 @@ fn onset_vs_amplitude(
         .collect();
     amplitudes.sort_by(f64::total_cmp);
     amplitudes.dedup();
+    // only amplitudes every state probed (converged or not): a state whose
+    // sweep is restricted to the tensor's amplitudes (probe.sweep) has no
+    // reading at the others, and an onset over some of the states is not one
+    let probed = |s: &StateInput, a: f64| {
+        s.tensor
+            .sweeps
+            .iter()
+            .filter(|w| w.sign == super::probe::Sign::Forward)
+            .any(|w| w.points.iter().chain(&w.excluded).any(|p| p.amplitude == a))
+    };
+    amplitudes.retain(|&a| input.states.iter().all(|s| probed(s, a)));
     amplitudes
         .into_iter()
         .map(|amplitude| {

@@ -38,9 +38,11 @@ pub struct ShearParams {
 impl Default for ShearParams {
     fn default() -> Self {
         Self {
-            // the paper's step is -4e-6; half of it is within about 1% of the
-            // converged inelastic moduli and 0.02 of the onset (docs/tradeoff.md)
-            strain_step: -2e-6,
+            // the paper's step is -4e-6, a quarter of it gives the tensor
+            // within 0.3% and the onset within 0.01 of the tightest
+            // protocol's, inside the seed-to-seed scatter, for 10% more
+            // work than -2e-6 (docs/tradeoff.md, docs/results.md)
+            strain_step: -1e-6,
             servo: ServoMode::MeanPressure,
             servo_gain: 0.5,
             servo_max_strain: 1e-5,
