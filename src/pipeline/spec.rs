@@ -165,8 +165,9 @@ impl Quality {
     pub fn preset(self) -> &'static str {
         match self {
             // the paper's strain step, 3x looser relaxations, probes that
-            // stop at kinetic/elastic 1e-10 (A1111 moves by 1e-4 of itself,
-            // docs/tradeoff.md), only the tensor's amplitudes
+            // stop at kinetic/elastic 1e-10 (a fifth fewer probe iterations;
+            // A1111 moves by 3e-5 of itself, docs/tradeoff.md), only the
+            // tensor's amplitudes
             Quality::Fast => {
                 "[shear]\nstrain_step = -4e-6\n[shear.relax]\nunbalanced = 3e-3\n\
                  [probe]\nsweep = \"tensor\"\n\
