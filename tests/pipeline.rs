@@ -5,6 +5,7 @@
 mod common;
 
 use common::cli::{run_ok, shearband, text};
+use common::schema;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -205,18 +206,7 @@ fn reruns_recompute_only_what_a_change_touches() {
             include_str!("../data-schema/report.schema.json"),
         ),
     ] {
-        let schema: serde_json::Value = serde_json::from_str(schema).unwrap();
-        let validator = jsonschema::validator_for(&schema).expect("schema compiles");
-        let value: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(r.join(file)).unwrap()).unwrap();
-        let errors: Vec<String> = validator
-            .iter_errors(&value)
-            .map(|e| e.to_string())
-            .collect();
-        assert!(
-            errors.is_empty(),
-            "{file} does not match its schema: {errors:?}"
-        );
+        schema::assert_matches(&r.join(file), schema);
     }
     let csv = std::fs::read_to_string(r.join("trajectory.csv")).unwrap();
     assert!(csv.starts_with("step,gamma,gamma_over_delta0,"));
@@ -305,6 +295,15 @@ fn a_restricted_sweep_gives_the_full_sweeps_moduli_and_widens_by_reuse() {
     );
     let why = run_ok(d, &["explain", "p.toml", "A1111@0.05"]);
     assert!(why.contains("no plateaus sought"), "{why}");
+    for (file, schema) in [
+        ("run.json", include_str!("../data-schema/run.schema.json")),
+        (
+            "report.json",
+            include_str!("../data-schema/report.schema.json"),
+        ),
+    ] {
+        schema::assert_matches(&d.join("results/tiny").join(file), schema);
+    }
 
     // widened to every amplitude: only the missing probes, the two
     // restricted states' tensors and the evaluation are computed, and every

@@ -1,8 +1,10 @@
 //! Shared helpers for the integration tests: small packings built quickly,
-//! and the binary run from a test (`cli`).
+//! the binary run from a test (`cli`) and the files it writes checked
+//! against their schemas (`schema`).
 #![allow(dead_code)]
 
 pub mod cli;
+pub mod schema;
 
 use nalgebra::Vector3;
 use shearband::physics::packing::{PackingSpec, compressed_packing};
