@@ -424,6 +424,7 @@ fn run_cli() -> Result<()> {
                             keep.extend(
                                 plan::plan_in_store(spec, &store)?
                                     .0
+                                    .tasks
                                     .into_iter()
                                     .map(|t| t.id),
                             );

@@ -300,7 +300,7 @@ fn smoke_pipeline_reproduces_the_paper_protocol() {
     // a rerun finds every task of every pass in the store, the evaluations
     // of the refinement's passes included, and so does the plan that
     // status and gc read from the store
-    let planned = runner.plan().unwrap();
+    let planned = runner.plan().unwrap().tasks;
     assert_eq!(planned.len(), record.record.tasks.len());
     let again = runner.run().unwrap();
     let recomputed: Vec<&str> = again

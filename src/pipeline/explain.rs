@@ -3,7 +3,7 @@
 //! amplitude, hash, relaxation figures), their reference, the snapshot, the
 //! shear stretches and the preparation, with parameters and the MCAP logs.
 
-use super::{Runner, Task};
+use super::{Runner, StateRef, Task, TaskKind};
 use crate::stages::assemble::{PlateauChoice, StateTensor};
 use crate::stages::probe::ProbeResult;
 use crate::store::{Lookup, ObjectId};
@@ -45,25 +45,30 @@ impl std::str::FromStr for ModulusQuery {
 
 /// The provenance report, as text.
 pub fn explain(runner: &Runner, query: &ModulusQuery) -> Result<String> {
-    let tasks = runner.plan()?;
+    let plan = runner.plan()?;
+    let tasks = &plan.tasks;
     let by_id: BTreeMap<ObjectId, &Task> = tasks.iter().map(|t| (t.id, t)).collect();
     let by_name: BTreeMap<&str, &Task> = tasks.iter().map(|t| (t.name.as_str(), t)).collect();
-    let states: Vec<f64> = tasks
+    let assembled: Vec<(StateRef, &Task)> = tasks
         .iter()
-        .filter(|t| t.kind == "assemble")
-        .filter_map(|t| t.end)
+        .filter_map(|t| match t.kind {
+            TaskKind::Assemble { state, .. } => Some((state, t)),
+            _ => None,
+        })
         .collect();
-    if states.is_empty() {
+    if assembled.is_empty() {
         bail!(
             "pipeline {} probes nothing (probe.directions is empty): no modulus to explain",
             runner.spec.name
         );
     }
-    let Some(assemble) = tasks.iter().find(|t| {
-        t.kind == "assemble"
-            && t.end
-                .is_some_and(|g| (g - query.gamma_over_delta0).abs() < 1e-6)
-    }) else {
+    let states: Vec<f64> = plan.states.iter().map(|s| s.target).collect();
+    // the state the user typed: the nearest target within 1e-6 (0.3625 as
+    // printed names 0.3625)
+    let Some(&(_, assemble)) = assembled
+        .iter()
+        .find(|(state, _)| (state.target - query.gamma_over_delta0).abs() < 1e-6)
+    else {
         bail!(
             "no frozen state at gamma/Delta0 = {} in pipeline {}; its states are {:?} (states.snapshots)",
             query.gamma_over_delta0,

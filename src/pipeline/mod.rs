@@ -11,7 +11,7 @@ pub mod results;
 pub mod spec;
 pub mod tradeoff;
 
-pub use plan::{ProbeJob, Task, plan};
+pub use plan::{Plan, PlannedState, ProbeJob, StateRef, Task, TaskKind, plan};
 
 use crate::log::StageLog;
 use crate::physics::PHYSICS_VERSION;
@@ -20,12 +20,11 @@ use crate::stages::assemble::{LabelledProbe, StateTensor, assemble};
 use crate::stages::evaluate::{EvaluateInput, PreparedSummary, Report, StateInput, evaluate};
 use crate::stages::prepare::{Prepared, prepare};
 use crate::stages::probe::{ForwardSigns, ProbeResult, Reference, probe, relax_reference};
-use crate::stages::shear::{Delta0Choice, ShearSegment, TrajectoryRow, shear};
-use crate::stages::{Level, Monitor, Observables, PackingState, Sample};
+use crate::stages::shear::{Delta0Choice, Peak, ShearSegment, TrajectoryRow, shear};
+use crate::stages::{Level, Monitor, Observables, PackingState, Sample, StageError};
 use crate::store::{Lookup, Manifest, ObjectId, Status, Store};
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use monitor::LogMonitor;
-use plan::{AssembleKey, EvaluateKey, ProbeKey, ReferenceKey, SegmentKey};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use spec::PipelineSpec;
@@ -114,7 +113,7 @@ impl Runner {
     /// For each task: cached, or why it must be computed (which parameter or
     /// input changed since the last run recorded in `results/<name>/run.json`).
     pub fn status(&self) -> Result<Vec<(Task, TaskState)>> {
-        let tasks = self.plan()?;
+        let tasks = self.plan()?.tasks;
         let previous: Option<RunRecord> = std::fs::read(self.results.join("run.json"))
             .ok()
             .and_then(|b| serde_json::from_slice(&b).ok());
@@ -158,7 +157,7 @@ impl Runner {
 
     /// The plan with the states the onset's refinement has added, as far
     /// as the store tells (see [`plan::plan_in_store`]).
-    pub fn plan(&self) -> Result<Vec<Task>> {
+    pub fn plan(&self) -> Result<Plan> {
         Ok(plan::plan_in_store(&self.spec, &self.store)?.0)
     }
 
@@ -213,111 +212,114 @@ impl Runner {
     /// One pass over the plan with the states `refined` added: compute what
     /// the store lacks, in dependency order.
     fn run_pass(&self, refined: &[f64]) -> Result<RunOutput> {
-        let tasks = plan::plan_with(&self.spec, refined)?;
+        let plan = plan::plan_with(&self.spec, refined)?;
+        let tasks = &plan.tasks;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(self.threads)
             .build()?;
+        let show_reused = refined.is_empty();
         let mut records = Vec::new();
-        let by_kind = |kind: &'static str| tasks.iter().filter(move |t| t.kind == kind);
 
         // prepare
-        let (prepared, rec) = pool.install(|| self.prepare_task(&tasks[0]))?;
-        report_task(&rec, refined.is_empty());
+        let prepare_task = &tasks[0];
+        debug_assert_eq!(prepare_task.kind, TaskKind::Prepare);
+        let (prepared, rec) = pool.install(|| self.prepare_task(prepare_task))?;
+        report_task(&rec, show_reused);
         records.push(rec);
-        let delta0 = match self.spec.shear.delta0 {
-            Delta0Choice::Overlap => prepared.report.delta0.overlap,
-            Delta0Choice::Stage2Volumetric => prepared.report.delta0.stage2_volumetric,
-            Delta0Choice::Decompression => prepared.report.delta0.decompression,
-        };
+        let delta0 = self.spec.shear.delta0.of(&prepared.report.delta0);
         let p0 = self.spec.prepare.pressure;
 
         // the chain of shear stretches, and the branches to refined states;
         // their ends are the frozen states, each with the rows that led to it
         let mut rows: Vec<TrajectoryRow> = Vec::new();
         let mut ends: BTreeMap<ObjectId, (PackingState, Vec<TrajectoryRow>)> = BTreeMap::new();
-        for t in by_kind("shear") {
+        for t in tasks {
+            let TaskKind::Shear { end, branch } = t.kind else {
+                continue;
+            };
             let (start, mut path) = match ends.get(&t.inputs[0]) {
                 Some((state, path)) => (state, path.clone()),
                 None => (&prepared.state, Vec::new()),
             };
-            let (segment, rec) = pool.install(|| self.shear_task(t, start, delta0))?;
-            report_task(&rec, refined.is_empty());
+            let (segment, rec) = pool.install(|| self.shear_task(t, start, delta0, end))?;
+            report_task(&rec, show_reused);
             path.extend(segment.rows.iter().copied());
-            if !t.branch {
+            if !branch {
                 rows.clone_from(&path);
             }
             ends.insert(t.id, (segment.state, path));
             records.push(rec);
         }
+        // each planned state: the prepared packing, or a stretch's end with
+        // the path that led to it
+        let frozen = |index: usize| -> (&PackingState, &[TrajectoryRow]) {
+            let snapshot = plan.states[index].snapshot;
+            match ends.get(&snapshot) {
+                Some((state, path)) => (state, path),
+                None => (&prepared.state, &[]),
+            }
+        };
         let iso = Observables::of(&prepared.state.system);
         let mut snapshots = Vec::new();
-        for g in plan::state_targets(&self.spec, refined) {
-            if g == 0.0 {
-                snapshots.push(Snapshot {
-                    target_gamma_over_delta0: 0.0,
+        for (index, state) in plan.states.iter().enumerate() {
+            let (_, path) = frozen(index);
+            snapshots.push(match path.last() {
+                None => Snapshot {
+                    target_gamma_over_delta0: state.target,
                     gamma_over_delta0: 0.0,
                     q_over_p0: iso.q / p0,
                     qn_over_p0: iso.q_normal / p0,
                     qt_over_p0: iso.q_tangential / p0,
-                    id: tasks[0].id,
-                });
-            } else if let Some(t) =
-                by_kind("shear").find(|t| t.end.is_some_and(|e| (e - g).abs() < 1e-9))
-            {
-                let last = *ends[&t.id].1.last().context("a stretch without steps")?;
-                snapshots.push(Snapshot {
-                    target_gamma_over_delta0: g,
+                    id: state.snapshot,
+                },
+                Some(last) => Snapshot {
+                    target_gamma_over_delta0: state.target,
                     gamma_over_delta0: last.gamma_over_delta0,
                     q_over_p0: last.q_over_p0,
                     qn_over_p0: last.qn_over_p0,
                     qt_over_p0: last.qt_over_p0,
-                    id: t.id,
-                });
-            }
+                    id: state.snapshot,
+                },
+            });
         }
-        let peak = rows
-            .iter()
-            .max_by(|a, b| a.q_over_p0.total_cmp(&b.q_over_p0))
-            .copied();
-        // reached when the maximum lies well inside the sheared range (not in
-        // its last tenth, where q may still be rising)
-        let peak_reached = match (peak, rows.last()) {
-            (Some(p), Some(last)) => p.gamma_over_delta0 < 0.9 * last.gamma_over_delta0,
-            _ => false,
-        };
+        let peak = Peak::of(&rows);
 
         // references, then every probe of every state in parallel
         let probe_start = Instant::now();
         let mut references: BTreeMap<ObjectId, Reference> = BTreeMap::new();
-        for t in by_kind("reference") {
-            let snapshot = t.inputs[0];
-            let (frozen, forward) = if snapshot == tasks[0].id {
-                (&prepared.state, ForwardSigns::ISOTROPIC)
-            } else {
-                let (s, path) = &ends[&snapshot];
-                let strains: Vec<[f64; 3]> =
-                    path.iter().map(|r| [r.eps11, r.eps22, r.eps33]).collect();
-                (s, ForwardSigns::from_strains(&strains))
+        for t in tasks {
+            let TaskKind::Reference { state } = t.kind else {
+                continue;
             };
-            let (reference, rec) = pool.install(|| self.reference_task(t, frozen, forward))?;
-            report_task(&rec, refined.is_empty());
+            let (packing, path) = frozen(state.index);
+            let forward = ForwardSigns::along(path);
+            let (reference, rec) = pool.install(|| self.reference_task(t, packing, forward))?;
+            report_task(&rec, show_reused);
             references.insert(t.id, reference);
             records.push(rec);
         }
-        let probe_tasks: Vec<&Task> = by_kind("probe").collect();
+        let probe_tasks: Vec<(&Task, ProbeJob)> = tasks
+            .iter()
+            .filter_map(|t| match t.kind {
+                TaskKind::Probe { job, .. } => Some((t, job)),
+                _ => None,
+            })
+            .collect();
         let done = AtomicUsize::new(0);
         // the bar counts the probes to compute (a refinement pass reuses most)
         let to_compute = probe_tasks
             .iter()
-            .filter(|t| !self.store.contains(t.id))
+            .filter(|(t, _)| !self.store.contains(t.id))
             .count();
         let progress = SweepProgress::new(to_compute);
         // the probes are the parallel work: each steps on one thread
         let probes: Vec<(ProbeResult, TaskRecord)> = pool.install(|| {
             probe_tasks
                 .par_iter()
-                .map(|t| {
-                    let r = team::one_thread_each(|| self.probe_task(t, &references[&t.inputs[0]]));
+                .map(|&(t, job)| {
+                    let r = team::one_thread_each(|| {
+                        self.probe_task(t, job, &references[&t.inputs[0]])
+                    });
                     if r.as_ref().is_ok_and(|(_, rec)| rec.computed) {
                         progress.tick(done.fetch_add(1, Ordering::Relaxed) + 1);
                     }
@@ -328,18 +330,21 @@ impl Runner {
         progress.finish();
         let probe_wall_time_s = probe_start.elapsed().as_secs_f64();
         let mut results_by_id: BTreeMap<ObjectId, (&Task, &ProbeResult)> = BTreeMap::new();
-        for (t, (r, rec)) in probe_tasks.iter().zip(&probes) {
+        for ((t, _), (r, rec)) in probe_tasks.iter().zip(&probes) {
             results_by_id.insert(t.id, (t, r));
             if rec.status != Status::Ok {
                 report_task(rec, true);
             }
         }
-        report_sweep(&probes, refined.is_empty());
+        report_sweep(&probes, show_reused);
         records.extend(probes.iter().map(|(_, rec)| rec.clone()));
 
         // assemble each state, then evaluate
         let mut tensors = Vec::new();
-        for t in by_kind("assemble") {
+        for t in tasks {
+            let TaskKind::Assemble { state, restricted } = t.kind else {
+                continue;
+            };
             let labelled: Vec<LabelledProbe> = t
                 .inputs
                 .iter()
@@ -351,17 +356,13 @@ impl Runner {
                     }
                 })
                 .collect();
-            let (tensor, rec) = self.assemble_task(t, &labelled)?;
-            report_task(&rec, refined.is_empty());
-            tensors.push((t.end.unwrap_or(0.0), tensor));
+            let (tensor, rec) = self.assemble_task(t, &labelled, restricted)?;
+            report_task(&rec, show_reused);
+            tensors.push((state.target, tensor));
             records.push(rec);
         }
-        let qt_peak = rows
-            .iter()
-            .max_by(|a, b| a.qt_over_p0.total_cmp(&b.qt_over_p0))
-            .map(|r| r.gamma_over_delta0);
         let mut report = None;
-        if let Some(t) = by_kind("evaluate").next() {
+        if let Some(t) = tasks.iter().find(|t| t.kind == TaskKind::Evaluate) {
             let r = &prepared.report;
             let input = EvaluateInput {
                 pipeline: self.spec.name.clone(),
@@ -387,11 +388,11 @@ impl Runner {
                     .collect(),
                 peak_q_over_p0: peak.map(|p| p.q_over_p0),
                 peak_gamma_over_delta0: peak.map(|p| p.gamma_over_delta0),
-                peak_reached,
-                qt_peak_gamma_over_delta0: qt_peak,
+                peak_reached: peak.is_some_and(|p| p.reached),
+                qt_peak_gamma_over_delta0: Peak::of_qt(&rows),
             };
-            let (rep, rec) = self.evaluate_task(t, &input, refined)?;
-            report_task(&rec, refined.is_empty());
+            let (rep, rec) = self.evaluate_task(t, &input)?;
+            report_task(&rec, show_reused);
             report = Some(rep);
             records.push(rec);
         }
@@ -405,7 +406,7 @@ impl Runner {
             snapshots,
             peak_q_over_p0: peak.map(|p| p.q_over_p0),
             peak_gamma_over_delta0: peak.map(|p| p.gamma_over_delta0),
-            peak_reached,
+            peak_reached: peak.is_some_and(|p| p.reached),
             probe_wall_time_s,
             wall_time_s: 0.0,
             threads: self.threads,
@@ -420,7 +421,7 @@ impl Runner {
     }
 
     fn log_name(task: &Task) -> String {
-        format!("{}-{}.mcap", task.kind, &task.id.to_hex()[..16])
+        format!("{}-{}.mcap", task.kind.label(), &task.id.to_hex()[..16])
     }
 
     /// A task's log; `quiet` for tasks run many at once (no progress bar).
@@ -439,7 +440,7 @@ impl Runner {
         };
         let mut meta = BTreeMap::new();
         meta.insert("task".to_string(), task.name.clone());
-        meta.insert("kind".to_string(), task.kind.clone());
+        meta.insert("kind".to_string(), task.kind.label().to_string());
         meta.insert("id".to_string(), task.id.to_hex());
         meta.insert(
             "inputs".to_string(),
@@ -478,73 +479,78 @@ impl Runner {
         }
     }
 
-    /// Store a computed object; its manifest, written last, commits the task.
-    fn commit<T: Serialize>(
+    /// The one path every task takes: reuse its stored object, or open its
+    /// log, compute it, close the log and commit the object under the key
+    /// the plan computed. `quiet` for tasks run many at once (no bar).
+    fn run_task<T>(
         &self,
         task: &Task,
-        params: &impl Serialize,
-        value: &T,
-        outcome: Outcome,
-    ) -> Result<TaskRecord> {
-        let mut m = Manifest::new(&task.kind, params, &task.inputs, PHYSICS_VERSION)?;
-        // the key the runner rebuilt must be the plan's, or the object would
-        // be stored where no later run looks for it
-        if m.id != task.id {
-            bail!(
-                "{}: the key computed at commit ({}) is not the plan's ({}): a bug, nothing stored",
-                task.name,
-                m.id,
-                task.id
-            );
+        quiet: bool,
+        compute: impl FnOnce(&mut LogMonitor) -> std::result::Result<Computed<T>, StageError>,
+    ) -> Result<(T, TaskRecord)>
+    where
+        T: Serialize + serde::de::DeserializeOwned + crate::store::Validate,
+    {
+        if let Some((value, m)) = self.lookup::<T>(task)? {
+            return Ok((value, reused(task, &m)));
         }
-        m.wall_time_s = outcome.started.elapsed().as_secs_f64();
+        let started = Instant::now();
+        let (mut monitor, log) = self.open_log(task, quiet)?;
+        let result = compute(&mut monitor);
+        let computed = close_log(task, monitor, result)?;
+        let mut m = task.manifest();
+        m.wall_time_s = started.elapsed().as_secs_f64();
         m.threads = self.threads as u32;
-        let log = outcome.log;
         m.log = Some(log.clone());
-        m.status = outcome.status;
-        m.notes = outcome.notes;
-        let m = self.store.put(m, value)?;
-        Ok(TaskRecord {
+        m.status = if computed.converged {
+            Status::Ok
+        } else {
+            Status::NotConverged
+        };
+        m.notes = computed.notes;
+        let m = self.store.put(m, &computed.value)?;
+        let rec = TaskRecord {
             task: task.clone(),
             computed: true,
             wall_time_s: m.wall_time_s,
             log: Some(log),
             status: m.status,
-        })
+        };
+        Ok((computed.value, rec))
     }
 
     fn prepare_task(&self, task: &Task) -> Result<(Prepared, TaskRecord)> {
-        if let Some((p, m)) = self.lookup::<Prepared>(task)? {
-            return Ok((p, reused(task, &m)));
-        }
-        let started = Instant::now();
-        let (mut monitor, log) = self.open_log(task, false)?;
-        let result = prepare(&self.spec.prepare, &mut monitor);
-        let prepared = close_log(task, monitor, result)?;
-        let r = &prepared.report;
-        let converged = r.converged();
-        let mut notes = vec![format!(
-            "phi = {:.4}, Z = {:.3}, Z* = {:.3}, p = {:.4e} Pa, Delta0 = {:.3e} / {:.3e} / {:.3e} (stage 2 / overlap / decompression)",
-            r.phi,
-            r.z,
-            r.z_no_rattlers,
-            r.pressure,
-            r.delta0.stage2_volumetric,
-            r.delta0.overlap,
-            r.delta0.decompression
-        )];
-        if !r.stage1.converged {
-            notes.push(format!("stage 1 relaxation hit its cap: {:?}", r.stage1));
-        }
-        if !r.stage2.converged {
-            notes.push(format!("stage 2 relaxation hit its cap: {:?}", r.stage2));
-        }
-        if !r.decompression_converged {
-            notes.push("a relaxation of the decompression (Delta0 estimate c) hit its cap".into());
-        }
-        let outcome = Outcome::new(started, log, converged, notes);
-        let rec = self.commit(task, &self.spec.prepare, &prepared, outcome)?;
-        Ok((prepared, rec))
+        self.run_task(task, false, |monitor| {
+            let prepared = prepare(&self.spec.prepare, monitor)?;
+            let r = &prepared.report;
+            let mut notes = vec![format!(
+                "phi = {:.4}, Z = {:.3}, Z* = {:.3}, p = {:.4e} Pa, Delta0 = {:.3e} / {:.3e} / {:.3e} (stage 2 / overlap / decompression)",
+                r.phi,
+                r.z,
+                r.z_no_rattlers,
+                r.pressure,
+                r.delta0.stage2_volumetric,
+                r.delta0.overlap,
+                r.delta0.decompression
+            )];
+            if !r.stage1.converged {
+                notes.push(format!("stage 1 relaxation hit its cap: {:?}", r.stage1));
+            }
+            if !r.stage2.converged {
+                notes.push(format!("stage 2 relaxation hit its cap: {:?}", r.stage2));
+            }
+            if !r.decompression_converged {
+                notes.push(
+                    "a relaxation of the decompression (Delta0 estimate c) hit its cap".into(),
+                );
+            }
+            let converged = r.converged();
+            Ok(Computed {
+                value: prepared,
+                converged,
+                notes,
+            })
+        })
     }
 
     fn shear_task(
@@ -552,37 +558,29 @@ impl Runner {
         task: &Task,
         start: &PackingState,
         delta0: f64,
+        end: f64,
     ) -> Result<(ShearSegment, TaskRecord)> {
-        if let Some((s, m)) = self.lookup::<ShearSegment>(task)? {
-            return Ok((s, reused(task, &m)));
-        }
-        let started = Instant::now();
-        let (mut monitor, log) = self.open_log(task, false)?;
-        let end = task.end.context("shear task without an end")?;
-        let result = shear(
-            start,
-            &self.spec.shear,
-            self.spec.prepare.pressure,
-            delta0,
-            end,
-            &mut monitor,
-        );
-        let segment = close_log(task, monitor, result)?;
-        let notes = if segment.unconverged_steps > 0 {
-            vec![format!(
-                "{} steps hit the relaxation cap",
-                segment.unconverged_steps
-            )]
-        } else {
-            vec![]
-        };
-        let key = SegmentKey {
-            protocol: &self.spec.shear,
-            end_gamma_over_delta0: end,
-        };
-        let outcome = Outcome::new(started, log, segment.unconverged_steps == 0, notes);
-        let rec = self.commit(task, &key, &segment, outcome)?;
-        Ok((segment, rec))
+        self.run_task(task, false, |monitor| {
+            let segment = shear(
+                start,
+                &self.spec.shear,
+                self.spec.prepare.pressure,
+                delta0,
+                end,
+                monitor,
+            )?;
+            let unconverged = segment.unconverged_steps;
+            let notes = if unconverged > 0 {
+                vec![format!("{unconverged} steps hit the relaxation cap")]
+            } else {
+                vec![]
+            };
+            Ok(Computed {
+                value: segment,
+                converged: unconverged == 0,
+                notes,
+            })
+        })
     }
 
     fn reference_task(
@@ -591,15 +589,9 @@ impl Runner {
         frozen: &PackingState,
         forward: ForwardSigns,
     ) -> Result<(Reference, TaskRecord)> {
-        if let Some((r, m)) = self.lookup::<Reference>(task)? {
-            return Ok((r, reused(task, &m)));
-        }
-        let started = Instant::now();
-        let (mut monitor, log) = self.open_log(task, false)?;
-        let relax = &self.spec.probe.relax;
-        let amplitude = self.spec.probe.amplitudes()[0];
-        let result = relax_reference(frozen, amplitude, forward, relax);
-        if let Ok(r) = &result {
+        self.run_task(task, false, |monitor| {
+            let amplitude = self.spec.probe.amplitudes()[0];
+            let r = relax_reference(frozen, amplitude, forward, &self.spec.probe.relax)?;
             monitor.event(
                 Level::Info,
                 &format!(
@@ -607,48 +599,45 @@ impl Runner {
                     r.report.unbalanced, r.report.iterations, r.report.converged, r.forward
                 ),
             );
-        }
-        let reference = close_log(task, monitor, result)?;
-        let converged = reference.report.converged;
-        let notes = vec![format!("{:?}", reference.report)];
-        let key = ReferenceKey { relax, amplitude };
-        let outcome = Outcome::new(started, log, converged, notes);
-        let rec = self.commit(task, &key, &reference, outcome)?;
-        Ok((reference, rec))
+            Ok(Computed {
+                converged: r.report.converged,
+                notes: vec![format!("{:?}", r.report)],
+                value: r,
+            })
+        })
     }
 
-    fn probe_task(&self, task: &Task, reference: &Reference) -> Result<(ProbeResult, TaskRecord)> {
-        if let Some((r, m)) = self.lookup::<ProbeResult>(task)? {
-            return Ok((r, reused(task, &m)));
-        }
-        let job = task.probe.context("probe task without a probe")?;
-        let started = Instant::now();
-        let (mut monitor, log) = self.open_log(task, true)?;
-        let relax = &self.spec.probe.relax;
+    fn probe_task(
+        &self,
+        task: &Task,
+        job: ProbeJob,
+        reference: &Reference,
+    ) -> Result<(ProbeResult, TaskRecord)> {
         let p0 = self.spec.prepare.pressure;
-        let result = probe(
-            reference,
-            job.direction,
-            job.sign,
-            job.amplitude,
-            relax,
-            |system, r| {
-                monitor.sample(
-                    &Sample {
-                        stage: "probe",
-                        step: r.iterations,
-                        gamma: None,
-                        gamma_over_delta0: task.end,
-                        eps_v: None,
-                        p0,
-                        relax_iterations: r.iterations,
-                        observables: Observables::of(system),
-                    },
-                    system,
-                )
-            },
-        );
-        if let Ok(r) = &result {
+        let end = task.kind.end();
+        self.run_task(task, true, |monitor| {
+            let r = probe(
+                reference,
+                job.direction,
+                job.sign,
+                job.amplitude,
+                &self.spec.probe.relax,
+                |system, r| {
+                    monitor.sample(
+                        &Sample {
+                            stage: "probe",
+                            step: r.iterations,
+                            gamma: None,
+                            gamma_over_delta0: end,
+                            eps_v: None,
+                            p0,
+                            relax_iterations: r.iterations,
+                            observables: Observables::of(system),
+                        },
+                        system,
+                    )
+                },
+            )?;
             let (i, j) = job.direction.indices();
             monitor.event(
                 if r.converged() {
@@ -682,41 +671,32 @@ impl Runner {
             meta.insert("iterations".into(), r.probed.iterations.to_string());
             meta.insert("converged".into(), r.converged().to_string());
             monitor.metadata("shearband.probe", &meta);
-        }
-        let result = close_log(task, monitor, result)?;
-        let notes = if result.converged() {
-            vec![]
-        } else {
-            vec![format!(
-                "relaxation hit its cap: probe {:?}, reference {:?}",
-                result.probed, result.reference
-            )]
-        };
-        let key = ProbeKey {
-            direction: job.direction,
-            sign: job.sign,
-            amplitude: job.amplitude,
-            relax,
-        };
-        let outcome = Outcome::new(started, log, result.converged(), notes);
-        let rec = self.commit(task, &key, &result, outcome)?;
-        Ok((result, rec))
+            let notes = if r.converged() {
+                vec![]
+            } else {
+                vec![format!(
+                    "relaxation hit its cap: probe {:?}, reference {:?}",
+                    r.probed, r.reference
+                )]
+            };
+            Ok(Computed {
+                converged: r.converged(),
+                notes,
+                value: r,
+            })
+        })
     }
 
     fn assemble_task(
         &self,
         task: &Task,
         probes: &[LabelledProbe],
+        restricted: bool,
     ) -> Result<(StateTensor, TaskRecord)> {
-        if let Some((t, m)) = self.lookup::<StateTensor>(task)? {
-            return Ok((t, reused(task, &m)));
-        }
-        let started = Instant::now();
-        let (mut monitor, log) = self.open_log(task, false)?;
-        let a = &self.spec.analysis;
-        let result = assemble(probes, &a.plateau, a.plateau_used, task.restricted);
-        if let Ok(t) = &result {
-            for s in &t.sweeps {
+        self.run_task(task, false, |monitor| {
+            let a = &self.spec.analysis;
+            let tensor = assemble(probes, &a.plateau, a.plateau_used, restricted)?;
+            for s in &tensor.sweeps {
                 let show = |p: &Option<crate::analysis::plateau::Plateau>| {
                     p.as_ref().map_or("none".to_string(), |p| {
                         format!(
@@ -739,58 +719,40 @@ impl Runner {
                     ),
                 );
             }
-        }
-        let tensor = close_log(task, monitor, result)?;
-        let key = AssembleKey {
-            analysis_version: crate::analysis::ANALYSIS_VERSION,
-            plateau: &a.plateau,
-            plateau_used: a.plateau_used,
-            restricted: task.restricted,
-        };
-        let notes = tensor
-            .unconverged
-            .iter()
-            .map(|l| format!("left out (not converged): {l}"))
-            .collect();
-        let outcome = Outcome::new(started, log, tensor.unconverged.is_empty(), notes);
-        let rec = self.commit(task, &key, &tensor, outcome)?;
-        Ok((tensor, rec))
+            let notes = tensor
+                .unconverged
+                .iter()
+                .map(|l| format!("left out (not converged): {l}"))
+                .collect();
+            Ok(Computed {
+                converged: tensor.unconverged.is_empty(),
+                notes,
+                value: tensor,
+            })
+        })
     }
 
-    fn evaluate_task(
-        &self,
-        task: &Task,
-        input: &EvaluateInput,
-        refined: &[f64],
-    ) -> Result<(Report, TaskRecord)> {
-        if let Some((r, m)) = self.lookup::<Report>(task)? {
-            return Ok((r, reused(task, &m)));
-        }
-        let started = Instant::now();
-        let (mut monitor, log) = self.open_log(task, false)?;
-        let params = plan::localization_params(&self.spec);
-        let result = evaluate(input, &params);
-        if let Ok(r) = &result {
-            for n in &r.notes {
+    fn evaluate_task(&self, task: &Task, input: &EvaluateInput) -> Result<(Report, TaskRecord)> {
+        self.run_task(task, false, |monitor| {
+            let report = evaluate(input, &plan::localization_params(&self.spec))?;
+            for n in &report.notes {
                 monitor.event(Level::Info, n);
             }
-        }
-        let report = close_log(task, monitor, result)?;
-        let targets = plan::state_targets(&self.spec, refined);
-        let key = EvaluateKey {
-            analysis_version: crate::analysis::ANALYSIS_VERSION,
-            localization: &params,
-            snapshots: &targets,
-        };
-        let outcome = Outcome::new(
-            started,
-            log,
-            report.unconverged_probes.is_empty(),
-            report.notes.clone(),
-        );
-        let rec = self.commit(task, &key, &report, outcome)?;
-        Ok((report, rec))
+            Ok(Computed {
+                converged: report.unconverged_probes.is_empty(),
+                notes: report.notes.clone(),
+                value: report,
+            })
+        })
     }
+}
+
+/// A task's computed object, and how the computation went (its manifest's
+/// status and notes).
+struct Computed<T> {
+    value: T,
+    converged: bool,
+    notes: Vec<String>,
 }
 
 /// Close a stage's log: on failure the error is logged first (the log is kept
@@ -809,29 +771,6 @@ fn close_log<T>(
             monitor.event(Level::Error, &e.to_string());
             let _ = monitor.finish();
             bail!("task {} failed: {e}", task.name)
-        }
-    }
-}
-
-/// How a computation went, for its manifest.
-struct Outcome {
-    started: Instant,
-    log: String,
-    status: Status,
-    notes: Vec<String>,
-}
-
-impl Outcome {
-    fn new(started: Instant, log: String, converged: bool, notes: Vec<String>) -> Self {
-        Self {
-            started,
-            log,
-            status: if converged {
-                Status::Ok
-            } else {
-                Status::NotConverged
-            },
-            notes,
         }
     }
 }
@@ -870,7 +809,7 @@ fn report_task(rec: &TaskRecord, show_reused: bool) {
 fn report_sweep(probes: &[(ProbeResult, TaskRecord)], show_reused: bool) {
     let mut by_state: BTreeMap<String, (usize, usize, f64)> = BTreeMap::new();
     for (_, rec) in probes {
-        let state = rec.task.end.map_or("?".to_string(), |g| {
+        let state = rec.task.kind.end().map_or("?".to_string(), |g| {
             format!("probes@{}", plan::state_label(g))
         });
         let e = by_state.entry(state).or_default();

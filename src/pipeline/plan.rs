@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 /// The key of one stretch of shear: the protocol and where it ends; where it
 /// starts is its input.
 #[derive(Serialize)]
-pub(crate) struct SegmentKey<'a> {
+struct SegmentKey<'a> {
     pub protocol: &'a ShearParams,
     pub end_gamma_over_delta0: f64,
 }
@@ -27,14 +27,14 @@ pub(crate) struct SegmentKey<'a> {
 /// The key of a reference relaxation: the tolerance of the smallest
 /// amplitude (the frozen state is its input).
 #[derive(Serialize)]
-pub(crate) struct ReferenceKey<'a> {
+struct ReferenceKey<'a> {
     pub relax: &'a ProbeParams,
     pub amplitude: f64,
 }
 
 /// The key of one probe (its reference is its input).
 #[derive(Serialize)]
-pub(crate) struct ProbeKey<'a> {
+struct ProbeKey<'a> {
     pub direction: Direction,
     pub sign: Sign,
     pub amplitude: f64,
@@ -43,7 +43,7 @@ pub(crate) struct ProbeKey<'a> {
 
 /// The key of an assembled tensor (its probes are its inputs).
 #[derive(Serialize)]
-pub(crate) struct AssembleKey<'a> {
+struct AssembleKey<'a> {
     pub analysis_version: u32,
     pub plateau: &'a PlateauParams,
     pub plateau_used: PlateauChoice,
@@ -57,7 +57,7 @@ pub(crate) struct AssembleKey<'a> {
 /// The key of the evaluation (prepare, every shear stretch and every
 /// assembled tensor are its inputs; the snapshot targets fix their order).
 #[derive(Serialize)]
-pub(crate) struct EvaluateKey<'a> {
+struct EvaluateKey<'a> {
     pub analysis_version: u32,
     pub localization: &'a LocalizationParams,
     pub snapshots: &'a [f64],
@@ -71,52 +71,209 @@ pub struct ProbeJob {
     pub amplitude: f64,
 }
 
-/// One task of the plan.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+/// Which frozen state a reference, probe or assembled tensor belongs to:
+/// its index in [`Plan::states`] (states in order of gamma/Delta0) and its
+/// target gamma/Delta0, for names and files.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StateRef {
+    pub index: usize,
+    pub target: f64,
+}
+
+/// What a task computes, with what it needs beyond its inputs and key. The
+/// kinds run in this order; each kind's inputs are tasks of earlier kinds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TaskKind {
+    /// The prepared packing (the isotropic state).
+    Prepare,
+    /// A stretch of shear ending at gamma/Delta0 `end`; a `branch` leaves
+    /// the chain for a state the onset's refinement added, and its rows are
+    /// not the trajectory's.
+    Shear { end: f64, branch: bool },
+    /// A state relaxed at fixed cell: the start of its probes.
+    Reference { state: StateRef },
+    /// One probe of a state's sweep.
+    Probe { state: StateRef, job: ProbeJob },
+    /// A state's sweeps and moduli; `restricted` when its sweep holds only
+    /// the tensor's amplitudes (`probe.sweep`), where no plateau is sought.
+    Assemble { state: StateRef, restricted: bool },
+    /// The acoustic-tensor test of every state, and the onset.
+    Evaluate,
+}
+
+impl TaskKind {
+    /// The kind's word: in keys, manifests, log names and run.json.
+    pub fn label(&self) -> &'static str {
+        match self {
+            TaskKind::Prepare => "prepare",
+            TaskKind::Shear { .. } => "shear",
+            TaskKind::Reference { .. } => "reference",
+            TaskKind::Probe { .. } => "probe",
+            TaskKind::Assemble { .. } => "assemble",
+            TaskKind::Evaluate => "evaluate",
+        }
+    }
+
+    /// The state a reference, probe or assembled tensor belongs to.
+    pub fn state(&self) -> Option<StateRef> {
+        match *self {
+            TaskKind::Reference { state }
+            | TaskKind::Probe { state, .. }
+            | TaskKind::Assemble { state, .. } => Some(state),
+            _ => None,
+        }
+    }
+
+    /// gamma/Delta0 where a stretch ends, or of the state a task belongs to.
+    pub fn end(&self) -> Option<f64> {
+        match *self {
+            TaskKind::Shear { end, .. } => Some(end),
+            _ => self.state().map(|s| s.target),
+        }
+    }
+}
+
+/// One task of the plan: its kind, its key computed once (the id, and the
+/// parameters that entered it), and the tasks it reads.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Task {
     /// Readable name, e.g. `prepare`, `shear@0.300`, `probe@0.300/11+/1.00e-8`.
     pub name: String,
-    pub kind: String,
+    pub kind: TaskKind,
     pub id: ObjectId,
     pub inputs: Vec<ObjectId>,
     /// The parameters that enter the key, as JSON (for `status` and audits).
     pub params: serde_json::Value,
-    /// gamma/Delta0 where a shear stretch ends, or of the state a reference,
-    /// probe or assembled tensor belongs to.
-    pub end: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub probe: Option<ProbeJob>,
-    /// A stretch of shear that branches off the chain to a state added by
-    /// the onset's refinement: its rows are not the trajectory's.
-    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
-    pub branch: bool,
-    /// An assembled tensor whose sweep holds only the tensor's amplitudes
-    /// (`probe.sweep`): no plateaus are sought.
-    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
-    pub restricted: bool,
 }
 
 impl Task {
     fn new(
         name: String,
-        kind: &str,
+        kind: TaskKind,
         key: &impl Serialize,
         inputs: Vec<ObjectId>,
-        end: Option<f64>,
     ) -> Result<Self> {
-        let m = Manifest::new(kind, key, &inputs, PHYSICS_VERSION)?;
+        let m = Manifest::new(kind.label(), key, &inputs, PHYSICS_VERSION)?;
         Ok(Self {
             name,
-            kind: kind.to_string(),
+            kind,
             id: m.id,
             inputs,
             params: m.params,
-            end,
-            probe: None,
-            branch: false,
-            restricted: false,
         })
     }
+
+    /// The manifest that commits this task's object: its key as planned.
+    pub fn manifest(&self) -> Manifest {
+        Manifest::for_key(
+            self.kind.label(),
+            self.id,
+            &self.inputs,
+            self.params.clone(),
+            PHYSICS_VERSION,
+        )
+    }
+}
+
+/// A task as run.json writes it (`data-schema/run.schema.json`): the kind
+/// as a word with its payload beside it.
+#[derive(Serialize, Deserialize)]
+struct TaskFile {
+    name: String,
+    kind: String,
+    id: ObjectId,
+    inputs: Vec<ObjectId>,
+    params: serde_json::Value,
+    end: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    state: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    probe: Option<ProbeJob>,
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    branch: bool,
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    restricted: bool,
+}
+
+impl Serialize for Task {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        let (probe, branch, restricted) = match self.kind {
+            TaskKind::Probe { job, .. } => (Some(job), false, false),
+            TaskKind::Shear { branch, .. } => (None, branch, false),
+            TaskKind::Assemble { restricted, .. } => (None, false, restricted),
+            _ => (None, false, false),
+        };
+        TaskFile {
+            name: self.name.clone(),
+            kind: self.kind.label().to_string(),
+            id: self.id,
+            inputs: self.inputs.clone(),
+            params: self.params.clone(),
+            end: self.kind.end(),
+            state: self.kind.state().map(|s| s.index),
+            probe,
+            branch,
+            restricted,
+        }
+        .serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for Task {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        use serde::de::Error;
+        let f = TaskFile::deserialize(d)?;
+        let missing =
+            |what: &str| D::Error::custom(format!("{} task {}: no {what}", f.kind, f.name));
+        let end = f.end.ok_or_else(|| missing("end"));
+        let state = || -> std::result::Result<StateRef, D::Error> {
+            Ok(StateRef {
+                index: f.state.ok_or_else(|| missing("state"))?,
+                target: f.end.ok_or_else(|| missing("end"))?,
+            })
+        };
+        let kind = match f.kind.as_str() {
+            "prepare" => TaskKind::Prepare,
+            "shear" => TaskKind::Shear {
+                end: end?,
+                branch: f.branch,
+            },
+            "reference" => TaskKind::Reference { state: state()? },
+            "probe" => TaskKind::Probe {
+                state: state()?,
+                job: f.probe.ok_or_else(|| missing("probe"))?,
+            },
+            "assemble" => TaskKind::Assemble {
+                state: state()?,
+                restricted: f.restricted,
+            },
+            "evaluate" => TaskKind::Evaluate,
+            other => return Err(D::Error::custom(format!("unknown task kind {other:?}"))),
+        };
+        Ok(Task {
+            name: f.name,
+            kind,
+            id: f.id,
+            inputs: f.inputs,
+            params: f.params,
+        })
+    }
+}
+
+/// A frozen state of the plan: its target gamma/Delta0 and the task whose
+/// object is the state (the preparation, or the stretch that ends there).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlannedState {
+    pub target: f64,
+    pub snapshot: ObjectId,
+}
+
+/// Every task in dependency order, and the frozen states the probes start
+/// from, in order of gamma/Delta0 (what [`StateRef::index`] counts).
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub tasks: Vec<Task>,
+    pub states: Vec<PlannedState>,
 }
 
 /// The localization parameters of a pipeline (Gs from its material).
@@ -212,11 +369,11 @@ pub const MAX_REFINED_STATES: usize = 24;
 /// The plan with the states the onset's refinement has added so far, as
 /// far as the store's evaluations tell (each pass's evaluation decides the
 /// next state): what `status`, `explain` and `store gc` see.
-pub fn plan_in_store(spec: &PipelineSpec, store: &Store) -> Result<(Vec<Task>, Vec<f64>)> {
+pub fn plan_in_store(spec: &PipelineSpec, store: &Store) -> Result<(Plan, Vec<f64>)> {
     let mut refined = Vec::new();
     loop {
-        let tasks = plan_with(spec, &refined)?;
-        let next = match tasks.iter().find(|t| t.kind == "evaluate") {
+        let plan = plan_with(spec, &refined)?;
+        let next = match plan.tasks.iter().find(|t| t.kind == TaskKind::Evaluate) {
             Some(t) => match store.get::<Report>(t.id)? {
                 Lookup::Found(report, _) => next_onset_state(spec, &report),
                 _ => None,
@@ -225,7 +382,7 @@ pub fn plan_in_store(spec: &PipelineSpec, store: &Store) -> Result<(Vec<Task>, V
         };
         match next {
             Some(g) if refined.len() < MAX_REFINED_STATES => refined.push(g),
-            _ => return Ok((tasks, refined)),
+            _ => return Ok((plan, refined)),
         }
     }
 }
@@ -239,7 +396,7 @@ pub fn sign_mark(sign: Sign) -> char {
 }
 
 /// Every task of a pipeline, in dependency order.
-pub fn plan(spec: &PipelineSpec) -> Result<Vec<Task>> {
+pub fn plan(spec: &PipelineSpec) -> Result<Plan> {
     plan_with(spec, &[])
 }
 
@@ -247,24 +404,27 @@ pub fn plan(spec: &PipelineSpec) -> Result<Vec<Task>> {
 /// given (each reached by a stretch that branches off the stored state just
 /// below it, so the chain's stretches and their probes keep their keys), in
 /// dependency order.
-pub fn plan_with(spec: &PipelineSpec, refined: &[f64]) -> Result<Vec<Task>> {
-    let prepare = Task::new("prepare".into(), "prepare", &spec.prepare, vec![], None)?;
+pub fn plan_with(spec: &PipelineSpec, refined: &[f64]) -> Result<Plan> {
+    let prepare = Task::new("prepare".into(), TaskKind::Prepare, &spec.prepare, vec![])?;
     let prepare_id = prepare.id;
     let mut tasks = vec![prepare];
     let mut previous = prepare_id;
+    // (end, id) of every stretch: the chain, then the branches
     let mut segments = Vec::new();
-    for end in spec.segment_ends() {
+    let stretch = |end: f64, branch: bool, start: ObjectId| {
         let key = SegmentKey {
             protocol: &spec.shear,
             end_gamma_over_delta0: end,
         };
-        let t = Task::new(
+        Task::new(
             format!("shear@{}", state_label(end)),
-            "shear",
+            TaskKind::Shear { end, branch },
             &key,
-            vec![previous],
-            Some(end),
-        )?;
+            vec![start],
+        )
+    };
+    for end in spec.segment_ends() {
+        let t = stretch(end, false, previous)?;
         previous = t.id;
         segments.push((end, t.id));
         tasks.push(t);
@@ -281,50 +441,49 @@ pub fn plan_with(spec: &PipelineSpec, refined: &[f64]) -> Result<Vec<Task>> {
             .filter(|(end, _)| *end < g)
             .max_by(|a, b| a.0.total_cmp(&b.0))
             .map_or(prepare_id, |&(_, id)| id);
-        let key = SegmentKey {
-            protocol: &spec.shear,
-            end_gamma_over_delta0: g,
-        };
-        let mut t = Task::new(
-            format!("shear@{}", state_label(g)),
-            "shear",
-            &key,
-            vec![start],
-            Some(g),
-        )?;
-        t.branch = true;
+        let t = stretch(g, true, start)?;
         segments.push((g, t.id));
         tasks.push(t);
     }
+    // the frozen states: the preparation, or the stretch that ends at the
+    // target (segment_ends merged ends within 1e-9: this is the one place a
+    // target is matched to a stretch; everything after goes by index)
+    let targets = state_targets(spec, refined);
+    let states: Vec<PlannedState> = targets
+        .iter()
+        .map(|&g| PlannedState {
+            target: g,
+            snapshot: if g == 0.0 {
+                prepare_id
+            } else {
+                segments
+                    .iter()
+                    .find(|(end, _)| (end - g).abs() < 1e-9)
+                    .map(|&(_, id)| id)
+                    .expect("every snapshot ends a stretch")
+            },
+        })
+        .collect();
     let probe = &spec.probe;
     if probe.directions.is_empty() {
-        return Ok(tasks);
+        return Ok(Plan { tasks, states });
     }
     // every state's reference relaxes to the tolerance of the grid's
     // smallest amplitude, restricted sweep or not, so the probes a
     // restricted sweep runs are the full sweep's own tasks
     let smallest = probe.amplitudes()[0];
-    let targets = state_targets(spec, refined);
     let mut assembled = Vec::new();
-    for &g in &targets {
-        let snapshot = if g == 0.0 {
-            prepare_id
-        } else {
-            segments
-                .iter()
-                .find(|(end, _)| (end - g).abs() < 1e-9)
-                .map(|&(_, id)| id)
-                .expect("every snapshot ends a stretch")
-        };
+    for (index, planned) in states.iter().enumerate() {
+        let g = planned.target;
+        let state = StateRef { index, target: g };
         let reference = Task::new(
             format!("reference@{}", state_label(g)),
-            "reference",
+            TaskKind::Reference { state },
             &ReferenceKey {
                 relax: &probe.relax,
                 amplitude: smallest,
             },
-            vec![snapshot],
-            Some(g),
+            vec![planned.snapshot],
         )?;
         let reference_id = reference.id;
         tasks.push(reference);
@@ -339,31 +498,30 @@ pub fn plan_with(spec: &PipelineSpec, refined: &[f64]) -> Result<Vec<Task>> {
                         amplitude,
                         relax: &probe.relax,
                     };
-                    let mut t = Task::new(
+                    let job = ProbeJob {
+                        direction,
+                        sign,
+                        amplitude,
+                    };
+                    let t = Task::new(
                         format!(
                             "probe@{}/{}{}/{amplitude:.2e}",
                             state_label(g),
                             direction.label(),
                             sign_mark(sign)
                         ),
-                        "probe",
+                        TaskKind::Probe { state, job },
                         &key,
                         vec![reference_id],
-                        Some(g),
                     )?;
-                    t.probe = Some(ProbeJob {
-                        direction,
-                        sign,
-                        amplitude,
-                    });
                     probe_ids.push(t.id);
                     tasks.push(t);
                 }
             }
         }
-        let mut a = Task::new(
+        let a = Task::new(
             format!("assemble@{}", state_label(g)),
-            "assemble",
+            TaskKind::Assemble { state, restricted },
             &AssembleKey {
                 analysis_version: crate::analysis::ANALYSIS_VERSION,
                 plateau: &spec.analysis.plateau,
@@ -371,9 +529,7 @@ pub fn plan_with(spec: &PipelineSpec, refined: &[f64]) -> Result<Vec<Task>> {
                 restricted,
             },
             probe_ids,
-            Some(g),
         )?;
-        a.restricted = restricted;
         assembled.push(a.id);
         tasks.push(a);
     }
@@ -382,14 +538,13 @@ pub fn plan_with(spec: &PipelineSpec, refined: &[f64]) -> Result<Vec<Task>> {
     inputs.extend(assembled);
     tasks.push(Task::new(
         "evaluate".into(),
-        "evaluate",
+        TaskKind::Evaluate,
         &EvaluateKey {
             analysis_version: crate::analysis::ANALYSIS_VERSION,
             localization: &localization_params(spec),
             snapshots: &targets,
         },
         inputs,
-        None,
     )?);
-    Ok(tasks)
+    Ok(Plan { tasks, states })
 }

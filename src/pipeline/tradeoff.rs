@@ -8,8 +8,8 @@
 //! tradeoff.csv, tradeoff.md and Pareto figures (errors of A1111 and of the
 //! onset against cost).
 
-use super::Runner;
 use super::spec::{PipelineSpec, SpecError};
+use super::{Runner, TaskKind};
 use crate::report::{LineFigure, Series};
 use crate::store::Store;
 use anyhow::{Context, Result, bail};
@@ -285,7 +285,7 @@ fn measure(
     let store = Store::open(store_root)?;
     let runner = Runner::new(spec, store, &out_dir.join("variants"), threads);
     let out = runner.run()?;
-    let tasks = runner.plan()?;
+    let tasks = runner.plan()?.tasks;
     let mut cost = 0.0;
     // particle-iterations by stage: prepare, shear, probes and references,
     // and of those the references alone
@@ -299,14 +299,14 @@ fn measure(
             .with_context(|| format!("{} missing after its run", t.name))?;
         cost += m.wall_time_s;
         converged &= m.status == crate::store::Status::Ok;
-        let stage = match t.kind.as_str() {
-            "prepare" => 0,
-            "shear" => 1,
+        let stage = match t.kind {
+            TaskKind::Prepare => 0,
+            TaskKind::Shear { .. } => 1,
             _ => 2,
         };
         let iterations = task_iterations(&runner.store, t)?;
         by_stage[stage] += iterations;
-        if t.kind == "reference" {
+        if matches!(t.kind, TaskKind::Reference { .. }) {
             references += iterations;
         }
     }
@@ -448,19 +448,19 @@ fn task_iterations(store: &Store, task: &super::Task) -> Result<u64> {
             _ => bail!("{} is not readable in the store", task.name),
         }
     }
-    Ok(match task.kind.as_str() {
-        "prepare" => {
+    Ok(match task.kind {
+        TaskKind::Prepare => {
             let p: Prepared = get(store, task)?;
             p.report.stage1.iterations + p.report.stage2.iterations
         }
-        "shear" => get::<ShearSegment>(store, task)?
+        TaskKind::Shear { .. } => get::<ShearSegment>(store, task)?
             .rows
             .iter()
             .map(|r| r.relax_iterations)
             .sum(),
-        "reference" => get::<Reference>(store, task)?.report.iterations,
-        "probe" => get::<ProbeResult>(store, task)?.probed.iterations,
-        _ => 0,
+        TaskKind::Reference { .. } => get::<Reference>(store, task)?.report.iterations,
+        TaskKind::Probe { .. } => get::<ProbeResult>(store, task)?.probed.iterations,
+        TaskKind::Assemble { .. } | TaskKind::Evaluate => 0,
     })
 }
 

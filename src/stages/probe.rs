@@ -161,6 +161,13 @@ impl ForwardSigns {
         }
     }
 
+    /// Signs at the end of the trajectory `rows` that led to a state (the
+    /// isotropic signs for none: the prepared state).
+    pub fn along(rows: &[super::shear::TrajectoryRow]) -> Self {
+        let strains: Vec<[f64; 3]> = rows.iter().map(|r| [r.eps11, r.eps22, r.eps33]).collect();
+        Self::from_strains(&strains)
+    }
+
     pub fn of(&self, direction: Direction) -> f64 {
         match direction {
             Direction::E11 => self.e11,

@@ -20,6 +20,50 @@ pub enum Delta0Choice {
     Decompression,
 }
 
+impl Delta0Choice {
+    /// The chosen estimate, of a preparation's three.
+    pub fn of(self, estimates: &super::prepare::Delta0) -> f64 {
+        match self {
+            Delta0Choice::Overlap => estimates.overlap,
+            Delta0Choice::Stage2Volumetric => estimates.stage2_volumetric,
+            Delta0Choice::Decompression => estimates.decompression,
+        }
+    }
+}
+
+/// The largest deviator along a trajectory, and whether it is a peak.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Peak {
+    pub q_over_p0: f64,
+    pub gamma_over_delta0: f64,
+    /// The maximum lies well inside the sheared range: not in its last
+    /// tenth, where q may still be rising.
+    pub reached: bool,
+}
+
+impl Peak {
+    /// The row of largest q/p0 of `rows` (a trajectory in order), None for
+    /// no rows.
+    pub fn of(rows: &[TrajectoryRow]) -> Option<Peak> {
+        let peak = rows
+            .iter()
+            .max_by(|a, b| a.q_over_p0.total_cmp(&b.q_over_p0))?;
+        let last = rows.last()?;
+        Some(Peak {
+            q_over_p0: peak.q_over_p0,
+            gamma_over_delta0: peak.gamma_over_delta0,
+            reached: peak.gamma_over_delta0 < 0.9 * last.gamma_over_delta0,
+        })
+    }
+
+    /// gamma/Delta0 of the largest qT/p0 along `rows`.
+    pub fn of_qt(rows: &[TrajectoryRow]) -> Option<f64> {
+        rows.iter()
+            .max_by(|a, b| a.qt_over_p0.total_cmp(&b.qt_over_p0))
+            .map(|r| r.gamma_over_delta0)
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ShearParams {

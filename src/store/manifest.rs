@@ -86,7 +86,19 @@ impl Manifest {
             kind: kind.to_owned(),
             source,
         })?;
-        Ok(Manifest {
+        Ok(Manifest::for_key(kind, id, inputs, params, physics_version))
+    }
+
+    /// The manifest of a task whose key was computed before (by
+    /// [`Manifest::new`]): its id and its parameters as JSON, taken as given.
+    pub fn for_key(
+        kind: &str,
+        id: ObjectId,
+        inputs: &[ObjectId],
+        params: serde_json::Value,
+        physics_version: u32,
+    ) -> Manifest {
+        Manifest {
             kind: kind.to_owned(),
             id,
             inputs: inputs.to_vec(),
@@ -106,7 +118,7 @@ impl Manifest {
             git: None,
             status: Status::Ok,
             notes: Vec::new(),
-        })
+        }
     }
 
     /// Checks of what the caller fills in, made before anything is written,
