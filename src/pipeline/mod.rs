@@ -288,12 +288,13 @@ impl Runner {
         let probe_start = Instant::now();
         let mut references: BTreeMap<ObjectId, Reference> = BTreeMap::new();
         for t in tasks {
-            let TaskKind::Reference { state } = t.kind else {
+            let TaskKind::Reference { state, amplitude } = t.kind else {
                 continue;
             };
             let (packing, path) = frozen(state.index);
             let forward = ForwardSigns::along(path);
-            let (reference, rec) = pool.install(|| self.reference_task(t, packing, forward))?;
+            let (reference, rec) =
+                pool.install(|| self.reference_task(t, packing, forward, amplitude))?;
             report_task(&rec, show_reused);
             references.insert(t.id, reference);
             records.push(rec);
@@ -588,9 +589,9 @@ impl Runner {
         task: &Task,
         frozen: &PackingState,
         forward: ForwardSigns,
+        amplitude: f64,
     ) -> Result<(Reference, TaskRecord)> {
         self.run_task(task, false, |monitor| {
-            let amplitude = self.spec.probe.amplitudes()[0];
             let r = relax_reference(frozen, amplitude, forward, &self.spec.probe.relax)?;
             monitor.event(
                 Level::Info,

@@ -90,8 +90,9 @@ pub enum TaskKind {
     /// the chain for a state the onset's refinement added, and its rows are
     /// not the trajectory's.
     Shear { end: f64, branch: bool },
-    /// A state relaxed at fixed cell: the start of its probes.
-    Reference { state: StateRef },
+    /// A state relaxed at fixed cell to the tolerance of the sweep's
+    /// smallest `amplitude`: the start of its probes.
+    Reference { state: StateRef, amplitude: f64 },
     /// One probe of a state's sweep.
     Probe { state: StateRef, job: ProbeJob },
     /// A state's sweeps and moduli; `restricted` when its sweep holds only
@@ -117,7 +118,7 @@ impl TaskKind {
     /// The state a reference, probe or assembled tensor belongs to.
     pub fn state(&self) -> Option<StateRef> {
         match *self {
-            TaskKind::Reference { state }
+            TaskKind::Reference { state, .. }
             | TaskKind::Probe { state, .. }
             | TaskKind::Assemble { state, .. } => Some(state),
             _ => None,
@@ -238,7 +239,15 @@ impl<'de> Deserialize<'de> for Task {
                 end: end?,
                 branch: f.branch,
             },
-            "reference" => TaskKind::Reference { state: state()? },
+            // the amplitude is the key's own (ReferenceKey)
+            "reference" => TaskKind::Reference {
+                state: state()?,
+                amplitude: f
+                    .params
+                    .get("amplitude")
+                    .and_then(|a| a.as_f64())
+                    .ok_or_else(|| missing("params.amplitude"))?,
+            },
             "probe" => TaskKind::Probe {
                 state: state()?,
                 job: f.probe.ok_or_else(|| missing("probe"))?,
@@ -478,7 +487,10 @@ pub fn plan_with(spec: &PipelineSpec, refined: &[f64]) -> Result<Plan> {
         let state = StateRef { index, target: g };
         let reference = Task::new(
             format!("reference@{}", state_label(g)),
-            TaskKind::Reference { state },
+            TaskKind::Reference {
+                state,
+                amplitude: smallest,
+            },
             &ReferenceKey {
                 relax: &probe.relax,
                 amplitude: smallest,
