@@ -2,7 +2,7 @@
 //! `mindlin_step`) against analytic answers, for two glass spheres of radius
 //! R = 1e-4 m (R* = 5e-5 m, m* = m/2).
 //!
-//! Conventions of `src/physics/contact/mod.rs`: n points from i to j, forces are
+//! Conventions of `crates/physics/src/contact/mod.rs`: n points from i to j, forces are
 //! those on i from j, `dv = v_j - v_i`, the contact point sits at the centre of
 //! the overlap (lever arms R - delta/2).
 

@@ -3,7 +3,7 @@
 //! rigid-body impulse theory. Two glass spheres of radius R = 1e-4 m in a
 //! periodic cube of side 2 mm (no periodic image is anywhere near).
 //!
-//! Conventions (src/physics/contact/mod.rs): n points from i (particle 0) to j
+//! Conventions (crates/physics/src/contact/mod.rs): n points from i (particle 0) to j
 //! (particle 1); forces are those on i from j.
 
 use nalgebra::Vector3;

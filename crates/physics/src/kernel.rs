@@ -762,10 +762,10 @@ mod tests {
     //! way the engine evaluated pairs before the blocked kernel), on every
     //! instruction set this CPU has, in uneven tasks.
     use super::*;
-    use crate::physics::contact::{Frictionless, HertzMindlin, NormalDamping, TangentialVariant};
-    use crate::physics::material::{Material, effective_shear, effective_young};
-    use crate::physics::rng::SplitMix64;
-    use crate::physics::simd::{Isa, LIMIT_TEST_LOCK, detected, set_isa_limit};
+    use crate::contact::{Frictionless, HertzMindlin, NormalDamping, TangentialVariant};
+    use crate::material::{Material, effective_shear, effective_young};
+    use crate::rng::SplitMix64;
+    use crate::simd::{Isa, LIMIT_TEST_LOCK, detected, set_isa_limit};
     use nalgebra::Matrix3;
 
     /// A dense random scene: polydisperse spheres at random places in a
@@ -925,7 +925,7 @@ mod tests {
     /// the outputs it wrote, bit for bit, on every instruction set, in tasks
     /// of whole stress chunks.
     fn check_stress<L: ContactLaw>(law: &L, what: &str) {
-        use crate::physics::pair_passes::{PairView, stress_sums};
+        use crate::pair_passes::{PairView, stress_sums};
         for seed in 1..5 {
             let (cell, p, nl, history) = scene(seed);
             let scene = kernel_scene(law, &cell, &p, &nl, 2e-8);

@@ -337,7 +337,7 @@ mod tests {
     #[test]
     fn series_agree_with_the_square_roots() {
         let ulp = f64::EPSILON;
-        let mut rng = crate::physics::rng::SplitMix64::new(11);
+        let mut rng = crate::rng::SplitMix64::new(11);
         for k in 0..20_000 {
             // log-uniform magnitudes up to the range, and the range itself
             let scale = |x: f64, range: f64| range * 10f64.powf(-12.0 * x);
@@ -371,7 +371,7 @@ mod tests {
 
     #[test]
     fn branch_free_step_equals_the_branching_one() {
-        let mut rng = crate::physics::rng::SplitMix64::new(7);
+        let mut rng = crate::rng::SplitMix64::new(7);
         let mut u = move || rng.uniform() - 0.5;
         let mut cases = [0usize; 4];
         let mut rescaled_by_series = 0;
@@ -438,7 +438,7 @@ mod tests {
     /// after the projection and twist, the rescale sqrt(delta/delta_old).
     #[test]
     fn step_matches_the_unreduced_formulas() {
-        let mut rng = crate::physics::rng::SplitMix64::new(13);
+        let mut rng = crate::rng::SplitMix64::new(13);
         let mut u = move || rng.uniform() - 0.5;
         for k in 0..20_000 {
             let n = Vector3::new(u(), u(), u()).normalize();
@@ -476,7 +476,7 @@ mod tests {
     /// wherever the branch-free step says it is exact, it is.
     #[test]
     fn common_step_is_exact_where_it_says_so_at_the_extremes() {
-        let mut rng = crate::physics::rng::SplitMix64::new(17);
+        let mut rng = crate::rng::SplitMix64::new(17);
         let mut u = move || rng.uniform() - 0.5;
         let mut exact_cases = 0;
         for k in 0..20_000 {

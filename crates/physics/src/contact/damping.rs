@@ -6,7 +6,7 @@
 //! s'' = -s^(3/2) - alpha sqrt(3/2) s^(1/4) s', s(0) = 0, s'(0) = 1,
 //! rather than by the linear-spring formula, which is off by several percent for Hertz.
 
-use crate::physics::error::{PhysicsError, check};
+use crate::error::{PhysicsError, check};
 use serde::{Deserialize, Serialize};
 
 /// Damping coefficient alpha (dimensionless) of the normal dashpot.

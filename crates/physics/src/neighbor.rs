@@ -173,8 +173,9 @@ impl NeighborList {
     }
 }
 
-/// The first entry of `values` that is not finite, as "`name`[k] = v".
-pub(crate) fn first_non_finite<'a, I>(name: &str, values: I) -> Result<(), String>
+/// The first entry of `values` that is not finite, as "`name`[k] = v" (the
+/// checks of a decoded checkpoint, here and in the stages).
+pub fn first_non_finite<'a, I>(name: &str, values: I) -> Result<(), String>
 where
     I: IntoIterator<Item = &'a f64>,
 {

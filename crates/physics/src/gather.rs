@@ -417,9 +417,9 @@ fn finite_enough(x: std::arch::x86_64::__m512d) -> std::arch::x86_64::__mmask8 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::physics::cell::Cell;
-    use crate::physics::rng::SplitMix64;
-    use crate::physics::simd::{LIMIT_TEST_LOCK, detected, set_isa_limit};
+    use crate::cell::Cell;
+    use crate::rng::SplitMix64;
+    use crate::simd::{LIMIT_TEST_LOCK, detected, set_isa_limit};
 
     /// Sums and kicks of every copy this CPU has, bit for bit, for random
     /// outputs on a random list (particles with no pair, an uneven last

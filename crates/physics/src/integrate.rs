@@ -199,8 +199,8 @@ fn row_avx512(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::physics::rng::SplitMix64;
-    use crate::physics::simd::{LIMIT_TEST_LOCK, detected, set_isa_limit};
+    use crate::rng::SplitMix64;
+    use crate::simd::{LIMIT_TEST_LOCK, detected, set_isa_limit};
 
     /// Every copy this CPU has moves random particles to the same bits, in
     /// chunks with an uneven tail, frictional or not, with NaN displacements

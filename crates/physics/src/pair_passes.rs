@@ -324,10 +324,10 @@ mod tests {
     //! branches (the way the engine did it before), bit for bit, on every
     //! instruction set this CPU has, over uneven ranges.
     use super::*;
-    use crate::physics::contact::{HertzMindlin, TangentialVariant};
-    use crate::physics::rng::SplitMix64;
-    use crate::physics::simd::{LIMIT_TEST_LOCK, detected, set_isa_limit};
-    use crate::physics::soa::Vec3s;
+    use crate::contact::{HertzMindlin, TangentialVariant};
+    use crate::rng::SplitMix64;
+    use crate::simd::{LIMIT_TEST_LOCK, detected, set_isa_limit};
+    use crate::soa::Vec3s;
 
     struct Scene {
         cell: Cell,

@@ -1175,7 +1175,7 @@ mod validate_tests {
     //! is refused by `validate`, before and after a trip through the codec
     //! (the store's path), naming what is wrong.
     use super::*;
-    use crate::physics::cell::Cell;
+    use crate::cell::Cell;
 
     fn small() -> System {
         let r = 1e-4;
@@ -1214,11 +1214,18 @@ mod validate_tests {
         serde_json::from_value(v).unwrap()
     }
 
+    /// Through bincode as the store's codec runs it (`config::standard()`,
+    /// the payload after the codec's header): what a checkpoint brings back.
+    fn through_the_codec(system: &System) -> System {
+        let config = bincode::config::standard();
+        let bytes = bincode::serde::encode_to_vec(system, config).unwrap();
+        bincode::serde::decode_from_slice(&bytes, config).unwrap().0
+    }
+
     fn refused(system: &System, what: &str, needle: &str) {
         let e = system.validate().expect_err(what);
         assert!(e.contains(needle), "{what}: {e}");
-        let bytes = crate::store::codec::encode(system).unwrap();
-        let back: System = crate::store::codec::decode(&bytes).unwrap();
+        let back = through_the_codec(system);
         let e = back.validate().expect_err(what);
         assert!(e.contains(needle), "{what} (decoded): {e}");
     }
@@ -1228,9 +1235,7 @@ mod validate_tests {
         let s = small();
         assert!(s.neighbor_pairs() > 0);
         s.validate().unwrap();
-        let bytes = crate::store::codec::encode(&s).unwrap();
-        let back: System = crate::store::codec::decode(&bytes).unwrap();
-        back.validate().unwrap();
+        through_the_codec(&s).validate().unwrap();
     }
 
     #[test]
