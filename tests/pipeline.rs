@@ -617,6 +617,44 @@ fn probe_a_stored_state_by_hand() {
     );
     assert!(out.contains("A1111 = "), "{out}");
     assert!(out.contains("converged true"), "{out}");
+    // a sheared state probed by hand at the grid's smallest amplitude, with
+    // the default tolerances (tiny.toml's): the reference relaxes to the same
+    // tolerance, with the forward signs of the path that led to the state,
+    // so it prints the pipeline's own A1111 to its seven digits
+    let sheared = run["tasks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["name"] == "shear@0.100")
+        .unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let by_hand = run_ok(
+        d,
+        &[
+            "probe",
+            &sheared,
+            "--direction",
+            "11",
+            "--amplitude",
+            "1e-7",
+        ],
+    );
+    let sweeps = std::fs::read_to_string(d.join("results/tiny/sweeps.csv")).unwrap();
+    let stored: f64 = sweeps
+        .lines()
+        .find(|l| l.starts_with("0.1,A1111,Forward,1e-7,"))
+        .unwrap()
+        .split(',')
+        .nth(4)
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(
+        by_hand.contains(&format!("A1111 = {stored:.6e} Pa")),
+        "{by_hand}\nstored: {stored:e}"
+    );
     let missing = "ab".repeat(32);
     for (args, expected) in [
         (

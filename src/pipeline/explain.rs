@@ -252,10 +252,11 @@ pub fn probe_snapshot(
             _ => bail!("snapshot {id} is unreadable (corrupt): rerun its pipeline"),
         },
         "shear" => match store.get::<ShearSegment>(id)? {
+            // the forward signs from the path that led to the state, as the
+            // runner takes them: this stretch's rows after its predecessors'
             Lookup::Found(s, _) => {
-                let strains: Vec<[f64; 3]> =
-                    s.rows.iter().map(|r| [r.eps11, r.eps22, r.eps33]).collect();
-                (s.state, ForwardSigns::from_strains(&strains))
+                let path = path_to(store, manifest.inputs.first().copied(), s.rows)?;
+                (s.state, ForwardSigns::along(&path))
             }
             _ => bail!("snapshot {id} is unreadable (corrupt): rerun its pipeline"),
         },
@@ -270,4 +271,32 @@ pub fn probe_snapshot(
         params,
         |_, _| {},
     )?)
+}
+
+/// The trajectory rows from the prepared state to the end of a stretch:
+/// the rows of the stretches before it (following each one's input back to
+/// the preparation), then `rows`, the stretch's own.
+fn path_to(
+    store: &crate::store::Store,
+    mut input: Option<ObjectId>,
+    rows: Vec<crate::stages::shear::TrajectoryRow>,
+) -> Result<Vec<crate::stages::shear::TrajectoryRow>> {
+    use crate::stages::shear::ShearSegment;
+    let mut stretches = vec![rows];
+    while let Some(id) = input {
+        let Some(m) = store.manifest(id)? else {
+            bail!("stretch {id} before the snapshot is not in the store: rerun its pipeline");
+        };
+        if m.kind != "shear" {
+            break;
+        }
+        match store.get::<ShearSegment>(id)? {
+            Lookup::Found(s, _) => stretches.push(s.rows),
+            _ => bail!(
+                "stretch {id} before the snapshot is unreadable (corrupt): rerun its pipeline"
+            ),
+        }
+        input = m.inputs.first().copied();
+    }
+    Ok(stretches.into_iter().rev().flatten().collect())
 }
