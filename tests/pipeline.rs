@@ -135,6 +135,16 @@ fn reruns_recompute_only_what_a_change_touches() {
         status.contains("parameter changed: relax.unbalanced_per_amplitude (0.1 -> 0.05)"),
         "{status}"
     );
+    // a run.json of an older layout (its tasks without their state index)
+    // still explains
+    let run_json = d.join("results/tiny/run.json");
+    let mut old: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&run_json).unwrap()).unwrap();
+    for t in old["tasks"].as_array_mut().unwrap() {
+        t.as_object_mut().unwrap().remove("state");
+    }
+    std::fs::write(&run_json, serde_json::to_vec(&old).unwrap()).unwrap();
+    assert_eq!(run_ok(d, &["status", "p.toml"]), status);
     run_ok(d, &["run", "p.toml"]);
     let mut expected = all_tasks_of_tiny();
     expected.retain(|t| !t.starts_with("prepare") && !t.starts_with("shear"));
@@ -253,7 +263,6 @@ fn checkpoints_are_bit_identical_on_one_and_two_threads() {
     }
 }
 
-/// A corrupt checkpoint is reported and recomputed, never used.
 /// Every state's used moduli, in report order.
 fn used_moduli(report: &serde_json::Value) -> Vec<(f64, String, Option<f64>)> {
     let mut out = Vec::new();
@@ -342,6 +351,7 @@ fn a_restricted_sweep_gives_the_full_sweeps_moduli_and_widens_by_reuse() {
     assert_eq!(used_moduli(&t), used_moduli(&report));
 }
 
+/// A corrupt checkpoint is reported and recomputed, never used.
 #[test]
 fn a_corrupt_checkpoint_is_recomputed() {
     let (dir, _) = setup(TINY);

@@ -63,8 +63,8 @@ pub fn explain(runner: &Runner, query: &ModulusQuery) -> Result<String> {
         );
     }
     let states: Vec<f64> = plan.states.iter().map(|s| s.target).collect();
-    // the state the user typed: the nearest target within 1e-6 (0.3625 as
-    // printed names 0.3625)
+    // the state the user typed: the one within 1e-6 of it (0.3625 as
+    // printed names 0.3625; states lie further apart than that)
     let Some(&(_, assemble)) = assembled
         .iter()
         .find(|(state, _)| (state.target - query.gamma_over_delta0).abs() < 1e-6)
@@ -273,17 +273,23 @@ pub fn probe_snapshot(
     )?)
 }
 
-/// The trajectory rows from the prepared state to the end of a stretch:
-/// the rows of the stretches before it (following each one's input back to
-/// the preparation), then `rows`, the stretch's own.
+/// The trajectory rows that lead to the end of a stretch, as far back as
+/// the forward signs read (`ForwardSigns::WINDOW`): the rows of the
+/// stretches before it (following each one's input back towards the
+/// preparation), then `rows`, the stretch's own.
 fn path_to(
     store: &crate::store::Store,
     mut input: Option<ObjectId>,
     rows: Vec<crate::stages::shear::TrajectoryRow>,
 ) -> Result<Vec<crate::stages::shear::TrajectoryRow>> {
+    use crate::stages::probe::ForwardSigns;
     use crate::stages::shear::ShearSegment;
+    let mut count = rows.len();
     let mut stretches = vec![rows];
     while let Some(id) = input {
+        if count > ForwardSigns::WINDOW {
+            break;
+        }
         let Some(m) = store.manifest(id)? else {
             bail!("stretch {id} before the snapshot is not in the store: rerun its pipeline");
         };
@@ -291,7 +297,10 @@ fn path_to(
             break;
         }
         match store.get::<ShearSegment>(id)? {
-            Lookup::Found(s, _) => stretches.push(s.rows),
+            Lookup::Found(s, _) => {
+                count += s.rows.len();
+                stretches.push(s.rows);
+            }
             _ => bail!(
                 "stretch {id} before the snapshot is unreadable (corrupt): rerun its pipeline"
             ),

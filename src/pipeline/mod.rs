@@ -114,12 +114,25 @@ impl Runner {
     /// input changed since the last run recorded in `results/<name>/run.json`).
     pub fn status(&self) -> Result<Vec<(Task, TaskState)>> {
         let tasks = self.plan()?.tasks;
-        let previous: Option<RunRecord> = std::fs::read(self.results.join("run.json"))
+        // only what the comparison needs, so that a run.json of an older
+        // layout (before tasks named their state, say) still explains
+        #[derive(Deserialize)]
+        struct Previous {
+            tasks: Vec<PreviousTask>,
+        }
+        #[derive(Deserialize)]
+        struct PreviousTask {
+            name: String,
+            id: ObjectId,
+            inputs: Vec<ObjectId>,
+            params: serde_json::Value,
+        }
+        let previous: Option<Previous> = std::fs::read(self.results.join("run.json"))
             .ok()
             .and_then(|b| serde_json::from_slice(&b).ok());
-        let before: BTreeMap<&str, &TaskRecord> = previous
+        let before: BTreeMap<&str, &PreviousTask> = previous
             .as_ref()
-            .map(|r| r.tasks.iter().map(|t| (t.task.name.as_str(), t)).collect())
+            .map(|r| r.tasks.iter().map(|t| (t.name.as_str(), t)).collect())
             .unwrap_or_default();
         let mut out = Vec::new();
         let mut changed_inputs: BTreeMap<ObjectId, String> = BTreeMap::new();
@@ -129,18 +142,16 @@ impl Runner {
             } else {
                 let why = match before.get(t.name.as_str()) {
                     None => "new task".to_string(),
-                    Some(p) if p.task.id == t.id => {
-                        "not in the store (removed or corrupt)".to_string()
-                    }
+                    Some(p) if p.id == t.id => "not in the store (removed or corrupt)".to_string(),
                     Some(p) => {
-                        let diffs = diff_json("", &p.task.params, &t.params);
+                        let diffs = diff_json("", &p.params, &t.params);
                         if !diffs.is_empty() {
                             format!("parameter changed: {}", diffs.join(", "))
                         } else if let Some(name) =
                             t.inputs.iter().find_map(|i| changed_inputs.get(i))
                         {
                             format!("input {name} changed")
-                        } else if p.task.inputs.len() != t.inputs.len() {
+                        } else if p.inputs.len() != t.inputs.len() {
                             "its set of inputs changed".to_string()
                         } else {
                             "physics version or input changed".to_string()

@@ -202,7 +202,10 @@ impl StudySpec {
                 let mut s = spec.for_seed(seed);
                 s.name = format!("{}-{k:02}-seed{seed}", self.name);
                 if s.analysis.plateau_used == crate::stages::assemble::PlateauChoice::AtReference {
+                    // the full sweep at the compared state, wherever the
+                    // variant's Figure 3 is: its plateaus are compared too
                     s.probe.sweep = super::spec::Sweep::Figures;
+                    s.analysis.figure3_state = self.state;
                 }
                 (seed, Some(s))
             })

@@ -316,6 +316,12 @@ pub fn assemble(
                 ));
             }
             let at_reference = read_at(&points, params.reference_amplitude);
+            if restricted && at_reference.is_none() && !excluded.is_empty() {
+                plateaus.notes.push(format!(
+                    "no reading at {:e}: a probe it is read from did not converge, and the sweep holds only those probes (probe.sweep); the full sweep would read between the nearest converged amplitudes",
+                    params.reference_amplitude
+                ));
+            }
             sweeps.push(ComponentSweep {
                 component: component_name(i, j, p, q),
                 direction,

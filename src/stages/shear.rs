@@ -82,10 +82,11 @@ pub struct ShearParams {
 impl Default for ShearParams {
     fn default() -> Self {
         Self {
-            // the paper's step is -4e-6, a quarter of it gives the tensor
+            // the paper's step is -4e-6; a quarter of it gives the tensor
             // within 0.3% and the onset within 0.01 of the tightest
-            // protocol's, inside the seed-to-seed scatter, for 10% more
-            // work than -2e-6 (docs/tradeoff.md, docs/results.md)
+            // protocol's, inside the seed-to-seed scatter, for 27% more
+            // shear work than -2e-6, under 1% of a pipeline's work after
+            // its preparation (docs/tradeoff.md, docs/results.md)
             strain_step: -1e-6,
             servo: ServoMode::MeanPressure,
             servo_gain: 0.5,
