@@ -332,13 +332,15 @@ fn frictionless_kernel_leaves_spins_alone() {
     assert_eq!(sys.stress().tangential, Matrix3::zeros());
 }
 
+/// Bad input names its key and value (the one shape of every parameter
+/// error, `shearband_params::ParamError`).
 #[test]
 fn bad_input_is_named() {
     let m = Material::GLASS;
     let cell = Cell::cubic(1e-3).unwrap();
     let s = vec![Vector3::new(0.2, 0.2, 0.2), Vector3::new(0.7, 0.7, 0.7)];
     let err = Particles::new(s.clone(), vec![1e-4, 0.0], &m).unwrap_err();
-    assert!(err.to_string().contains("radius = 0"), "{err}");
+    assert!(err.to_string().contains("key `radius` = 0"), "{err}");
     let err = Particles::new(
         vec![s[0], Vector3::new(f64::NAN, 0.1, 0.1)],
         vec![1e-4; 2],
@@ -349,18 +351,18 @@ fn bad_input_is_named() {
     let p = Particles::new(s.clone(), vec![1e-4; 2], &m).unwrap();
     let bad = Material { poisson: 0.6, ..m };
     let err = System::new(cell.clone(), p.clone(), bad, 0.5, EngineParams::default()).unwrap_err();
-    assert!(err.to_string().contains("poisson = 0.6"), "{err}");
+    assert!(err.to_string().contains("key `poisson` = 0.6"), "{err}");
     let params = EngineParams {
         time_step_fraction: 1.5,
         ..Default::default()
     };
     let err = System::new(cell.clone(), p.clone(), m, 0.5, params).unwrap_err();
     assert!(
-        err.to_string().contains("time_step_fraction = 1.5"),
+        err.to_string().contains("key `time_step_fraction` = 1.5"),
         "{err}"
     );
     let err = System::new(cell.clone(), p.clone(), m, -0.1, EngineParams::default()).unwrap_err();
-    assert!(err.to_string().contains("friction = -0.1"), "{err}");
+    assert!(err.to_string().contains("key `friction` = -0.1"), "{err}");
     assert!(matches!(
         Cell::new(Matrix3::zeros()),
         Err(PhysicsError::SingularCell { .. })

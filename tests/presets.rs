@@ -145,3 +145,32 @@ fn viscous_damping_is_refused_with_fire() {
         "{e}"
     );
 }
+
+#[test]
+fn a_bound_lives_beside_its_field_and_the_file_adds_the_table() {
+    use shearband::stages::prepare::PrepareParams;
+    use shearband::stages::shear::ShearParams;
+    // the struct names its own key, relative to its table ...
+    let p = PrepareParams {
+        particles: 5,
+        ..PrepareParams::default()
+    };
+    let e = p.validate().unwrap_err();
+    assert_eq!((e.key.as_str(), e.value.as_str()), ("particles", "5"));
+    let mut s = ShearParams::default();
+    s.fire.scheme = shearband::physics::relax::Scheme::DampedDynamics;
+    s.fire.local_damping = 1.5;
+    assert_eq!(s.validate().unwrap_err().key, "fire.local_damping");
+    // ... and the pipeline file puts it under its table, with the same words
+    let file = load("name = \"q\"\n[prepare]\nparticles = 5").unwrap_err();
+    assert!(
+        file.contains("q.toml")
+            && file.contains("key `prepare.particles` = 5")
+            && file.contains(&e.allowed),
+        "{file}"
+    );
+    let file =
+        load("name = \"q\"\n[shear.fire]\nscheme = \"damped_dynamics\"\nlocal_damping = 1.5")
+            .unwrap_err();
+    assert!(file.contains("shear.fire.local_damping"), "{file}");
+}

@@ -3,10 +3,11 @@
 
 use crate::analysis::plateau::PlateauParams;
 use crate::stages::assemble::PlateauChoice;
-use crate::stages::prepare::{PrepareParams, Stage1Protocol};
+use crate::stages::prepare::PrepareParams;
 use crate::stages::probe::{Direction, ProbeParams, Sign};
 use crate::stages::shear::ShearParams;
 use serde::{Deserialize, Serialize};
+use shearband_params::ParamError;
 use std::path::Path;
 
 /// A whole study: how to prepare, how to shear, which states to freeze.
@@ -547,149 +548,27 @@ impl PipelineSpec {
                 "letters, digits, '-' and '_' only",
             ));
         }
-        let p = &self.prepare;
-        // bounds and their reasons: beside PrepareParams::validate
-        use crate::stages::prepare::{
-            MAX_INITIAL_SOLID_FRACTION, MAX_PARTICLES, MIN_INITIAL_SOLID_FRACTION, MIN_PARTICLES,
-        };
-        if !(MIN_PARTICLES..=MAX_PARTICLES).contains(&p.particles) {
-            return Err(invalid(
-                "prepare.particles",
-                p.particles.to_string(),
-                &format!("must be >= {MIN_PARTICLES} and <= {MAX_PARTICLES}"),
-            ));
-        }
-        if !(p.initial_solid_fraction >= MIN_INITIAL_SOLID_FRACTION
-            && p.initial_solid_fraction <= MAX_INITIAL_SOLID_FRACTION)
-        {
-            return Err(invalid(
-                "prepare.initial_solid_fraction",
-                format!("{:?}", p.initial_solid_fraction),
-                &format!(
-                    "must lie in [{MIN_INITIAL_SOLID_FRACTION}, {MAX_INITIAL_SOLID_FRACTION}]"
-                ),
-            ));
-        }
-        if !(p.stage1_solid_fraction > p.initial_solid_fraction && p.stage1_solid_fraction < 0.74) {
-            return Err(invalid(
-                "prepare.stage1_solid_fraction",
-                p.stage1_solid_fraction.to_string(),
-                &format!(
-                    "must lie in (prepare.initial_solid_fraction = {}, 0.74)",
-                    p.initial_solid_fraction
-                ),
-            ));
-        }
-        if !(p.pressure > 0.0 && p.pressure.is_finite()) {
-            return Err(invalid(
-                "prepare.pressure",
-                p.pressure.to_string(),
-                "must be > 0 (Pa)",
-            ));
-        }
-        if !(p.radius > 0.0 && p.radius.is_finite()) {
-            return Err(invalid(
-                "prepare.radius",
-                p.radius.to_string(),
-                "must be > 0 (m)",
-            ));
-        }
-        if !(p.stage1_pressure_cap > 0.0 && p.stage1_pressure_cap < p.pressure) {
-            return Err(invalid(
-                "prepare.stage1_pressure_cap",
-                p.stage1_pressure_cap.to_string(),
-                &format!("must lie in (0, prepare.pressure = {}) Pa", p.pressure),
-            ));
-        }
-        if p.stage1_protocol == Stage1Protocol::CappedVolume
-            && let Some(pc) = p.stage1_compaction_pressure
-        {
-            return Err(invalid(
-                "prepare.stage1_compaction_pressure",
-                pc.to_string(),
-                "allowed only with prepare.stage1_protocol = \"compact_and_unload\" (the default); this file sets \"capped_volume\", which has no compaction",
-            ));
-        }
-        if let Some(pc) = p.stage1_compaction_pressure
-            && !(pc > p.stage1_pressure_cap && pc.is_finite())
-        {
-            return Err(invalid(
-                "prepare.stage1_compaction_pressure",
-                pc.to_string(),
-                &format!(
-                    "must be above prepare.stage1_pressure_cap = {} Pa",
-                    p.stage1_pressure_cap
-                ),
-            ));
-        }
-        if !(p.friction >= 0.0 && p.friction.is_finite()) {
-            return Err(invalid(
-                "prepare.friction",
-                p.friction.to_string(),
-                "must be >= 0",
-            ));
-        }
-        if !(p.material.poisson > -1.0 && p.material.poisson < 0.5) {
-            return Err(invalid(
-                "prepare.material.poisson",
-                p.material.poisson.to_string(),
-                "must lie in (-1, 0.5)",
-            ));
-        }
-        if !(p.material.shear_modulus.is_finite() && p.material.shear_modulus > 0.0) {
-            return Err(invalid(
-                "prepare.material.shear_modulus",
-                p.material.shear_modulus.to_string(),
-                "must be > 0 (Pa)",
-            ));
-        }
-        let e = &p.engine;
-        if !(e.time_step_fraction > 0.0 && e.time_step_fraction <= 1.0) {
-            return Err(invalid(
-                "prepare.engine.time_step_fraction",
-                e.time_step_fraction.to_string(),
-                "must lie in (0, 1]",
-            ));
-        }
-        let s = &self.shear;
-        // the damped-dynamics constants, checked here rather than by the
-        // first relaxation that uses them, after the preparation
-        for (table, fire) in [
-            ("prepare.fire", &self.prepare.fire),
-            ("shear.fire", &s.fire),
-            ("probe.relax.fire", &self.probe.relax.fire),
-        ] {
-            if fire.scheme == crate::physics::relax::Scheme::DampedDynamics {
-                if !(fire.local_damping > 0.0 && fire.local_damping < 1.0) {
-                    return Err(invalid(
-                        &format!("{table}.local_damping"),
-                        fire.local_damping.to_string(),
-                        "must lie in (0, 1)",
-                    ));
-                }
-                if !(0.0..0.1).contains(&fire.viscous_damping) {
-                    return Err(invalid(
-                        &format!("{table}.viscous_damping"),
-                        fire.viscous_damping.to_string(),
-                        "must lie in [0, 0.1)",
-                    ));
-                }
+        // each parameter struct checks its own bounds, with keys relative to
+        // its table; the file only adds the table and its path
+        let at = |table: &str, e: ParamError| {
+            let e = e.under(table);
+            SpecError::Invalid {
+                path: path.to_string(),
+                key: e.key,
+                value: e.value,
+                allowed: e.allowed,
             }
-        }
-        if !(s.strain_step < 0.0 && s.strain_step > -1e-3) {
-            return Err(invalid(
-                "shear.strain_step",
-                s.strain_step.to_string(),
-                "must lie in (-1e-3, 0): compressive",
-            ));
-        }
-        if !(s.servo_gain > 0.0 && s.servo_gain <= 1.0) {
-            return Err(invalid(
-                "shear.servo_gain",
-                s.servo_gain.to_string(),
-                "must lie in (0, 1]",
-            ));
-        }
+        };
+        self.prepare.validate().map_err(|e| at("prepare", e))?;
+        self.shear.validate().map_err(|e| at("shear", e))?;
+        self.probe
+            .relax
+            .validate()
+            .map_err(|e| at("probe.relax", e))?;
+        self.analysis
+            .plateau
+            .validate()
+            .map_err(|e| at("analysis.plateau", e))?;
         let st = &self.states;
         if !(st.until > 0.0 && st.until <= 20.0) {
             return Err(invalid(
@@ -742,41 +621,7 @@ impl PipelineSpec {
                 "at least one of \"forward\", \"reverse\" when directions are probed",
             ));
         }
-        let r = &pr.relax;
-        if !(r.unbalanced_per_amplitude > 0.0 && r.unbalanced_per_amplitude.is_finite()) {
-            return Err(invalid(
-                "probe.relax.unbalanced_per_amplitude",
-                r.unbalanced_per_amplitude.to_string(),
-                "must be > 0",
-            ));
-        }
-        if !(r.unbalanced_max > 0.0 && r.unbalanced_max.is_finite()) {
-            return Err(invalid(
-                "probe.relax.unbalanced_max",
-                r.unbalanced_max.to_string(),
-                "must be > 0",
-            ));
-        }
-        if r.max_iterations == 0 {
-            return Err(invalid(
-                "probe.relax.max_iterations",
-                "0".into(),
-                "must be >= 1",
-            ));
-        }
         let an = &self.analysis;
-        if let Err(crate::analysis::AnalysisError::InvalidParameter {
-            name,
-            value,
-            reason,
-        }) = an.plateau.validate()
-        {
-            return Err(invalid(
-                &format!("analysis.plateau.{name}"),
-                value.to_string(),
-                reason,
-            ));
-        }
         if pr.sweep != Sweep::Full && an.plateau_used != PlateauChoice::AtReference {
             return Err(invalid(
                 "probe.sweep",

@@ -11,6 +11,7 @@ pub mod shear;
 use crate::physics::System;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
+use shearband_params::ParamError;
 
 /// A relaxed packing and the bookkeeping of its strain path.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -128,6 +129,19 @@ pub enum StageError {
         stage: &'static str,
         message: String,
     },
+    /// A parameter of the stage outside its bounds (its key relative to the
+    /// stage's parameter table).
+    #[error("{stage}: {error}")]
+    Invalid {
+        stage: &'static str,
+        error: ParamError,
+    },
+}
+
+impl StageError {
+    pub fn invalid(stage: &'static str, error: ParamError) -> Self {
+        StageError::Invalid { stage, error }
+    }
 }
 
 /// Severity of a stage event.

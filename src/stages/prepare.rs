@@ -13,6 +13,7 @@ use crate::physics::relax::{
 use crate::physics::{EngineParams, Material, Particles, System};
 use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
+use shearband_params::{ParamError, require};
 
 /// Parameters of the preparation, with the paper's scene as defaults.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -202,67 +203,74 @@ pub const MIN_INITIAL_SOLID_FRACTION: f64 = 0.01;
 pub const MAX_INITIAL_SOLID_FRACTION: f64 = 0.3;
 
 impl PrepareParams {
-    pub fn validate(&self) -> Result<(), StageError> {
-        let bad = |message: String| {
-            Err(StageError::Failed {
-                stage: "prepare",
-                message,
-            })
-        };
-        if !(MIN_PARTICLES..=MAX_PARTICLES).contains(&self.particles) {
-            return bad(format!(
-                "particles = {}: must be >= {MIN_PARTICLES} and <= {MAX_PARTICLES}",
-                self.particles
-            ));
+    /// Every bound of the preparation, beside its field; keys relative to
+    /// this table (`particles`, `material.poisson`, `fire.local_damping`).
+    pub fn validate(&self) -> Result<(), ParamError> {
+        require(
+            (MIN_PARTICLES..=MAX_PARTICLES).contains(&self.particles),
+            "particles",
+            self.particles,
+            format!("must be >= {MIN_PARTICLES} and <= {MAX_PARTICLES}"),
+        )?;
+        let phi0 = self.initial_solid_fraction;
+        require(
+            (MIN_INITIAL_SOLID_FRACTION..=MAX_INITIAL_SOLID_FRACTION).contains(&phi0),
+            "initial_solid_fraction",
+            format!("{phi0:?}"),
+            format!("must lie in [{MIN_INITIAL_SOLID_FRACTION}, {MAX_INITIAL_SOLID_FRACTION}]"),
+        )?;
+        require(
+            self.stage1_solid_fraction > phi0 && self.stage1_solid_fraction < 0.74,
+            "stage1_solid_fraction",
+            self.stage1_solid_fraction,
+            format!("must lie in (initial_solid_fraction = {phi0}, 0.74)"),
+        )?;
+        require(
+            self.pressure > 0.0 && self.pressure.is_finite(),
+            "pressure",
+            self.pressure,
+            "must be > 0 (Pa)",
+        )?;
+        require(
+            self.radius > 0.0 && self.radius.is_finite(),
+            "radius",
+            self.radius,
+            "must be > 0 (m)",
+        )?;
+        require(
+            self.stage1_pressure_cap > 0.0 && self.stage1_pressure_cap < self.pressure,
+            "stage1_pressure_cap",
+            self.stage1_pressure_cap,
+            format!("must lie in (0, pressure = {}) Pa", self.pressure),
+        )?;
+        if let Some(pc) = self.stage1_compaction_pressure {
+            require(
+                self.stage1_protocol != Stage1Protocol::CappedVolume,
+                "stage1_compaction_pressure",
+                pc,
+                "allowed only with stage1_protocol = \"compact_and_unload\" (the default); this file sets \"capped_volume\", which has no compaction",
+            )?;
         }
-        if !(self.initial_solid_fraction >= MIN_INITIAL_SOLID_FRACTION
-            && self.initial_solid_fraction <= MAX_INITIAL_SOLID_FRACTION)
-        {
-            return bad(format!(
-                "initial_solid_fraction = {}: must lie in [{MIN_INITIAL_SOLID_FRACTION}, {MAX_INITIAL_SOLID_FRACTION}]",
-                self.initial_solid_fraction
-            ));
+        if let Some(pc) = self.stage1_compaction() {
+            require(
+                pc > self.stage1_pressure_cap && pc.is_finite(),
+                "stage1_compaction_pressure",
+                pc,
+                format!(
+                    "must be above stage1_pressure_cap = {} Pa",
+                    self.stage1_pressure_cap
+                ),
+            )?;
         }
-        if !(self.pressure > 0.0 && self.pressure.is_finite()) {
-            return bad(format!("pressure = {}: must be > 0 Pa", self.pressure));
-        }
-        if !(self.stage1_pressure_cap > 0.0 && self.stage1_pressure_cap < self.pressure) {
-            return bad(format!(
-                "stage1_pressure_cap = {}: must lie in (0, pressure = {}) Pa",
-                self.stage1_pressure_cap, self.pressure
-            ));
-        }
-        if self.stage1_protocol == Stage1Protocol::CappedVolume
-            && let Some(pc) = self.stage1_compaction_pressure
-        {
-            return bad(format!(
-                "stage1_compaction_pressure = {pc}: only with stage1_protocol = \"compact_and_unload\" (it is \"capped_volume\")"
-            ));
-        }
-        if let Some(pc) = self.stage1_compaction()
-            && !(pc > self.stage1_pressure_cap && pc.is_finite())
-        {
-            return bad(format!(
-                "stage1_compaction_pressure = {pc}: must be above stage1_pressure_cap = {} Pa",
-                self.stage1_pressure_cap
-            ));
-        }
-        if !(self.stage1_solid_fraction > self.initial_solid_fraction
-            && self.stage1_solid_fraction < 0.74)
-        {
-            return bad(format!(
-                "stage1_solid_fraction = {}: must lie in (initial_solid_fraction = {}, 0.74)",
-                self.stage1_solid_fraction, self.initial_solid_fraction
-            ));
-        }
-        if !(self.friction >= 0.0 && self.friction.is_finite()) {
-            return bad(format!("friction = {}: must be >= 0", self.friction));
-        }
-        if !(self.radius > 0.0 && self.radius.is_finite()) {
-            return bad(format!("radius = {}: must be > 0 m", self.radius));
-        }
-        self.material.validate()?;
-        self.engine.validate()?;
+        require(
+            self.friction >= 0.0 && self.friction.is_finite(),
+            "friction",
+            self.friction,
+            "must be >= 0",
+        )?;
+        self.material.validate().map_err(|e| e.under("material"))?;
+        self.engine.validate().map_err(|e| e.under("engine"))?;
+        self.fire.validate().map_err(|e| e.under("fire"))?;
         Ok(())
     }
 }
@@ -296,7 +304,9 @@ pub(crate) fn relax_in_rounds(
 }
 
 pub fn prepare(params: &PrepareParams, monitor: &mut dyn Monitor) -> Result<Prepared, StageError> {
-    params.validate()?;
+    params
+        .validate()
+        .map_err(|e| StageError::invalid("prepare", e))?;
     let p = params;
     let (cell, positions) = random_gas(p.particles, p.radius, p.initial_solid_fraction, p.seed)?;
     let particles = Particles::new(positions, vec![p.radius; p.particles], &p.material)?;

@@ -9,6 +9,7 @@ use super::{PackingState, StageError};
 use crate::physics::relax::{FireParams, FixedCell, RelaxCriteria, RelaxReport};
 use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
+use shearband_params::{ParamError, require};
 
 /// A strain component to perturb (index 1 is the compression axis).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -102,6 +103,27 @@ impl Default for ProbeParams {
 }
 
 impl ProbeParams {
+    /// Every bound of the probes' relaxation, beside its field; keys
+    /// relative to this table.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        let u = self.unbalanced_per_amplitude;
+        require(
+            u > 0.0 && u.is_finite(),
+            "unbalanced_per_amplitude",
+            u,
+            "must be > 0",
+        )?;
+        let m = self.unbalanced_max;
+        require(m > 0.0 && m.is_finite(), "unbalanced_max", m, "must be > 0")?;
+        require(
+            self.max_iterations >= 1,
+            "max_iterations",
+            self.max_iterations,
+            "must be >= 1",
+        )?;
+        self.fire.validate().map_err(|e| e.under("fire"))
+    }
+
     pub fn criteria(&self, amplitude: f64) -> RelaxCriteria {
         RelaxCriteria {
             unbalanced: (self.unbalanced_per_amplitude * amplitude).min(self.unbalanced_max),
@@ -292,6 +314,9 @@ pub fn relax_reference(
     params: &ProbeParams,
 ) -> Result<Reference, StageError> {
     check_amplitude(amplitude)?;
+    params
+        .validate()
+        .map_err(|e| StageError::invalid("probe", e))?;
     let mut relaxed = state.clone();
     let report = relax_in_rounds(
         &mut relaxed.system,

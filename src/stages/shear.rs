@@ -6,6 +6,7 @@ use super::{Level, Monitor, Observables, PackingState, Sample, StageError};
 use crate::physics::relax::{FireParams, RelaxCriteria, ServoMode, TriaxialServo};
 use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
+use shearband_params::{ParamError, require};
 
 /// Which Delta0 estimate normalizes gamma (SPEC section 2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -104,17 +105,22 @@ impl Default for ShearParams {
 }
 
 impl ShearParams {
-    pub fn validate(&self) -> Result<(), StageError> {
-        if !(self.strain_step < 0.0 && self.strain_step > -1e-3) {
-            return Err(StageError::Failed {
-                stage: "shear",
-                message: format!(
-                    "strain_step = {}: must lie in (-1e-3, 0) (compressive)",
-                    self.strain_step
-                ),
-            });
-        }
-        Ok(())
+    /// Every bound of the shear protocol, beside its field; keys relative to
+    /// this table.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        require(
+            self.strain_step < 0.0 && self.strain_step > -1e-3,
+            "strain_step",
+            self.strain_step,
+            "must lie in (-1e-3, 0): compressive",
+        )?;
+        require(
+            self.servo_gain > 0.0 && self.servo_gain <= 1.0,
+            "servo_gain",
+            self.servo_gain,
+            "must lie in (0, 1]",
+        )?;
+        self.fire.validate().map_err(|e| e.under("fire"))
     }
 }
 
@@ -187,7 +193,9 @@ pub fn shear(
     until: f64,
     monitor: &mut dyn Monitor,
 ) -> Result<ShearSegment, StageError> {
-    params.validate()?;
+    params
+        .validate()
+        .map_err(|e| StageError::invalid("shear", e))?;
     if !(delta0 > 0.0 && delta0.is_finite()) {
         return Err(StageError::Failed {
             stage: "shear",

@@ -441,11 +441,7 @@ fn check_param(
     if ok && value.is_finite() {
         Ok(())
     } else {
-        Err(AnalysisError::InvalidParameter {
-            name,
-            value,
-            reason,
-        })
+        Err(shearband_params::ParamError::new(name, value, reason).into())
     }
 }
 

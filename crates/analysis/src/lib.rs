@@ -19,12 +19,8 @@ use thiserror::Error;
 /// breaks its stated preconditions). Nothing is silently clamped.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum AnalysisError {
-    #[error("invalid parameter {name} = {value}: {reason}")]
-    InvalidParameter {
-        name: &'static str,
-        value: f64,
-        reason: &'static str,
-    },
+    #[error("invalid parameter: {0}")]
+    InvalidParameter(#[from] shearband_params::ParamError),
     #[error("invalid input: {0}")]
     InvalidInput(String),
 }

@@ -44,6 +44,7 @@
 
 use super::AnalysisError;
 use serde::{Deserialize, Serialize};
+use shearband_params::ParamError;
 
 /// Parameters of [`find_plateaus`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -287,8 +288,8 @@ fn log_distance(p: &Plateau, a: f64) -> f64 {
 }
 
 impl PlateauParams {
-    /// Checks each parameter; the error names it.
-    pub fn validate(&self) -> Result<(), AnalysisError> {
+    /// Checks each parameter; the error names it, relative to this table.
+    pub fn validate(&self) -> Result<(), ParamError> {
         validate_params(self)
     }
 }
@@ -298,45 +299,45 @@ fn validate(sweep: &[(f64, f64)], params: &PlateauParams) -> Result<(), Analysis
     validate_sweep(sweep)
 }
 
-fn validate_params(params: &PlateauParams) -> Result<(), AnalysisError> {
+fn validate_params(params: &PlateauParams) -> Result<(), ParamError> {
     let tol_ok = |t: f64| t.is_finite() && t > 0.0 && t < 1.0;
     if !tol_ok(params.elastic_rel_tol) {
-        return Err(AnalysisError::InvalidParameter {
-            name: "elastic_rel_tol",
-            value: params.elastic_rel_tol,
-            reason: "must lie in (0, 1)",
-        });
+        return Err(ParamError::new(
+            "elastic_rel_tol",
+            params.elastic_rel_tol,
+            "must lie in (0, 1)",
+        ));
     }
     if !tol_ok(params.inelastic_rel_tol) {
-        return Err(AnalysisError::InvalidParameter {
-            name: "inelastic_rel_tol",
-            value: params.inelastic_rel_tol,
-            reason: "must lie in (0, 1)",
-        });
+        return Err(ParamError::new(
+            "inelastic_rel_tol",
+            params.inelastic_rel_tol,
+            "must lie in (0, 1)",
+        ));
     }
     if params.min_points < 2 {
-        return Err(AnalysisError::InvalidParameter {
-            name: "min_points",
-            value: params.min_points as f64,
-            reason: "must be >= 2",
-        });
+        return Err(ParamError::new(
+            "min_points",
+            params.min_points as f64,
+            "must be >= 2",
+        ));
     }
     if !(params.reference_amplitude.is_finite() && params.reference_amplitude > 0.0) {
-        return Err(AnalysisError::InvalidParameter {
-            name: "reference_amplitude",
-            value: params.reference_amplitude,
-            reason: "must be a finite amplitude > 0",
-        });
+        return Err(ParamError::new(
+            "reference_amplitude",
+            params.reference_amplitude,
+            "must be a finite amplitude > 0",
+        ));
     }
     if !(params.max_log_slope.is_finite()
         && params.max_log_slope > 0.0
         && params.max_log_slope < 1.0)
     {
-        return Err(AnalysisError::InvalidParameter {
-            name: "max_log_slope",
-            value: params.max_log_slope,
-            reason: "must lie in (0, 1)",
-        });
+        return Err(ParamError::new(
+            "max_log_slope",
+            params.max_log_slope,
+            "must lie in (0, 1)",
+        ));
     }
     Ok(())
 }

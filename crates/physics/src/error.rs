@@ -1,17 +1,14 @@
 //! Errors of the engine: every one names the value that caused it.
 
+use shearband_params::{ParamError, require};
 use thiserror::Error;
 
 /// What can go wrong in the engine. Input errors name the parameter, the value
 /// and what is allowed; run-time errors say where (particle, pair) and when (step).
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum PhysicsError {
-    #[error("invalid {name} = {value}: {allowed}")]
-    InvalidParameter {
-        name: &'static str,
-        value: f64,
-        allowed: &'static str,
-    },
+    #[error("invalid parameter: {0}")]
+    InvalidParameter(#[from] ParamError),
     #[error("cell matrix is not invertible (det H = {det:e} m^3, cell lengths ~{scale:e} m)")]
     SingularCell { det: f64, scale: f64 },
     #[error(
@@ -53,20 +50,8 @@ pub enum PhysicsError {
     InitialOverlap { i: usize, j: usize, ratio: f64 },
 }
 
-/// Check that `value` lies in a range, otherwise an [`PhysicsError::InvalidParameter`].
-pub(crate) fn check(
-    name: &'static str,
-    value: f64,
-    ok: bool,
-    allowed: &'static str,
-) -> Result<(), PhysicsError> {
-    if ok && value.is_finite() {
-        Ok(())
-    } else {
-        Err(PhysicsError::InvalidParameter {
-            name,
-            value,
-            allowed,
-        })
-    }
+/// Check that `value` is finite and `ok`, otherwise the [`ParamError`] for
+/// the key `name` (relative to the table of the struct checking it).
+pub(crate) fn check(name: &str, value: f64, ok: bool, allowed: &str) -> Result<(), ParamError> {
+    require(ok && value.is_finite(), name, value, allowed)
 }

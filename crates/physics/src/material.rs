@@ -1,8 +1,9 @@
 //! Particle material (elastic constants, density) and the effective pair
 //! constants of Hertz–Mindlin contact (SPEC section 3).
 
-use super::error::{PhysicsError, check};
+use super::error::check;
 use serde::{Deserialize, Serialize};
+use shearband_params::ParamError;
 use std::f64::consts::PI;
 
 /// An isotropic elastic solid. SI units.
@@ -25,7 +26,8 @@ impl Material {
         density: 2500.0,
     };
 
-    pub fn validate(&self) -> Result<(), PhysicsError> {
+    /// Each constant against its bound; keys relative to this table.
+    pub fn validate(&self) -> Result<(), ParamError> {
         check(
             "shear_modulus",
             self.shear_modulus,

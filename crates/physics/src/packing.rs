@@ -9,6 +9,7 @@ use super::relax::{FireParams, PressureServo, RelaxCriteria, RelaxReport, fire};
 use super::rng::SplitMix64;
 use super::system::{EngineParams, System};
 use nalgebra::Vector3;
+use shearband_params::ParamError;
 use std::f64::consts::PI;
 
 /// `n` spheres of radius `radius` at random, non-overlapping positions in a
@@ -43,11 +44,12 @@ pub fn random_gas(
     while positions.len() < n {
         attempts += 1;
         if attempts > 1000 * n as u64 {
-            return Err(PhysicsError::InvalidParameter {
-                name: "initial solid fraction",
-                value: phi,
-                allowed: "too dense for random insertion",
-            });
+            return Err(ParamError::new(
+                "initial_solid_fraction",
+                phi,
+                "too dense for random insertion",
+            )
+            .into());
         }
         let s = Vector3::new(rng.uniform(), rng.uniform(), rng.uniform());
         let b = bin(&s);

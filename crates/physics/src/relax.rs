@@ -7,6 +7,7 @@ use super::stress::Stress;
 use super::system::System;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
+use shearband_params::ParamError;
 
 /// When a state counts as relaxed.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -106,6 +107,25 @@ impl From<FireParams> for FireParamsFields {
             alpha_start: p.alpha_start,
             f_alpha: p.f_alpha,
         }
+    }
+}
+
+impl FireParams {
+    /// The damped-dynamics constants (FIRE's own are the literature's and
+    /// not checked): keys relative to this table.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        if self.scheme != Scheme::DampedDynamics {
+            return Ok(());
+        }
+        let c = self.local_damping;
+        check("local_damping", c, c > 0.0 && c < 1.0, "must lie in (0, 1)")?;
+        let v = self.viscous_damping;
+        check(
+            "viscous_damping",
+            v,
+            (0.0..0.1).contains(&v),
+            "must lie in [0, 0.1)",
+        )
     }
 }
 
@@ -520,16 +540,9 @@ fn damped_iterations(
     params: &FireParams,
     mut servo: Option<&mut dyn Servo>,
 ) -> Result<RelaxReport, PhysicsError> {
+    params.validate()?;
     let c = params.local_damping;
-    check("local_damping", c, c > 0.0 && c < 1.0, "must lie in (0, 1)")?;
-    let viscous = params.viscous_damping;
-    check(
-        "viscous_damping",
-        viscous,
-        (0.0..0.1).contains(&viscous),
-        "must lie in [0, 0.1)",
-    )?;
-    let keep = 1.0 - viscous;
+    let keep = 1.0 - params.viscous_damping;
     let frictional = system.frictional();
     let mut report = measure(system, 0, servo.as_deref(), criteria)?;
     if report.converged {

@@ -27,6 +27,7 @@ use super::team;
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use shearband_params::ParamError;
 use std::time::Instant;
 
 /// Numerical parameters of the engine. Physical ones (material, friction) are
@@ -59,7 +60,8 @@ impl Default for EngineParams {
 }
 
 impl EngineParams {
-    pub fn validate(&self) -> Result<(), PhysicsError> {
+    /// Each setting against its bound; keys relative to this table.
+    pub fn validate(&self) -> Result<(), ParamError> {
         let f = self.time_step_fraction;
         check(
             "time_step_fraction",
@@ -80,7 +82,10 @@ impl EngineParams {
             "must lie in (0, 1) (fraction of R*)",
         )?;
         if let Some(e) = self.restitution {
-            NormalDamping::from_restitution(e)?;
+            NormalDamping::from_restitution(e).map_err(|err| match err {
+                PhysicsError::InvalidParameter(p) => p,
+                other => ParamError::new("restitution", e, other.to_string()),
+            })?;
         }
         Ok(())
     }
@@ -1150,7 +1155,8 @@ fn check_friction(mu: f64) -> Result<(), PhysicsError> {
         mu,
         mu >= 0.0,
         "must be >= 0 (0 selects the frictionless kernel)",
-    )
+    )?;
+    Ok(())
 }
 
 #[derive(Debug, Clone, Copy)]

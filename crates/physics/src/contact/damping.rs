@@ -8,6 +8,7 @@
 
 use crate::error::{PhysicsError, check};
 use serde::{Deserialize, Serialize};
+use shearband_params::ParamError;
 
 /// Damping coefficient alpha (dimensionless) of the normal dashpot.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -26,11 +27,12 @@ impl NormalDamping {
         while restitution_of(hi) > e {
             hi *= 2.0;
             if hi > 1e4 {
-                return Err(PhysicsError::InvalidParameter {
-                    name: "restitution",
-                    value: e,
-                    allowed: "too small to calibrate; use e >= 1e-3",
-                });
+                return Err(ParamError::new(
+                    "restitution",
+                    e,
+                    "too small to calibrate; use e >= 1e-3",
+                )
+                .into());
             }
         }
         for _ in 0..60 {
