@@ -853,6 +853,19 @@ quality = "fast"
         "{}",
         text(&o)
     );
+    // a scatter needs two seeds or more
+    std::fs::write(
+        d.join("bad.toml"),
+        study.replace("seeds = [7, 8]", "seeds = [7]"),
+    )
+    .unwrap();
+    let o = shearband(d, &["tradeoff", "bad.toml"]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("bad.toml") && text(&o).contains("scatter.seeds"),
+        "{}",
+        text(&o)
+    );
 }
 
 /// A tiny pipeline that only shears (no probes), cut at `snapshots`, with

@@ -138,11 +138,12 @@ impl StudySpec {
             let mut seeds = sc.seeds.clone();
             seeds.sort_unstable();
             seeds.dedup();
-            if seeds.len() < 2 || seeds.len() != sc.seeds.len() {
+            let most = super::spec::MAX_SEEDS;
+            if seeds.len() < 2 || seeds.len() != sc.seeds.len() || seeds.len() > most {
                 return Err(invalid(
                     "scatter.seeds",
                     format!("{:?}", sc.seeds),
-                    "two or more distinct seeds",
+                    &format!("two to {most} distinct seeds"),
                 ));
             }
         }
@@ -180,9 +181,10 @@ impl StudySpec {
     /// The scatter's runs, given the variants' pipelines: each seed with
     /// the pipeline it runs, None for the variant's own seed (its row is
     /// the variant's). The compared quantities read only the tensor's
-    /// amplitudes and Figure 3's state, so a scatter run of a variant read
-    /// at the reference amplitude probes `probe.sweep = "figures"`, which
-    /// gives them bit for bit at a fraction of the probes.
+    /// amplitudes and the compared state's full sweep, so a scatter run of a
+    /// variant read at the reference amplitude probes `probe.sweep =
+    /// "figures"` with its Figure 3 at the compared state, which gives them
+    /// bit for bit (while the probes converge) at a fraction of the probes.
     pub fn scatter_pipelines(&self, variants: &[PipelineSpec]) -> Vec<(u64, Option<PipelineSpec>)> {
         let Some(sc) = &self.scatter else {
             return Vec::new();
