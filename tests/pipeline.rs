@@ -351,6 +351,42 @@ fn a_restricted_sweep_gives_the_full_sweeps_moduli_and_widens_by_reuse() {
     assert_eq!(used_moduli(&t), used_moduli(&report));
 }
 
+#[test]
+fn a_restricted_state_whose_reading_a_probe_lost_is_probed_in_full() {
+    // probes capped at 150 iterations: about half of them stop short of
+    // their tolerance, among them ones the reading at 5e-5 needs; the full
+    // sweep then reads between the nearest converged amplitudes, and so must
+    // the restricted one, by probing that state in full
+    let capped = "\n[probe.relax]\nmax_iterations = 150\n";
+    let restricted = format!(
+        "{}{capped}",
+        TINY.replace("sweep = \"full\"", "sweep = \"figures\"")
+    );
+    let full = format!(
+        "{}{capped}",
+        TINY.replace("name = \"tiny\"", "name = \"full\"")
+    );
+    let (dir, _) = setup(&restricted);
+    let d = dir.path();
+    std::fs::write(d.join("full.toml"), full).unwrap();
+    let out = run_ok(d, &["run", "p.toml", "--jobs", "2"]);
+    assert!(
+        out.contains("probing that state in full"),
+        "no probe the reading needs hit its cap: the test needs one\n{out}"
+    );
+    let widened = json(&d.join("results/tiny/report.json"));
+    run_ok(d, &["run", "full.toml", "--jobs", "2"]);
+    let reference = json(&d.join("results/full/report.json"));
+    assert_eq!(used_moduli(&widened), used_moduli(&reference));
+    assert!(
+        used_moduli(&widened).iter().any(|m| m.2.is_some()),
+        "no reading survived the cap"
+    );
+    // the plan that status reads from the store widens the same states
+    let status = run_ok(d, &["status", "p.toml"]);
+    assert!(status.lines().all(|l| l.starts_with("cached")), "{status}");
+}
+
 /// A corrupt checkpoint is reported and recomputed, never used.
 #[test]
 fn a_corrupt_checkpoint_is_recomputed() {

@@ -178,15 +178,30 @@ impl Runner {
     /// probes and the evaluation.
     pub fn run(&self) -> Result<RunOutput> {
         let t0 = Instant::now();
-        let mut refined: Vec<f64> = Vec::new();
+        let mut added = plan::Additions::default();
         let mut computed: BTreeMap<ObjectId, TaskRecord> = BTreeMap::new();
         let mut probe_wall_time_s = 0.0;
         let mut out = loop {
-            let out = self.run_pass(&refined)?;
+            let (out, plan) = self.run_pass(&added)?;
             probe_wall_time_s += out.record.probe_wall_time_s;
             for rec in out.record.tasks.iter().filter(|r| r.computed) {
                 computed.insert(rec.task.id, rec.clone());
             }
+            // a restricted state that lost its reading to a probe that did
+            // not converge is probed in full before the onset is refined on
+            // it, so the passes make the full sweep's decisions
+            let widen = plan::states_to_widen(&plan, &self.store)?;
+            if !widen.is_empty() {
+                for &g in &widen {
+                    eprintln!(
+                        "a probe the reading at state {} needs did not converge: probing that state in full",
+                        plan::state_label(g)
+                    );
+                }
+                added.widened.extend(widen);
+                continue;
+            }
+            let refined = &mut added.refined;
             let next = out
                 .report
                 .as_ref()
@@ -220,10 +235,11 @@ impl Runner {
         Ok(out)
     }
 
-    /// One pass over the plan with the states `refined` added: compute what
-    /// the store lacks, in dependency order.
-    fn run_pass(&self, refined: &[f64]) -> Result<RunOutput> {
-        let plan = plan::plan_with(&self.spec, refined)?;
+    /// One pass over the plan with the passes' additions so far: compute
+    /// what the store lacks, in dependency order.
+    fn run_pass(&self, added: &plan::Additions) -> Result<(RunOutput, Plan)> {
+        let refined = &added.refined[..];
+        let plan = plan::plan_with(&self.spec, added)?;
         let tasks = &plan.tasks;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(self.threads)
@@ -423,13 +439,16 @@ impl Runner {
             wall_time_s: 0.0,
             threads: self.threads,
         };
-        Ok(RunOutput {
-            record,
-            prepared,
-            rows,
-            tensors,
-            report,
-        })
+        Ok((
+            RunOutput {
+                record,
+                prepared,
+                rows,
+                tensors,
+                report,
+            },
+            plan,
+        ))
     }
 
     fn log_name(task: &Task) -> String {

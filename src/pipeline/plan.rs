@@ -8,7 +8,7 @@ use super::spec::PipelineSpec;
 use crate::analysis::acoustic::LocalizationParams;
 use crate::analysis::plateau::PlateauParams;
 use crate::physics::PHYSICS_VERSION;
-use crate::stages::assemble::PlateauChoice;
+use crate::stages::assemble::{PlateauChoice, StateTensor};
 use crate::stages::evaluate::Report;
 use crate::stages::probe::{Direction, ProbeParams, Sign};
 use crate::stages::shear::ShearParams;
@@ -321,16 +321,28 @@ pub fn figure3_target(spec: &PipelineSpec) -> Option<f64> {
         .min_by(|a, b| (a - wanted).abs().total_cmp(&(b - wanted).abs()))
 }
 
+/// What the runner's passes add to the plan the file gives: states in the
+/// onset's bracket (`refined`, in the order added), and restricted states
+/// whose reading a probe that did not converge took away, probed in full
+/// from then on (`widened`), so that they read between the nearest converged
+/// amplitudes as the full sweep does.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Additions {
+    pub refined: Vec<f64>,
+    pub widened: Vec<f64>,
+}
+
 /// The amplitudes state `g` probes (`probe.sweep`), and whether that is
 /// less than the whole grid.
-fn sweep_at(spec: &PipelineSpec, g: f64) -> (Vec<f64>, bool) {
+fn sweep_at(spec: &PipelineSpec, g: f64, widened: &[f64]) -> (Vec<f64>, bool) {
     use super::spec::Sweep;
     let probe = &spec.probe;
-    let full = match probe.sweep {
-        Sweep::Full => true,
-        Sweep::Figures => figure3_target(spec).is_some_and(|f| (f - g).abs() < 1e-9),
-        Sweep::Tensor => false,
-    };
+    let full = widened.contains(&g)
+        || match probe.sweep {
+            Sweep::Full => true,
+            Sweep::Figures => figure3_target(spec).is_some_and(|f| (f - g).abs() < 1e-9),
+            Sweep::Tensor => false,
+        };
     if full {
         return (probe.amplitudes(), false);
     }
@@ -375,13 +387,37 @@ pub fn next_onset_state(spec: &PipelineSpec, report: &Report) -> Option<f64> {
 /// 1e-5 takes 21).
 pub const MAX_REFINED_STATES: usize = 24;
 
-/// The plan with the states the onset's refinement has added so far, as
-/// far as the store's evaluations tell (each pass's evaluation decides the
-/// next state): what `status`, `explain` and `store gc` see.
-pub fn plan_in_store(spec: &PipelineSpec, store: &Store) -> Result<(Plan, Vec<f64>)> {
-    let mut refined = Vec::new();
+/// The restricted states of `plan` whose stored tensor lost a reading to a
+/// probe that did not converge: the ones the next pass probes in full.
+pub fn states_to_widen(plan: &Plan, store: &Store) -> Result<Vec<f64>> {
+    let mut out = Vec::new();
+    for t in &plan.tasks {
+        if let TaskKind::Assemble {
+            state,
+            restricted: true,
+        } = t.kind
+            && let Lookup::Found(tensor, _) = store.get::<StateTensor>(t.id)?
+            && tensor.reading_lost_to_unconverged()
+        {
+            out.push(state.target);
+        }
+    }
+    Ok(out)
+}
+
+/// The plan with what the runner's passes have added so far, as far as the
+/// store tells (each pass's tensors decide what to widen and its evaluation
+/// the next state): what `status`, `explain` and `store gc` see.
+pub fn plan_in_store(spec: &PipelineSpec, store: &Store) -> Result<(Plan, Additions)> {
+    let mut added = Additions::default();
     loop {
-        let plan = plan_with(spec, &refined)?;
+        let plan = plan_with(spec, &added)?;
+        let widen = states_to_widen(&plan, store)?;
+        if !widen.is_empty() {
+            added.widened.extend(widen);
+            continue;
+        }
+        let refined = &mut added.refined;
         let next = match plan.tasks.iter().find(|t| t.kind == TaskKind::Evaluate) {
             Some(t) => match store.get::<Report>(t.id)? {
                 Lookup::Found(report, _) => next_onset_state(spec, &report),
@@ -391,7 +427,7 @@ pub fn plan_in_store(spec: &PipelineSpec, store: &Store) -> Result<(Plan, Vec<f6
         };
         match next {
             Some(g) if refined.len() < MAX_REFINED_STATES => refined.push(g),
-            _ => return Ok((plan, refined)),
+            _ => return Ok((plan, added)),
         }
     }
 }
@@ -406,14 +442,16 @@ pub fn sign_mark(sign: Sign) -> char {
 
 /// Every task of a pipeline, in dependency order.
 pub fn plan(spec: &PipelineSpec) -> Result<Plan> {
-    plan_with(spec, &[])
+    plan_with(spec, &Additions::default())
 }
 
-/// Every task of a pipeline with the states `refined` added, in the order
-/// given (each reached by a stretch that branches off the stored state just
-/// below it, so the chain's stretches and their probes keep their keys), in
-/// dependency order.
-pub fn plan_with(spec: &PipelineSpec, refined: &[f64]) -> Result<Plan> {
+/// Every task of a pipeline with the passes' additions: the states
+/// `added.refined`, in the order given (each reached by a stretch that
+/// branches off the stored state just below it, so the chain's stretches
+/// and their probes keep their keys), and the states `added.widened` probed
+/// in full; in dependency order.
+pub fn plan_with(spec: &PipelineSpec, added: &Additions) -> Result<Plan> {
+    let refined = &added.refined[..];
     let prepare = Task::new("prepare".into(), TaskKind::Prepare, &spec.prepare, vec![])?;
     let prepare_id = prepare.id;
     let mut tasks = vec![prepare];
@@ -499,7 +537,7 @@ pub fn plan_with(spec: &PipelineSpec, refined: &[f64]) -> Result<Plan> {
         )?;
         let reference_id = reference.id;
         tasks.push(reference);
-        let (amplitudes, restricted) = sweep_at(spec, g);
+        let (amplitudes, restricted) = sweep_at(spec, g, &added.widened);
         let mut probe_ids = Vec::new();
         for &direction in &probe.directions {
             for &sign in &probe.signs {

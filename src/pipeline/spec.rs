@@ -69,10 +69,10 @@ pub struct ProbeSpec {
 /// interpolated between. The tensor's probes are the same tasks as the full
 /// sweep's (same amplitudes, same reference relaxation at the grid's
 /// smallest amplitude), so a restricted sweep gives the full sweep's moduli
-/// bit for bit, and widening it later reuses every probe. That holds while
-/// those probes converge: one that hits its cap leaves its state with no
-/// reading (a note in its sweep says so), where the full sweep would read
-/// between the nearest converged amplitudes.
+/// bit for bit, and widening it later reuses every probe. Where one of those
+/// probes hits its cap the full sweep reads between the nearest converged
+/// amplitudes: the runner then probes that state in full in a further pass
+/// (`plan::Additions::widened`), before the onset is refined on it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Sweep {

@@ -318,7 +318,7 @@ pub fn assemble(
             let at_reference = read_at(&points, params.reference_amplitude);
             if restricted && at_reference.is_none() && !excluded.is_empty() {
                 plateaus.notes.push(format!(
-                    "no reading at {:e}: a probe it is read from did not converge, and the sweep holds only those probes (probe.sweep); the full sweep would read between the nearest converged amplitudes",
+                    "no reading at {:e}: a probe it is read from did not converge, and the sweep holds only those probes (probe.sweep); the runner probes this state in full next",
                     params.reference_amplitude
                 ));
             }
@@ -360,6 +360,18 @@ pub fn assemble(
         })
         .collect();
     Ok(tensor)
+}
+
+impl StateTensor {
+    /// Whether a sweep has no reading at the reference amplitude because a
+    /// probe that did not converge left it out: in a restricted sweep
+    /// (`probe.sweep`), the state is then probed in full, as the full sweep
+    /// reads between the nearest converged amplitudes.
+    pub fn reading_lost_to_unconverged(&self) -> bool {
+        self.sweeps
+            .iter()
+            .any(|s| s.at_reference.is_none() && !s.excluded.is_empty())
+    }
 }
 
 impl crate::store::Validate for StateTensor {
