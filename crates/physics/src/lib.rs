@@ -4,20 +4,23 @@
 pub mod cell;
 pub mod contact;
 pub mod error;
-// the engine's own loops (`System` runs them on its private neighbour list)
+// the engine's own loops and their data layout (`System` runs them on its
+// private neighbour list): nothing outside the engine reaches them; the
+// instruction-set switch (`simd`) and the thread team (`team`) stay public
+// for the bench, the runner and the tests
 pub(crate) mod gather;
 pub(crate) mod integrate;
-pub mod kernel;
+pub(crate) mod kernel;
 pub mod material;
 pub mod neighbor;
 pub mod packing;
-pub mod pair_passes;
-pub mod par;
+pub(crate) mod pair_passes;
+pub(crate) mod par;
 pub mod particles;
 pub mod relax;
 pub mod rng;
 pub mod simd;
-pub mod soa;
+pub(crate) mod soa;
 pub mod stability;
 pub mod stress;
 pub mod system;
