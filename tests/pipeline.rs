@@ -877,31 +877,21 @@ quality = "fast"
     assert!(gc.contains("entries_removed: 0"), "{gc}");
     assert_eq!(run_ok(d, &["store", "verify"]), before);
 
-    std::fs::write(
-        d.join("bad.toml"),
-        study.replace("reference = \"tight\"", "reference = \"nope\""),
-    )
-    .unwrap();
-    let o = shearband(d, &["tradeoff", "bad.toml"]);
-    assert!(!o.status.success());
-    assert!(
-        text(&o).contains("bad.toml") && text(&o).contains("reference"),
-        "{}",
-        text(&o)
-    );
-    // a scatter needs two seeds or more
-    std::fs::write(
-        d.join("bad.toml"),
-        study.replace("seeds = [7, 8]", "seeds = [7]"),
-    )
-    .unwrap();
-    let o = shearband(d, &["tradeoff", "bad.toml"]);
-    assert!(!o.status.success());
-    assert!(
-        text(&o).contains("bad.toml") && text(&o).contains("scatter.seeds"),
-        "{}",
-        text(&o)
-    );
+    // a bad study is refused, naming the file and the key: a reference
+    // that is no variant, a scatter of fewer than two seeds
+    for (from, to, key) in [
+        ("reference = \"tight\"", "reference = \"nope\"", "reference"),
+        ("seeds = [7, 8]", "seeds = [7]", "scatter.seeds"),
+    ] {
+        std::fs::write(d.join("bad.toml"), study.replace(from, to)).unwrap();
+        let o = shearband(d, &["tradeoff", "bad.toml"]);
+        assert!(!o.status.success());
+        assert!(
+            text(&o).contains("bad.toml") && text(&o).contains(key),
+            "{}",
+            text(&o)
+        );
+    }
 }
 
 /// A tiny pipeline that only shears (no probes), cut at `snapshots`, with

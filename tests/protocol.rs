@@ -3,6 +3,8 @@
 //! holding its target along the shear, and the shape of Figure 2 (q rises, qN
 //! carries most of it, qT stops growing).
 
+mod common;
+
 use shearband::analysis::acoustic::Verdict;
 use shearband::analysis::plateau::Withheld;
 use shearband::pipeline::Runner;
@@ -320,17 +322,6 @@ fn smoke_pipeline_reproduces_the_paper_protocol() {
             include_str!("../data-schema/report.schema.json"),
         ),
     ] {
-        let schema: serde_json::Value = serde_json::from_str(schema).unwrap();
-        let validator = jsonschema::validator_for(&schema).expect("schema compiles");
-        let value: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(results.join(file)).unwrap()).unwrap();
-        let errors: Vec<String> = validator
-            .iter_errors(&value)
-            .map(|e| e.to_string())
-            .collect();
-        assert!(
-            errors.is_empty(),
-            "{file} does not match its schema: {errors:?}"
-        );
+        common::schema::assert_matches(&results.join(file), schema);
     }
 }
