@@ -17,12 +17,12 @@ use shearband::stages::shear::{ShearParams, shear};
 /// Kinetic energy (J) split: translational and rotational, each by the
 /// particle's number of touching contacts (0, 1, 2, 3, 4+).
 fn split(system: &System) -> ([f64; 5], [f64; 5]) {
-    let mut contacts = vec![0usize; system.particles.len()];
+    let mut contacts = vec![0usize; system.particles().len()];
     for (i, j, _) in system.contact_states() {
         contacts[i as usize] += 1;
         contacts[j as usize] += 1;
     }
-    let p = &system.particles;
+    let p = system.particles();
     let (mut t, mut r) = ([0.0; 5], [0.0; 5]);
     for (i, c) in contacts.iter().enumerate() {
         let k = (*c).min(4);
@@ -37,7 +37,7 @@ fn split(system: &System) -> ([f64; 5], [f64; 5]) {
 /// between its spin and its first contact's normal, and |torque| / |F_i|
 /// scale (torque over mean contact force times R).
 fn hottest(system: &System) -> String {
-    let p = &system.particles;
+    let p = system.particles();
     let ke = |i: usize| {
         0.5 * (p.velocity[i].norm_squared() / p.inv_mass[i]
             + p.spin[i].norm_squared() / p.inv_inertia[i])

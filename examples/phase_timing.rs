@@ -55,7 +55,7 @@ fn main() {
         // the physical state: particles and contact histories
         let contacts: Vec<_> = s.contacts().collect();
         let mut hasher = blake3::Hasher::new();
-        hasher.update(&codec::encode(&s.particles).unwrap());
+        hasher.update(&codec::encode(s.particles()).unwrap());
         hasher.update(&codec::encode(&contacts).unwrap());
         let digest = hasher.finalize();
         println!(

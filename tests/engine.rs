@@ -86,15 +86,15 @@ fn pair_across_each_face_of_a_sheared_cell_matches_the_inside_pair() {
     let sj = si + cell.to_scaled(&l);
     let inside = pair_in(cell.clone(), si, sj, 0.5);
     assert_eq!(inside.contact_count(), 1);
-    let f_in = inside.particles.force[0];
-    let t_in = inside.particles.torque[0];
+    let f_in = inside.particles().force[0];
+    let t_in = inside.particles().torque[0];
     assert!(f_in.norm() > 0.0 && t_in.norm() > 0.0);
     for face in 0..3 {
         let mut shift = Vector3::zeros();
         shift[face] = 0.5 - 1e-3 - (sj[face] - si[face]).max(0.0) / 2.0;
         let outside = pair_in(cell.clone(), si + shift, sj + shift, 0.5);
-        let f = outside.particles.force[0];
-        let t = outside.particles.torque[0];
+        let f = outside.particles().force[0];
+        let t = outside.particles().torque[0];
         let (a, b) = ((si + shift)[face], (sj + shift)[face]);
         // the pair really straddles the face after the first wrap
         assert!(a.max(b) > 0.99 || a.min(b) < 0.01 || (a - b).abs() > 0.5);
@@ -111,7 +111,7 @@ fn pair_across_each_face_of_a_sheared_cell_matches_the_inside_pair() {
 #[test]
 fn stress_of_strained_packing_matches_direct_sum() {
     let mut sys = glass_packing(200, 2e5, EngineParams::default(), 5);
-    for v in &mut sys.particles.velocity {
+    for v in sys.velocities_mut() {
         *v = Vector3::zeros();
     }
     let mut deps = Matrix3::new(-2e-4, 3e-5, 0.0, 3e-5, 1e-4, -2e-5, 0.0, -2e-5, 1e-4);
@@ -119,7 +119,7 @@ fn stress_of_strained_packing_matches_direct_sum() {
     sys.apply_affine_strain(&deps).unwrap();
     let cell = sys.cell().clone();
     let e_star = effective_young(&Material::GLASS, &Material::GLASS);
-    let s = &sys.particles.position;
+    let s = &sys.particles().position;
     let mut direct = Matrix3::zeros();
     let mut contacts = 0;
     for i in 0..s.len() {
@@ -152,7 +152,7 @@ fn stress_of_strained_packing_matches_direct_sum() {
 fn affine_shear_loads_the_tangential_springs() {
     let mut sys = glass_packing(200, 2e5, EngineParams::default(), 7);
     sys.set_friction(0.5).unwrap();
-    for v in &mut sys.particles.velocity {
+    for v in sys.velocities_mut() {
         *v = Vector3::zeros();
     }
     sys.refresh().unwrap();
@@ -201,7 +201,7 @@ fn neighbour_list_finds_every_contact_after_deformation() {
         sys.apply_affine_strain(&deps).unwrap();
         sys.run(50).unwrap();
     }
-    let s = &sys.particles.position;
+    let s = &sys.particles().position;
     let cell = sys.cell();
     let mut brute = 0;
     for i in 0..s.len() {
@@ -235,7 +235,7 @@ fn trajectories_are_bit_identical_on_one_two_and_three_threads() {
     stir(&mut sys, 0.05, 4);
     // the state's bits, and its stress and energies summed on as many threads
     let bits = |s: &System| {
-        let p = &s.particles;
+        let p = &s.particles();
         let mut v: Vec<u64> = Vec::new();
         for arr in [&p.position, &p.velocity, &p.spin, &p.force, &p.torque] {
             v.extend(arr.iter().flat_map(|x| x.iter().map(|c| c.to_bits())));
@@ -307,7 +307,7 @@ fn trajectories_are_bit_identical_on_every_instruction_set() {
 }
 
 fn state_bits(s: &System) -> Vec<u64> {
-    let p = &s.particles;
+    let p = &s.particles();
     let mut v: Vec<u64> = Vec::new();
     for arr in [&p.position, &p.velocity, &p.spin, &p.force, &p.torque] {
         v.extend(arr.iter().flat_map(|x| x.iter().map(|c| c.to_bits())));
@@ -327,8 +327,13 @@ fn frictionless_kernel_leaves_spins_alone() {
     stir(&mut sys, 0.05, 3);
     sys.set_friction(0.0).unwrap();
     sys.run(100).unwrap();
-    assert!(sys.particles.torque.iter().all(|t| *t == Vector3::zeros()));
-    assert!(sys.particles.spin.iter().all(|w| *w == Vector3::zeros()));
+    assert!(
+        sys.particles()
+            .torque
+            .iter()
+            .all(|t| *t == Vector3::zeros())
+    );
+    assert!(sys.particles().spin.iter().all(|w| *w == Vector3::zeros()));
     assert_eq!(sys.stress().tangential, Matrix3::zeros());
 }
 
@@ -421,7 +426,7 @@ fn a_violent_collision_stops_with_a_located_error() {
     )
     .unwrap();
     sys.run(3).unwrap();
-    sys.particles.velocity[1].y = f64::NAN;
+    sys.velocities_mut()[1].y = f64::NAN;
     let err = sys.step().unwrap_err();
     assert!(
         matches!(err, PhysicsError::NonFinite { step: 4, .. }),
@@ -466,7 +471,7 @@ fn the_stress_summed_by_the_kernel_is_the_stress_pass_bit_for_bit() {
                 assert!(tracked.has_tracked_stress() && !plain.has_tracked_stress());
                 // as FIRE mixes them: velocities change, positions do not
                 for s in [&mut tracked, &mut plain] {
-                    s.particles.velocity.iter_mut().for_each(|v| *v *= 0.9);
+                    s.velocities_mut().iter_mut().for_each(|v| *v *= 0.9);
                 }
                 let (a, b) = (tracked.stress(), plain.stress());
                 assert_eq!(bits(&a), bits(&b), "mu {friction}, step {k}");
@@ -485,7 +490,7 @@ fn the_stress_summed_by_the_kernel_is_the_stress_pass_bit_for_bit() {
         let rebuilds = tracked.neighbor_builds() - builds;
         println!("mu {friction}: {rebuilds} rebuilds");
         assert!(rebuilds >= 2, "{rebuilds} rebuilds");
-        assert_eq!(tracked.particles.position, plain.particles.position);
+        assert_eq!(tracked.particles().position, plain.particles().position);
         // a relaxation under a straining servo tracks for itself only
         let mut relaxed = plain.clone();
         let mut servo = PressureServo::new(2e5, 0.5, 2e-4).unwrap();
@@ -555,7 +560,7 @@ fn damped_dynamics_stops_a_spin_that_meets_no_torque() {
             ..Default::default()
         };
         let report = relax(&mut s, &criteria, &params, Some(&mut FixedCell)).unwrap();
-        (report, s.particles.spin[1].x)
+        (report, s.particles().spin[1].x)
     };
     let (undamped, spin) = go(0.0);
     println!("local damping only: {undamped:?}, spin {spin} rad/s");

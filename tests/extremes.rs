@@ -385,13 +385,13 @@ fn time_steps_above_the_stability_limit_are_refused_and_below_it_run() {
     };
     let mut fresh = System::new(
         strained.cell().clone(),
-        strained.particles.clone(),
+        strained.particles().clone(),
         *strained.material(),
         strained.friction(),
         params,
     )
     .unwrap();
-    let before = fresh.particles.position.clone();
+    let before = fresh.particles().position.clone();
     let err = fresh.step().unwrap_err();
     println!("{err}");
     let text = err.to_string();
@@ -401,7 +401,7 @@ fn time_steps_above_the_stability_limit_are_refused_and_below_it_run() {
             && text.contains("lower time_step_fraction"),
         "{text}"
     );
-    assert_eq!(fresh.particles.position, before, "nothing may move");
+    assert_eq!(fresh.particles().position, before, "nothing may move");
     assert_eq!(fresh.steps(), 0);
 
     // just above the limit, on the strained state
@@ -491,7 +491,7 @@ fn state_hash(s: &System, torques: bool) -> u64 {
             h = h.wrapping_mul(0x0100_0000_01b3);
         }
     };
-    let p = &s.particles;
+    let p = &s.particles();
     let mut fields = vec![&p.position, &p.velocity, &p.spin, &p.force];
     if torques {
         fields.push(&p.torque);
@@ -528,8 +528,8 @@ fn stirred_frictionless() -> System {
     let mut rng = SplitMix64::new(11);
     for i in 0..s.len() {
         let mut u = || 2.0 * rng.uniform() - 1.0;
-        s.particles.velocity[i] = Vector3::new(u(), u(), u()) * 0.01;
-        s.particles.spin[i] = Vector3::new(u(), u(), u()) * 100.0;
+        s.velocities_mut()[i] = Vector3::new(u(), u(), u()) * 0.01;
+        s.spins_mut()[i] = Vector3::new(u(), u(), u()) * 100.0;
     }
     s.refresh().unwrap();
     s
@@ -548,12 +548,12 @@ fn stirred_frictionless() -> System {
 fn frictionless_kernel_skips_rotations_and_changes_no_result() {
     one_thread(|| {
         let mut s = stirred_frictionless();
-        let spins = s.particles.spin.clone();
+        let spins = s.particles().spin.clone();
         s.run(2000).unwrap();
         assert_eq!(state_hash(&s, true), 0x4641_f6bf_a89b_6dc7);
         // spins are carried, never changed; no torque, no tangential force
-        assert_eq!(s.particles.spin, spins);
-        assert!(s.particles.torque.iter().all(|t| *t == Vector3::zeros()));
+        assert_eq!(s.particles().spin, spins);
+        assert!(s.particles().torque.iter().all(|t| *t == Vector3::zeros()));
         assert!(
             s.contacts()
                 .all(|(_, _, c)| c.tangential == Vector3::zeros())
@@ -564,12 +564,12 @@ fn frictionless_kernel_skips_rotations_and_changes_no_result() {
         s.set_friction(0.5).unwrap();
         s.run(500).unwrap();
         assert_eq!(state_hash(&s, true), 0x5bf4_4a27_1650_f09a);
-        assert!(s.particles.torque.iter().any(|t| *t != Vector3::zeros()));
+        assert!(s.particles().torque.iter().any(|t| *t != Vector3::zeros()));
         s.set_friction(0.0).unwrap();
         s.run(1000).unwrap();
         assert_eq!(state_hash(&s, false), 0xb1f3_309b_6987_1a59);
         // switching to mu = 0 cleared the torques of the frictional run
-        assert!(s.particles.torque.iter().all(|t| *t == Vector3::zeros()));
+        assert!(s.particles().torque.iter().all(|t| *t == Vector3::zeros()));
     })
 }
 
@@ -584,14 +584,14 @@ fn frictionless_kernel_is_the_limit_of_vanishing_friction() {
         let mut b = base.clone();
         b.set_friction(1e-12).unwrap();
         // set_friction keeps the stirred spins only for mu > 0
-        b.particles.spin = base.particles.spin.clone();
+        b.spins_mut().copy_from_slice(&base.particles().spin);
         b.refresh().unwrap();
         a.run(2000).unwrap();
         b.run(2000).unwrap();
         let worst = (0..a.len())
             .map(|i| {
                 a.cell()
-                    .branch(&a.particles.position[i], &b.particles.position[i])
+                    .branch(&a.particles().position[i], &b.particles().position[i])
                     .norm()
             })
             .fold(0.0, f64::max);

@@ -7,6 +7,7 @@
 //! (particle 1); forces are those on i from j.
 
 use nalgebra::Vector3;
+use shearband::physics::contact::ContactModel;
 use shearband::physics::material::{effective_radius, effective_young};
 use shearband::physics::{Cell, EngineParams, Material, Particles, System};
 
@@ -45,13 +46,13 @@ fn two_spheres(
     let particles = Particles::new(s, vec![R, R], &Material::GLASS).unwrap();
     let params = EngineParams {
         time_step_fraction: FRACTION,
-        restitution,
+        contact: ContactModel::default().with_dashpot(restitution),
         ..Default::default()
     };
     let mut system = System::new(cell, particles, Material::GLASS, friction, params).unwrap();
     assert!((system.dt() - dt()).abs() < 1e-15 * dt());
-    system.particles.velocity[0] = vi;
-    system.particles.velocity[1] = vj;
+    system.velocities_mut()[0] = vi;
+    system.velocities_mut()[1] = vj;
     system.refresh().unwrap();
     system
 }
@@ -72,12 +73,12 @@ struct Impact {
 }
 
 fn gap(system: &System) -> f64 {
-    let p = &system.particles.position;
+    let p = &system.particles().position;
     system.cell().branch(&p[0], &p[1]).norm() - 2.0 * R
 }
 
 fn angular_momentum(system: &System) -> Vector3<f64> {
-    let p = &system.particles;
+    let p = &system.particles();
     let c = Vector3::repeat(0.5 * L);
     let x0 = system.cell().to_real(&p.position[0]);
     // j relative to i by the minimum image, so a wrap cannot jump the lever arm
@@ -165,7 +166,7 @@ fn head_on(friction: f64, restitution: Option<f64>, v: f64) -> (System, Impact) 
 
 /// Restitution -(v_j - v_i).n after / before, n = x.
 fn restitution(system: &System, v: f64) -> f64 {
-    let p = &system.particles;
+    let p = &system.particles();
     (p.velocity[1] - p.velocity[0]).x / v
 }
 
@@ -228,7 +229,7 @@ fn head_on_hertz_impact_without_damping() {
             "duration off by {err_duration:e}"
         );
         assert!((e - 1.0).abs() < 1e-3, "restitution {e}");
-        let p = &system.particles;
+        let p = &system.particles();
         for i in 0..2 {
             assert_eq!(p.spin[i], Vector3::zeros());
             assert_eq!((p.velocity[i].y, p.velocity[i].z), (0.0, 0.0));
@@ -311,7 +312,7 @@ fn oblique_impact(mu: f64, v_n: f64, v_t: f64) -> f64 {
     let xi = c - Vector3::x() * R - vi * t0;
     let mut system = two_spheres(mu, None, xi, xj, vi, Vector3::zeros());
     let imp = collide(&mut system);
-    let p = &system.particles;
+    let p = &system.particles();
     let w = 5.0 * mu * v_n / (2.0 * R);
     let checks = [
         ("v_i tangential", p.velocity[0].y, v_t - mu * v_n),

@@ -409,7 +409,7 @@ fn a_corrupt_checkpoint_is_recomputed() {
 /// a non-zero exit; the store unchanged.
 #[test]
 fn bad_pipelines_are_refused_with_a_named_error() {
-    let cases: [(&str, &[&str]); 11] = [
+    let cases: [(&str, &[&str]); 13] = [
         (
             "name = \"x\"\n[probe]\namplitude_min = 0.0",
             &["p.toml", "probe.amplitude_min", "(0, 0.1]"],
@@ -458,6 +458,16 @@ fn bad_pipelines_are_refused_with_a_named_error() {
             "name = \"x\"\n[prepare]\nparticles = 5",
             &["p.toml", "prepare.particles", ">= 10"],
         ),
+        // the contact law by its sub-models: a word the registry lacks, a
+        // dashpot without the restitution it is calibrated to
+        (
+            "name = \"x\"\n[prepare.engine.contact]\nnormal = \"hooke\"",
+            &["p.toml", "hooke", "\"hertz\""],
+        ),
+        (
+            "name = \"x\"\n[prepare.engine.contact]\ndamping = \"tsuji\"",
+            &["p.toml", "prepare.engine.contact.damping", "restitution"],
+        ),
         (
             "name = \"x\"\n[states]\nuntil = 0.5\nsnapshots = [0.7]",
             &["p.toml", "states.snapshots", "[0, states.until]"],
@@ -483,6 +493,30 @@ fn bad_pipelines_are_refused_with_a_named_error() {
     let o = shearband(dir.path(), &["run", "p.toml", "--store", "afile"]);
     assert!(!o.status.success());
     assert!(text(&o).contains("afile"), "{}", text(&o));
+}
+
+/// pipelines/README.md's reference of every key, with its default, is a
+/// pipeline file the tool accepts, and its defaults are the tool's: a key
+/// renamed or a default changed without the reference fails here.
+#[test]
+fn the_documented_reference_of_every_key_parses_to_the_defaults() {
+    let doc =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/README.md"))
+            .unwrap();
+    let block = doc
+        .split("```toml\n")
+        .nth(1)
+        .and_then(|b| b.split("```").next())
+        .expect("a toml block");
+    let (dir, _) = setup(block);
+    let d = dir.path();
+    let documented = run_ok(d, &["run", "p.toml", "--dry-run"]);
+    std::fs::write(d.join("q.toml"), "name = \"paper\"\n").unwrap();
+    let defaults = run_ok(d, &["run", "q.toml", "--dry-run"]);
+    assert_eq!(
+        documented, defaults,
+        "the reference's defaults are not the tool's"
+    );
 }
 
 /// Two runs of one pipeline on one store at the same time both finish and

@@ -81,7 +81,7 @@ fn the_prepared_state_does_not_depend_on_the_iteration_caps() {
     assert!(a.report.converged(), "{:#?}", a.report);
     assert_eq!(a.report, b.report);
     let positions =
-        |p: &shearband::stages::prepare::Prepared| p.state.system.particles.position.clone();
+        |p: &shearband::stages::prepare::Prepared| p.state.system.particles().position.clone();
     assert_eq!(positions(&a), positions(&b));
     assert_eq!(
         a.state.system.cell().matrix(),

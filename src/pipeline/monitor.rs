@@ -134,10 +134,10 @@ impl Monitor for LogMonitor {
                 let z = system.contacts_per_particle();
                 let cell = system.cell();
                 let spheres: Vec<SphereMarker> = system
-                    .particles
+                    .particles()
                     .position
                     .iter()
-                    .zip(&system.particles.radius)
+                    .zip(&system.particles().radius)
                     .zip(&z)
                     .map(|((s, &r), &c)| {
                         let x = cell.to_real(&crate::physics::cell::wrap(*s));

@@ -66,7 +66,7 @@ impl Observables {
             q: stress.q(),
             q_normal: stress.q_normal(),
             q_tangential: stress.q_tangential(),
-            phi: system.particles.solid_volume() / system.cell().volume(),
+            phi: system.particles().solid_volume() / system.cell().volume(),
             z: 2.0 * contacts as f64 / system.len() as f64,
             sliding_fraction: if contacts > 0 {
                 system.sliding_count() as f64 / contacts as f64

@@ -359,7 +359,7 @@ pub fn prepare(params: &PrepareParams, monitor: &mut dyn Monitor) -> Result<Prep
         },
     )?;
     if let Some(pc) = p.stage1_compaction() {
-        let phi = system.particles.solid_volume() / system.cell().volume();
+        let phi = system.particles().solid_volume() / system.cell().volume();
         monitor.event(
             Level::Info,
             &format!(
@@ -387,7 +387,7 @@ pub fn prepare(params: &PrepareParams, monitor: &mut dyn Monitor) -> Result<Prep
         };
     }
     let stage1_pressure = system.stress().pressure();
-    let phi1 = system.particles.solid_volume() / system.cell().volume();
+    let phi1 = system.particles().solid_volume() / system.cell().volume();
     if phi1 < p.stage1_solid_fraction - p.stage1_solid_fraction_tolerance {
         return Err(StageError::Failed {
             stage: "prepare",

@@ -47,8 +47,8 @@ pub fn stir(system: &mut System, speed: f64, seed: u64) {
     let mut rng = SplitMix64::new(seed);
     let mut r = || 2.0 * rng.uniform() - 1.0;
     for i in 0..system.len() {
-        system.particles.velocity[i] = Vector3::new(r(), r(), r()) * speed;
-        system.particles.spin[i] = Vector3::new(r(), r(), r()) * (speed / 1e-4);
+        system.velocities_mut()[i] = Vector3::new(r(), r(), r()) * speed;
+        system.spins_mut()[i] = Vector3::new(r(), r(), r()) * (speed / 1e-4);
     }
     system.refresh().unwrap();
 }

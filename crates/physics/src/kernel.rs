@@ -22,10 +22,10 @@ use super::contact::tangential::{select, select3};
 use super::contact::{ContactForce, ContactHistory, ContactLaw, PairKinematics};
 use super::material::effective_radius;
 use super::neighbor::NeighborList;
-use super::pair_passes::{STRESS_CHUNK, StressSums, touching_stress};
 use super::particles::Particles;
 use super::simd::{self, Isa};
 use super::soa::{Vec3s, Vec3sMut};
+use super::stress::{STRESS_CHUNK, StressSums, touching_stress};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 

@@ -6,7 +6,7 @@
 //! Here each pass takes its pairs in blocks of [`BLOCK`] with no branch per
 //! pair, so that the compiler vectorizes it (on CPUs with AVX-512, in a copy
 //! built for them). Every lane does the IEEE operations of the per-pair
-//! formula ([`pair_stress`], [`pair_slip`]) in the same order, and the stress
+//! formula ([`pair_stress`](crate::stress::pair_stress), [`pair_slip`]) in the same order, and the stress
 //! sums add the pairs in list order, so the results have the bits of the
 //! formula summed pair by pair (but for the sign and payload of a NaN, which
 //! Rust does not fix); the tests below check it on every instruction set
@@ -15,22 +15,18 @@
 
 use super::cell::Cell;
 use super::contact::ContactLaw;
-use super::contact::tangential::{select, select3};
+use super::contact::tangential::select3;
 use super::kernel::PairOutput;
 use super::material::effective_radius;
 use super::neighbor::NeighborList;
 use super::simd::{self, Isa};
 use super::soa::Vec3sMut;
+use super::stress::{StressSums, touching_stress};
 use nalgebra::{Matrix3, Vector3};
 use std::ops::Range;
 
 /// Pairs per block: a block's per-pair terms (18 per pair) stay in the L1 cache.
 const BLOCK: usize = 64;
-
-/// Pairs per stress partial sum: the chunk of [`super::par::sum_of_chunks`],
-/// through which `System::stress` adds the pairs (each chunk summed in list
-/// order from zero, the partials then in order).
-pub const STRESS_CHUNK: usize = super::par::CHUNK;
 
 /// What the passes read of the system.
 #[derive(Clone, Copy)]
@@ -97,51 +93,8 @@ impl PairView<'_> {
     }
 }
 
-/// Sums of the contact stress over some pairs, before dividing by the
-/// volume (N m): F_n (x) l and F_t (x) l (the whole force in the first for a
-/// frictionless system).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct StressSums(pub Matrix3<f64>, pub Matrix3<f64>);
-
-impl std::ops::Add for StressSums {
-    type Output = Self;
-    fn add(self, o: Self) -> Self {
-        Self(self.0 + o.0, self.1 + o.1)
-    }
-}
-
-/// The stress terms of one touching pair with branch vector `l` and force
-/// on i from j `force`: its normal and tangential parts, each times l.
-#[inline(always)]
-pub fn pair_stress(l: &Vector3<f64>, force: &Vector3<f64>, frictional: bool) -> StressSums {
-    if !frictional {
-        return StressSums(force * l.transpose(), Matrix3::zeros());
-    }
-    let n = l / l.norm();
-    let fnorm = n * n.dot(force);
-    let ft = force - fnorm;
-    StressSums(fnorm * l.transpose(), ft * l.transpose())
-}
-
-/// What a pair with branch `l`, force `force` and overlap `delta` adds to
-/// the stress sums: its
-/// [`pair_stress`] if it touches (a NaN overlap counts as touching, so that
-/// it shows in the stress), zeros if not.
-#[inline(always)]
-pub fn touching_stress(
-    l: &Vector3<f64>,
-    force: &Vector3<f64>,
-    delta: f64,
-    frictional: bool,
-) -> StressSums {
-    let s = pair_stress(l, force, frictional);
-    let touching = delta > 0.0 || delta.is_nan();
-    let keep = |m: &Matrix3<f64>| m.map(|x| select(touching, x, 0.0));
-    StressSums(keep(&s.0), keep(&s.1))
-}
-
 /// The stress sums of pairs `range`, added in list order from zero (a pair
-/// apart adds zeros). Chunks of [`STRESS_CHUNK`] pairs, each summed from
+/// apart adds zeros). Chunks of [`STRESS_CHUNK`](crate::stress::STRESS_CHUNK) pairs, each summed from
 /// zero, then the chunks in order, is how [`System::stress`] adds them (the
 /// pair kernel can sum them the same way as it goes).
 ///
@@ -328,6 +281,7 @@ mod tests {
     use crate::rng::SplitMix64;
     use crate::simd::{LIMIT_TEST_LOCK, detected, set_isa_limit};
     use crate::soa::Vec3s;
+    use crate::stress::pair_stress;
 
     struct Scene {
         cell: Cell,

@@ -9,8 +9,7 @@
 
 use super::cell::{Cell, wrap};
 use super::contact::{
-    ContactHistory, ContactLaw, Frictionless, HertzMindlin, NormalDamping, TangentialVariant,
-    normal::hertz_energy,
+    ContactHistory, ContactLaw, ContactModel, Law, LawConstants, NormalDamping, with_law,
 };
 use super::error::{PhysicsError, check};
 use super::gather::{self, GatherPlan};
@@ -18,11 +17,11 @@ use super::integrate;
 use super::kernel::{self, Histories, PairOutput, PairsMut, Scene};
 use super::material::{Material, effective_radius, effective_shear, effective_young};
 use super::neighbor::NeighborList;
-use super::pair_passes::{self, PairView, STRESS_CHUNK, StressSums};
+use super::pair_passes::{self, PairView};
 use super::par::{chunked_sum, sum_of_chunks, sum_of_partials};
 use super::particles::Particles;
 use super::stability::{ModeContact, max_omega2, omega2_upper_bound};
-use super::stress::Stress;
+use super::stress::{STRESS_CHUNK, Stress, StressSums};
 use super::team;
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
@@ -30,8 +29,10 @@ use serde::{Deserialize, Serialize};
 use shearband_params::ParamError;
 use std::time::Instant;
 
-/// Numerical parameters of the engine. Physical ones (material, friction) are
-/// given to [`System::new`].
+/// How the engine models the contacts and integrates the motion: the contact
+/// model by its sub-models, and the numerical settings. The material and the
+/// friction coefficient are given to [`System::new`] (a stage changes the
+/// friction).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EngineParams {
@@ -39,10 +40,9 @@ pub struct EngineParams {
     pub time_step_fraction: f64,
     /// Verlet skin as a fraction of the smallest radius, in (0, 1].
     pub skin: f64,
-    /// Mindlin variant: rescale F_t on unloading (default) or not.
-    pub tangential: TangentialVariant,
-    /// Coefficient of restitution of a normal dashpot; None: no damping.
-    pub restitution: Option<f64>,
+    /// The contact law, named by its normal, damping and tangential
+    /// sub-models (see [`ContactModel`]).
+    pub contact: ContactModel,
     /// The run stops when any overlap exceeds this fraction of R*, in (0, 1).
     pub max_overlap: f64,
 }
@@ -52,8 +52,7 @@ impl Default for EngineParams {
         Self {
             time_step_fraction: 0.2,
             skin: 0.1,
-            tangential: TangentialVariant::Rescale,
-            restitution: None,
+            contact: ContactModel::default(),
             max_overlap: 0.1,
         }
     }
@@ -81,13 +80,7 @@ impl EngineParams {
             self.max_overlap > 0.0 && self.max_overlap < 1.0,
             "must lie in (0, 1) (fraction of R*)",
         )?;
-        if let Some(e) = self.restitution {
-            NormalDamping::from_restitution(e).map_err(|err| match err {
-                PhysicsError::InvalidParameter(p) => p,
-                other => ParamError::new("restitution", e, other.to_string()),
-            })?;
-        }
-        Ok(())
+        self.contact.validate().map_err(|e| e.under("contact"))
     }
 }
 
@@ -97,8 +90,11 @@ impl EngineParams {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct System {
     cell: Cell,
-    /// Particle state. Positions are scaled coordinates.
-    pub particles: Particles,
+    /// Particle state. Positions are scaled coordinates. Read through
+    /// [`Self::particles`]; what moves the particles or changes their sizes
+    /// goes through the system's methods, which keep the neighbour list, the
+    /// contact histories and the cached stress consistent with them.
+    pub(crate) particles: Particles,
     material: Material,
     friction: f64,
     params: EngineParams,
@@ -205,10 +201,7 @@ impl System {
             cell,
             material,
             friction,
-            damping: params
-                .restitution
-                .map(NormalDamping::from_restitution)
-                .transpose()?,
+            damping: params.contact.dashpot()?,
             e_star: effective_young(&material, &material),
             g_star: effective_shear(&material, &material),
             dt: params.time_step_fraction * material.rayleigh_time(r_min),
@@ -227,6 +220,24 @@ impl System {
         system.rebuild_neighbors()?;
         system.evaluate(0.0, 0.0)?;
         Ok(system)
+    }
+
+    /// The particles (positions in scaled coordinates).
+    pub fn particles(&self) -> &Particles {
+        &self.particles
+    }
+
+    /// Velocities (m/s), to set a motion (an impact, a stirred packing): the
+    /// next step integrates them. Forces, contacts and the contact stress
+    /// do not depend on them until then.
+    pub fn velocities_mut(&mut self) -> &mut [Vector3<f64>] {
+        &mut self.particles.velocity
+    }
+
+    /// Spins (rad/s), as [`Self::velocities_mut`]; a frictionless system
+    /// never integrates them (nothing turns a sphere without friction).
+    pub fn spins_mut(&mut self) -> &mut [Vector3<f64>] {
+        &mut self.particles.spin
     }
 
     pub fn cell(&self) -> &Cell {
@@ -274,7 +285,7 @@ impl System {
         // the stiffest mode is a rotational one only with friction
         self.stability.omega2 = None;
         self.stability.due = true;
-        if friction == 0.0 {
+        if !self.frictional() {
             self.history.tangential.fill_zero();
             for v in [&mut self.particles.spin, &mut self.particles.torque] {
                 v.iter_mut().for_each(|w| *w = Vector3::zeros());
@@ -379,8 +390,10 @@ impl System {
 
     /// The touching contacts, linearized.
     fn mode_contacts(&self) -> Vec<ModeContact> {
-        let frictional = self.frictional();
-        let law = self.frictional_law();
+        with_law!(self.law(), |law| self.mode_contacts_of(&law))
+    }
+
+    fn mode_contacts_of<L: ContactLaw>(&self, law: &L) -> Vec<ModeContact> {
         let (nl, p) = (&self.neighbors, &self.particles);
         self.history
             .iter()
@@ -397,19 +410,27 @@ impl System {
                     delta: h.delta,
                     arm_i: p.radius[i as usize] - 0.5 * h.delta,
                     arm_j: p.radius[j as usize] - 0.5 * h.delta,
-                    k_n: super::contact::hertz(self.e_star, r_star, h.delta).stiffness,
-                    k_t: if frictional {
-                        law.tangential_stiffness(r_star, h.delta)
-                    } else {
-                        0.0
-                    },
+                    k_n: law.normal_stiffness(r_star, h.delta),
+                    k_t: law.tangential_stiffness(r_star, h.delta),
                 }
             })
             .collect()
     }
 
+    /// Whether the law in force has a tangential spring (mu > 0).
     pub fn frictional(&self) -> bool {
-        self.friction > 0.0
+        self.law().frictional()
+    }
+
+    /// The law in force: the engine's contact model with this material's
+    /// constants and the current friction.
+    pub fn law(&self) -> Law {
+        let constants = LawConstants {
+            e_star: self.e_star,
+            g_star: self.g_star,
+            friction: self.friction,
+        };
+        self.params.contact.law(constants, self.damping)
     }
 
     /// One velocity-Verlet step of length dt. Fails before moving anything if
@@ -504,8 +525,14 @@ impl System {
             size < 0.1,
             "must be finite and < 0.1 per increment",
         )?;
-        if self.frictional() {
-            let law = self.frictional_law();
+        with_law!(self.law(), |law| self.add_affine_slip(&law, deps));
+        self.cell.apply_strain(deps)
+    }
+
+    /// Give each touching contact the affine slip of `deps` (see
+    /// [`Self::deform`]); a frictionless law stores no tangential force.
+    fn add_affine_slip<L: ContactLaw>(&mut self, law: &L, deps: &Matrix3<f64>) {
+        if L::FRICTIONAL {
             let h = &mut self.history;
             // field by field, not `pair_view`: the tangential forces are
             // borrowed mutably beside it
@@ -520,10 +547,9 @@ impl System {
                 team::split_points(h.tangential.len(), kernel::LANES, MIN_PAIRS_PER_MEMBER);
             let pieces = h.tangential.split_at_points(&points);
             team::map_pieces(pieces, |k, t| {
-                pair_passes::add_affine_slip(&view, &law, deps, points[k], t)
+                pair_passes::add_affine_slip(&view, law, deps, points[k], t)
             });
         }
-        self.cell.apply_strain(deps)
     }
 
     /// Re-evaluate forces at the current state without moving anything
@@ -565,20 +591,14 @@ impl System {
 
     /// Elastic energy stored in the contacts: Hertz normal plus tangential springs (J).
     pub fn elastic_energy(&self) -> f64 {
-        let frictional = self.frictional();
-        let law = self.frictional_law();
-        chunked_sum(self.history.len(), 0.0, |p| {
-            let h = self.history.get(p);
-            if h.delta <= 0.0 {
-                return 0.0;
-            }
-            let r_star = pair_r_star(&self.neighbors, &self.particles.radius, p);
-            let mut e = hertz_energy(self.e_star, r_star, h.delta);
-            if frictional {
-                e +=
-                    h.tangential.norm_squared() / (2.0 * law.tangential_stiffness(r_star, h.delta));
-            }
-            e
+        with_law!(self.law(), |law| {
+            chunked_sum(self.history.len(), 0.0, |p| {
+                let h = self.history.get(p);
+                if h.delta <= 0.0 {
+                    return 0.0;
+                }
+                law.energy(pair_r_star(&self.neighbors, &self.particles.radius, p), &h)
+            })
         })
     }
 
@@ -587,6 +607,10 @@ impl System {
     /// (11, 22, 33) normal strains only (3x3 block): an upper bound used to size
     /// servo steps, never a measured modulus.
     pub fn affine_normal_stiffness(&self) -> Matrix3<f64> {
+        with_law!(self.law(), |law| self.affine_normal_stiffness_of(&law))
+    }
+
+    fn affine_normal_stiffness_of<L: ContactLaw>(&self, law: &L) -> Matrix3<f64> {
         let (nl, radius) = (&self.neighbors, &self.particles.radius);
         let sum = chunked_sum(self.history.len(), Matrix3::zeros(), |p| {
             let h = self.history.get(p);
@@ -595,7 +619,7 @@ impl System {
             }
             let l = self.pair_branch(p);
             let d2 = l.norm_squared();
-            let kn = 2.0 * self.e_star * (pair_r_star(nl, radius, p) * h.delta).sqrt();
+            let kn = law.normal_stiffness(pair_r_star(nl, radius, p), h.delta);
             let n2 = l.component_mul(&l) / d2;
             n2 * n2.transpose() * (kn * d2)
         });
@@ -634,38 +658,36 @@ impl System {
 
     /// Whether pair `p` touches and its tangential force is at the Coulomb
     /// limit mu F_n (never for a frictionless system).
-    fn pair_sliding(&self, p: usize) -> bool {
-        let h = self.history.get(p);
-        if !self.frictional() || h.delta <= 0.0 {
-            return false;
-        }
+    fn pair_sliding<L: ContactLaw>(&self, law: &L, p: usize) -> bool {
         let r_star = pair_r_star(&self.neighbors, &self.particles.radius, p);
-        let limit = self.friction * super::contact::hertz(self.e_star, r_star, h.delta).force;
-        // truncation leaves |F_t| at the limit to rounding
-        h.tangential.norm() >= limit * (1.0 - 1e-9)
+        law.sliding(r_star, &self.history.get(p))
     }
 
     /// Touching pairs at the Coulomb limit.
     pub fn sliding_count(&self) -> usize {
-        (0..self.history.len())
-            .filter(|&p| self.pair_sliding(p))
-            .count()
+        with_law!(self.law(), |law| {
+            (0..self.history.len())
+                .filter(|&p| self.pair_sliding(&law, p))
+                .count()
+        })
     }
 
     /// Every touching pair (i < j, sorted by (i, j)) and whether it slides:
     /// comparing two of these lists says which contacts opened, closed,
     /// started or stopped sliding.
     pub fn contact_states(&self) -> Vec<(u32, u32, bool)> {
-        (0..self.history.len())
-            .filter(|&p| self.history.delta[p] > 0.0)
-            .map(|p| {
-                (
-                    self.neighbors.pair_i[p],
-                    self.neighbors.pair_j[p],
-                    self.pair_sliding(p),
-                )
-            })
-            .collect()
+        with_law!(self.law(), |law| {
+            (0..self.history.len())
+                .filter(|&p| self.history.delta[p] > 0.0)
+                .map(|p| {
+                    (
+                        self.neighbors.pair_i[p],
+                        self.neighbors.pair_j[p],
+                        self.pair_sliding(&law, p),
+                    )
+                })
+                .collect()
+        })
     }
 
     /// Contacts of each particle.
@@ -772,33 +794,17 @@ impl System {
             .branch(&self.particles.position[i], &self.particles.position[j])
     }
 
-    fn frictional_law(&self) -> HertzMindlin {
-        HertzMindlin {
-            e_star: self.e_star,
-            g_star: self.g_star,
-            friction: self.friction,
-            damping: self.damping,
-            variant: self.params.tangential,
-        }
-    }
-
     /// Contact forces (tangential increment over `slip_dt`), then gather them
     /// onto the particles and kick velocities by `kick_dt / 2`.
     fn evaluate(&mut self, slip_dt: f64, kick_dt: f64) -> Result<(), PhysicsError> {
         self.contact_stress = None;
         let t0 = Instant::now();
-        if self.frictional() {
-            let law = self.frictional_law();
+        let frictional = with_law!(self.law(), |law| {
             self.evaluate_pairs(&law, slip_dt)?;
-        } else {
-            let law = Frictionless {
-                e_star: self.e_star,
-                damping: self.damping,
-            };
-            self.evaluate_pairs(&law, slip_dt)?;
-        }
+            law.frictional()
+        });
         let t1 = Instant::now();
-        let result = if self.frictional() {
+        let result = if frictional {
             self.gather_and_kick::<true>(kick_dt)
         } else {
             self.gather_and_kick::<false>(kick_dt)
@@ -936,6 +942,7 @@ impl System {
     /// last neighbour build, in metres, measured in the current cell.
     fn kick_drift(&mut self, dt: f64) -> f64 {
         self.contact_stress = None;
+        let frictional = self.frictional();
         let p = &mut self.particles;
         let drift = integrate::Drift {
             h: self.cell.matrix(),
@@ -946,7 +953,7 @@ impl System {
             inv_mass: &p.inv_mass,
             inv_inertia: &p.inv_inertia,
             reference: &self.neighbors.reference,
-            frictional: self.friction > 0.0,
+            frictional,
         };
         let points = team::split_points(p.len(), integrate::GROUP, MIN_PARTICLES_PER_MEMBER);
         let pieces: Vec<_> = team::split_at_points(&mut p.position, &points)
@@ -1079,9 +1086,8 @@ impl System {
         }
         let damping = self
             .params
-            .restitution
-            .map(NormalDamping::from_restitution)
-            .transpose()
+            .contact
+            .dashpot()
             .map_err(|e| format!("engine parameters: {e}"))?;
         let same_damping = match (self.damping, damping) {
             (None, None) => true,
@@ -1091,7 +1097,7 @@ impl System {
         if !same_damping {
             return Err(format!(
                 "normal damping {:?} is not the one of restitution {:?}",
-                self.damping, self.params.restitution
+                self.damping, self.params.contact.restitution
             ));
         }
         // a rebuild of the list bins the cell by the search distance: a cell

@@ -8,6 +8,7 @@
 //! tangential update objective under rigid rotation and conserves angular momentum.
 
 pub mod damping;
+pub mod model;
 pub mod normal;
 pub mod tangential;
 
@@ -15,7 +16,9 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 pub use damping::NormalDamping;
-pub use normal::{HertzNormal, hertz};
+pub(crate) use model::with_law;
+pub use model::{ContactModel, DampingModel, Law, LawConstants, NormalModel};
+pub use normal::{HertzNormal, hertz, hertz_energy};
 pub use tangential::{TangentialStep, TangentialVariant, mindlin_step, mindlin_step_common};
 
 /// Memory of one contact between steps.
@@ -59,6 +62,10 @@ pub struct ContactForce {
 /// tangential history, torques and rotational integration altogether.
 pub trait ContactLaw: Sync + Send {
     const FRICTIONAL: bool;
+    /// [`Self::FRICTIONAL`], for a law held by value.
+    fn frictional(&self) -> bool {
+        Self::FRICTIONAL
+    }
     fn contact(&self, k: &PairKinematics, history: &ContactHistory, dt: f64) -> ContactForce;
     /// The common case of [`Self::contact`], for the vectorized pair kernel:
     /// the same answer when the flag is true; when it is false the caller
@@ -81,6 +88,22 @@ pub trait ContactLaw: Sync + Send {
     /// affine-slip pass computes every lane and keeps only the touching ones),
     /// so it must not panic there.
     fn tangential_stiffness(&self, r_star: f64, delta: f64) -> f64;
+    /// Normal tangent stiffness dF_n/d delta at overlap `delta` > 0 (N/m).
+    fn normal_stiffness(&self, r_star: f64, delta: f64) -> f64;
+    /// Elastic energy a touching contact stores (J): the normal law's and
+    /// the tangential spring's.
+    fn energy(&self, r_star: f64, h: &ContactHistory) -> f64;
+    /// Coulomb limit of the tangential force at overlap `delta` (N); 0 for a
+    /// frictionless law.
+    fn coulomb_limit(&self, r_star: f64, delta: f64) -> f64;
+    /// Whether a touching contact with this history slides: its tangential
+    /// force at the Coulomb limit (to rounding: truncation leaves it there).
+    /// Never for a frictionless law.
+    fn sliding(&self, r_star: f64, h: &ContactHistory) -> bool {
+        Self::FRICTIONAL
+            && h.delta > 0.0
+            && h.tangential.norm() >= self.coulomb_limit(r_star, h.delta) * (1.0 - 1e-9)
+    }
 }
 
 /// Hertz normal law and optional normal dashpot, no friction.
@@ -116,6 +139,18 @@ impl ContactLaw for Frictionless {
     }
 
     fn tangential_stiffness(&self, _r_star: f64, _delta: f64) -> f64 {
+        0.0
+    }
+
+    fn normal_stiffness(&self, r_star: f64, delta: f64) -> f64 {
+        model::hertz_normal_stiffness(self.e_star, r_star, delta)
+    }
+
+    fn energy(&self, r_star: f64, h: &ContactHistory) -> f64 {
+        hertz_energy(self.e_star, r_star, h.delta)
+    }
+
+    fn coulomb_limit(&self, _r_star: f64, _delta: f64) -> f64 {
         0.0
     }
 }
@@ -203,5 +238,113 @@ impl ContactLaw for HertzMindlin {
 
     fn tangential_stiffness(&self, r_star: f64, delta: f64) -> f64 {
         8.0 * self.g_star * (r_star * delta).sqrt()
+    }
+
+    fn normal_stiffness(&self, r_star: f64, delta: f64) -> f64 {
+        model::hertz_normal_stiffness(self.e_star, r_star, delta)
+    }
+
+    fn energy(&self, r_star: f64, h: &ContactHistory) -> f64 {
+        hertz_energy(self.e_star, r_star, h.delta)
+            + model::spring_energy(h, self.tangential_stiffness(r_star, h.delta))
+    }
+
+    /// mu times the elastic normal force (the dashpot's part does not count).
+    fn coulomb_limit(&self, r_star: f64, delta: f64) -> f64 {
+        self.friction * hertz(self.e_star, r_star, delta).force
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const E_STAR: f64 = 4e10;
+    const G_STAR: f64 = 1.6e10;
+    const R_STAR: f64 = 5e-5;
+
+    fn laws() -> (Frictionless, HertzMindlin) {
+        let frictionless = Frictionless {
+            e_star: E_STAR,
+            damping: None,
+        };
+        let frictional = HertzMindlin {
+            e_star: E_STAR,
+            g_star: G_STAR,
+            friction: 0.5,
+            damping: None,
+            variant: TangentialVariant::Rescale,
+        };
+        (frictionless, frictional)
+    }
+
+    /// What each law answers besides its force, against Hertz and Mindlin
+    /// by hand: k_n = 2 E* a, k_t = 8 G* a, U = (8/15) E* sqrt(R*) delta^(5/2)
+    /// + |F_t|^2 / (2 k_t), the Coulomb limit mu F_n, and sliding there.
+    #[test]
+    fn each_law_answers_for_its_stiffness_energy_and_coulomb_limit() {
+        let (frictionless, frictional) = laws();
+        let delta = 1e-7;
+        let a = (R_STAR * delta).sqrt();
+        let f_n = 4.0 / 3.0 * E_STAR * a * delta;
+        for k_n in [
+            frictionless.normal_stiffness(R_STAR, delta),
+            frictional.normal_stiffness(R_STAR, delta),
+        ] {
+            assert!((k_n / (2.0 * E_STAR * a) - 1.0).abs() < 1e-14);
+        }
+        let k_t = frictional.tangential_stiffness(R_STAR, delta);
+        assert!((k_t / (8.0 * G_STAR * a) - 1.0).abs() < 1e-14);
+        assert_eq!(frictionless.tangential_stiffness(R_STAR, delta), 0.0);
+
+        let limit = frictional.coulomb_limit(R_STAR, delta);
+        assert!((limit / (0.5 * f_n) - 1.0).abs() < 1e-14);
+        assert_eq!(frictionless.coulomb_limit(R_STAR, delta), 0.0);
+
+        let u_n = 8.0 / 15.0 * E_STAR * R_STAR.sqrt() * delta.powf(2.5);
+        let t = Vector3::new(0.3 * limit, 0.0, 0.0);
+        let held = ContactHistory {
+            tangential: t,
+            delta,
+        };
+        let e = frictional.energy(R_STAR, &held);
+        assert!((e / (u_n + t.norm_squared() / (2.0 * k_t)) - 1.0).abs() < 1e-12);
+        let bare = ContactHistory {
+            tangential: Vector3::zeros(),
+            delta,
+        };
+        assert!((frictionless.energy(R_STAR, &bare) / u_n - 1.0).abs() < 1e-12);
+
+        assert!(!frictional.sliding(R_STAR, &held));
+        let at_limit = ContactHistory {
+            tangential: Vector3::new(0.0, limit, 0.0),
+            delta,
+        };
+        assert!(frictional.sliding(R_STAR, &at_limit));
+        assert!(!frictionless.sliding(R_STAR, &at_limit));
+        let apart = ContactHistory {
+            delta: 0.0,
+            ..at_limit
+        };
+        assert!(!frictional.sliding(R_STAR, &apart));
+    }
+
+    /// The energy a law stores is the work of its normal force: dU/d delta = F_n.
+    #[test]
+    fn stored_energy_is_the_work_of_the_normal_force() {
+        let (frictionless, frictional) = laws();
+        let (delta, eps) = (2e-7, 1e-13);
+        let at = |d: f64| ContactHistory {
+            tangential: Vector3::zeros(),
+            delta: d,
+        };
+        let f_n = hertz(E_STAR, R_STAR, delta).force;
+        for energy in [&|d: f64| frictionless.energy(R_STAR, &at(d)), &|d: f64| {
+            frictional.energy(R_STAR, &at(d))
+        }] as [&dyn Fn(f64) -> f64; 2]
+        {
+            let de = (energy(delta + eps) - energy(delta - eps)) / (2.0 * eps);
+            assert!((de / f_n - 1.0).abs() < 1e-5, "{de} against {f_n}");
+        }
     }
 }

@@ -7,14 +7,17 @@
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-/// Which incremental Mindlin variant to run.
+/// Which incremental Mindlin variant to run, named as LAMMPS GRANULAR names
+/// its force-history Mindlin models (the words before the registry,
+/// "rescale" and "plain", are still read).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
 pub enum TangentialVariant {
     /// Scale F_t by k_t(new)/k_t(old) on unloading (default; energy-consistent).
     #[default]
+    #[serde(rename = "mindlin_rescale", alias = "rescale")]
     Rescale,
     /// Keep F_t on unloading (can create energy in load/unload cycles).
+    #[serde(rename = "mindlin", alias = "plain")]
     Plain,
 }
 
