@@ -4,7 +4,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use shearband::pipeline::explain::{ModulusQuery, explain, probe_snapshot};
 use shearband::pipeline::spec::PipelineSpec;
-use shearband::pipeline::{Runner, TaskState, ensemble, plan, tradeoff};
+use shearband::pipeline::{Runner, TaskState, ensemble, graph, plan, slurm, tradeoff, worker};
 use shearband::store::Store;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -37,6 +37,43 @@ enum Command {
         /// Where results go.
         #[arg(long, default_value = "results")]
         results: PathBuf,
+        /// Where the tasks run: here, or as Slurm jobs over a store on a
+        /// shared file system (docs/cluster.md).
+        #[arg(long, value_enum, default_value_t = Executor::Local)]
+        executor: Executor,
+        /// Slurm: the partition (else the pipeline's `slurm.partition`, else
+        /// the cluster's default).
+        #[arg(long)]
+        partition: Option<String>,
+        /// Slurm: a further `sbatch` argument for every job (repeatable),
+        /// e.g. `--sbatch-arg=--account=geo`.
+        #[arg(long = "sbatch-arg", allow_hyphen_values = true)]
+        sbatch_args: Vec<String>,
+        /// Slurm: at most this many tasks of one job array at once.
+        #[arg(long)]
+        max_jobs: Option<usize>,
+    },
+    /// Compute one task of a pipeline from stored inputs and commit it: the
+    /// worker every executor runs (`shearband plan` lists the tasks).
+    Task {
+        pipeline: PathBuf,
+        /// The task's key (64 hex digits, or a unique prefix of at least 8)
+        /// or its name (`shear@0.300`; with `--seed` in an ensemble).
+        task: String,
+        /// The seed of an ensemble whose task a name means.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Threads (default: all cores), 1 to 1024.
+        #[arg(long, value_parser = shearband::pipeline::spec::parse_jobs)]
+        jobs: Option<usize>,
+    },
+    /// The task graph as far as the store tells: ids, kinds, inputs, keys
+    /// and estimated work, for other workflow engines.
+    Plan {
+        pipeline: PathBuf,
+        /// `text`: a line per task; `json`: data-schema/plan.schema.json.
+        #[arg(long, value_enum, default_value_t = PlanFormat::Text)]
+        format: PlanFormat,
     },
     /// Each task of a pipeline: cached, or why it would be computed.
     Status {
@@ -106,6 +143,37 @@ enum Command {
     },
 }
 
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Executor {
+    Local,
+    Slurm,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum PlanFormat {
+    Text,
+    Json,
+}
+
+/// One runner per seed of an ensemble (with its seed), or the pipeline's one.
+fn runners_of(
+    spec: PipelineSpec,
+    store: Option<&Path>,
+    results: &Path,
+    threads: usize,
+) -> Result<Vec<(Option<u64>, Runner)>> {
+    if spec.is_ensemble() {
+        let root = Store::resolve_root(store);
+        Ok(ensemble::seed_runners(&spec, &root, results, threads)?
+            .into_iter()
+            .map(|(s, r)| (Some(s), r))
+            .collect())
+    } else {
+        let runner = Runner::new(spec, open_store(store)?, results, threads);
+        Ok(vec![(None, runner)])
+    }
+}
+
 #[derive(Subcommand)]
 enum StoreAction {
     /// Check every object against its manifest's hash.
@@ -154,6 +222,17 @@ fn lock_store(store: &Store, exclusive: bool) -> Result<std::fs::File> {
             }
             .with_context(|| format!("cannot lock {}", path.display()))?;
         }
+        // a shared file system without locks (some NFS and Lustre mounts):
+        // the store itself needs none (atomic rename is the commit), only gc
+        // relies on the lock to see running work
+        Err(std::fs::TryLockError::Error(e))
+            if e.kind() == std::io::ErrorKind::Unsupported || e.raw_os_error() == Some(37) =>
+        {
+            eprintln!(
+                "{}: this file system has no locks ({e}); the run goes on, but `store gc` cannot see it: run gc only when nothing runs on this store",
+                path.display()
+            );
+        }
         Err(std::fs::TryLockError::Error(e)) => {
             return Err(e).with_context(|| format!("cannot lock {}", path.display()));
         }
@@ -201,13 +280,34 @@ fn run_cli() -> Result<()> {
             jobs,
             dry_run,
             results,
+            executor,
+            partition,
+            sbatch_args,
+            max_jobs,
         } => {
             let spec = PipelineSpec::load(&pipeline)?;
             let threads = threads(jobs);
-            if !dry_run {
+            if !dry_run && executor == Executor::Local {
                 spec.check_memory(&pipeline.display().to_string(), threads)?;
             }
             let store = open_store(cli.store.as_deref())?;
+            if executor == Executor::Slurm && !dry_run {
+                let _lock = lock_store(&store, false)?;
+                let runners = runners_of(spec.clone(), cli.store.as_deref(), &results, 1)?;
+                let refs: Vec<(Option<u64>, &Runner)> =
+                    runners.iter().map(|(s, r)| (*s, r)).collect();
+                let opts = slurm::SlurmOptions {
+                    partition,
+                    sbatch_args,
+                    max_jobs,
+                    pipeline: std::path::absolute(&pipeline)?,
+                    binary: std::env::current_exe()?,
+                };
+                let computed = slurm::run(&refs, &opts)?;
+                eprintln!(
+                    "slurm: the store holds every task ({computed} computed on the cluster); writing the results here"
+                );
+            }
             if spec.is_ensemble() {
                 let root = Store::resolve_root(cli.store.as_deref());
                 if dry_run {
@@ -299,6 +399,81 @@ fn run_cli() -> Result<()> {
             };
             let runner = Runner::new(spec, store, &results, 1);
             print!("{}", explain(&runner, &modulus)?);
+        }
+        Command::Task {
+            pipeline,
+            task,
+            seed,
+            jobs,
+        } => {
+            let spec = PipelineSpec::load(&pipeline)?;
+            let store = open_store(cli.store.as_deref())?;
+            let _lock = lock_store(&store, false)?;
+            let runners = runners_of(
+                spec,
+                cli.store.as_deref(),
+                Path::new("results"),
+                threads(jobs),
+            )?;
+            for (s, runner) in &runners {
+                if seed.is_some_and(|want| Some(want) != *s) {
+                    continue;
+                }
+                let (plan, _) = plan::plan_in_store(&runner.spec, &runner.store)?;
+                if let Some(t) = worker::find_task(&plan, &task) {
+                    let rec = runner.compute_task(&t.id.to_hex())?;
+                    println!(
+                        "{} {} {} in {:.2} s{}",
+                        if rec.computed { "computed" } else { "reused" },
+                        rec.task.name,
+                        rec.task.id,
+                        rec.wall_time_s,
+                        if rec.status == shearband::store::Status::Ok {
+                            ""
+                        } else {
+                            " (NOT CONVERGED: see its manifest)"
+                        }
+                    );
+                    return Ok(());
+                }
+            }
+            anyhow::bail!(
+                "{}: no task {task:?} in its plan{} (`shearband plan` lists them; a key prefix must be unique and at least 8 hex digits)",
+                pipeline.display(),
+                seed.map_or(String::new(), |s| format!(" for seed {s}"))
+            );
+        }
+        Command::Plan { pipeline, format } => {
+            let spec = PipelineSpec::load(&pipeline)?;
+            let runners = runners_of(spec, cli.store.as_deref(), Path::new("results"), 1)?;
+            let refs: Vec<(Option<u64>, &Runner)> = runners.iter().map(|(s, r)| (*s, r)).collect();
+            let root = Store::resolve_root(cli.store.as_deref());
+            let file = graph::plan_file(&refs, &pipeline, &root)?;
+            match format {
+                PlanFormat::Json => println!("{}", serde_json::to_string_pretty(&file)?),
+                PlanFormat::Text => {
+                    for t in &file.tasks {
+                        println!(
+                            "{} {}{:<24} {:>9.1} s  {}",
+                            if t.cached { "cached " } else { "missing" },
+                            t.seed.map_or(String::new(), |s| format!("seed {s} ")),
+                            t.name,
+                            t.estimate.seconds,
+                            t.key
+                        );
+                    }
+                    println!(
+                        "{} tasks, {} missing{}",
+                        file.tasks.len(),
+                        file.missing,
+                        if file.complete {
+                            ""
+                        } else {
+                            " (an evaluation may add states once they are computed)"
+                        }
+                    );
+                }
+            }
         }
         Command::Status { pipeline, results } => {
             let spec = PipelineSpec::load(&pipeline)?;

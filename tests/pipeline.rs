@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::cli::{run_ok, shearband, text};
+use common::cli::{objects, run_ok, shearband, text};
 use common::schema;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -55,22 +55,6 @@ fn all_tasks_of_tiny() -> Vec<String> {
         v.push(format!("probe@{g} x{PROBES}"));
     }
     v
-}
-
-/// Every object file of a store, by name, with its bytes.
-fn objects(store: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    for shard in std::fs::read_dir(store.join("objects")).unwrap() {
-        for f in std::fs::read_dir(shard.unwrap().path()).unwrap() {
-            let p = f.unwrap().path();
-            out.push((
-                p.file_name().unwrap().to_string_lossy().to_string(),
-                std::fs::read(&p).unwrap(),
-            ));
-        }
-    }
-    out.sort();
-    out
 }
 
 fn setup(pipeline: &str) -> (tempfile::TempDir, PathBuf) {
@@ -409,7 +393,7 @@ fn a_corrupt_checkpoint_is_recomputed() {
 /// a non-zero exit; the store unchanged.
 #[test]
 fn bad_pipelines_are_refused_with_a_named_error() {
-    let cases: [(&str, &[&str]); 13] = [
+    let cases: [(&str, &[&str]); 14] = [
         (
             "name = \"x\"\n[probe]\namplitude_min = 0.0",
             &["p.toml", "probe.amplitude_min", "(0, 0.1]"],
@@ -467,6 +451,11 @@ fn bad_pipelines_are_refused_with_a_named_error() {
         (
             "name = \"x\"\n[prepare.engine.contact]\ndamping = \"tsuji\"",
             &["p.toml", "prepare.engine.contact.damping", "restitution"],
+        ),
+        // the Slurm executor's requests name task kinds
+        (
+            "name = \"x\"\n[slurm]\ntime_minutes = { probee = 5 }",
+            &["p.toml", "slurm.time_minutes.probee", "names no task kind"],
         ),
         (
             "name = \"x\"\n[states]\nuntil = 0.5\nsnapshots = [0.7]",
@@ -1274,4 +1263,40 @@ fn a_seed_ensemble_aggregates_its_seeds_and_reuses_them() {
             "{t}"
         );
     }
+}
+
+/// `shearband task`, the worker of every executor: one task, by name or by
+/// key, from the inputs in the store; an input the store lacks is an error
+/// that names it (and nothing is stored); a stored task is reused; a name
+/// not in the plan is an error.
+#[test]
+fn one_task_at_a_time_from_stored_inputs() {
+    let (dir, _) = setup(TINY);
+    let d = dir.path();
+    let o = common::cli::command(d, &["task", "p.toml", "shear@0.050"])
+        .env("SHEARBAND_INPUT_WAIT_S", "1")
+        .output()
+        .unwrap();
+    let t = text(&o);
+    assert!(!o.status.success(), "{t}");
+    assert!(t.contains("needs prepare") && t.contains("lacks"), "{t}");
+    assert!(
+        objects(&d.join(".shearband")).is_empty(),
+        "a failed task stored something"
+    );
+
+    assert!(run_ok(d, &["task", "p.toml", "prepare"]).contains("computed prepare"));
+    let plan = run_ok(d, &["plan", "p.toml", "--format", "json"]);
+    let plan: serde_json::Value = serde_json::from_str(&plan).unwrap();
+    let shear = plan["tasks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["name"] == "shear@0.050")
+        .unwrap();
+    let key = shear["key"].as_str().unwrap();
+    assert!(run_ok(d, &["task", "p.toml", &key[..12]]).contains("computed shear@0.050"));
+    assert!(run_ok(d, &["task", "p.toml", "shear@0.050"]).contains("reused shear@0.050"));
+    let o = shearband(d, &["task", "p.toml", "shear@0.075"]);
+    assert!(!o.status.success() && text(&o).contains("no task \"shear@0.075\""));
 }

@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::cli::{command, run_ok, shearband, text};
+use common::cli::{command, run_ok, shearband, store_files, text};
 use std::path::Path;
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
@@ -17,25 +17,6 @@ fn spawn(dir: &Path, args: &[&str]) -> Child {
         .stderr(Stdio::null())
         .spawn()
         .expect("start shearband")
-}
-
-/// Every file of a store's `sub` (objects or manifests), by name, with its bytes.
-fn files(store: &Path, sub: &str) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    let Ok(shards) = std::fs::read_dir(store.join(sub)) else {
-        return out;
-    };
-    for shard in shards {
-        for f in std::fs::read_dir(shard.unwrap().path()).unwrap() {
-            let p = f.unwrap().path();
-            out.push((
-                p.file_name().unwrap().to_string_lossy().to_string(),
-                std::fs::read(&p).unwrap(),
-            ));
-        }
-    }
-    out.sort();
-    out
 }
 
 /// What `store verify` may find besides whole entries.
@@ -198,10 +179,10 @@ fn a_full_disk_stops_the_run_and_loses_nothing() {
     let d = dir.path();
     std::fs::write(d.join("p.toml"), TINY).unwrap();
     run_ok(d, &["run", "p.toml", "--jobs", "2", "--store", "ref"]);
-    let reference = files(&d.join("ref"), "objects");
+    let reference = store_files(&d.join("ref"), "objects");
     let written: usize = ["objects", "manifests"]
         .iter()
-        .flat_map(|s| files(&d.join("ref"), s))
+        .flat_map(|s| store_files(&d.join("ref"), s))
         .map(|(_, b)| b.len())
         .sum();
     for (k, fraction) in [0.33, 0.67].into_iter().enumerate() {
@@ -216,11 +197,11 @@ fn a_full_disk_stops_the_run_and_loses_nothing() {
         assert!(!o.status.success(), "{t}");
         assert!(t.contains("No space left on device"), "{t}");
         assert!(t.contains("The disk is full"), "{t}");
-        let stored = files(&d.join(&store), "objects").len();
+        let stored = store_files(&d.join(&store), "objects").len();
         assert!(stored > 0 && stored < reference.len(), "{stored} objects");
         verify_clean(d, &store, Allow::Nothing, "after the full disk");
         run_ok(d, &["run", "p.toml", "--jobs", "2", "--store", &store]);
-        assert!(files(&d.join(&store), "objects") == reference);
+        assert!(store_files(&d.join(&store), "objects") == reference);
         verify_clean(d, &store, Allow::Nothing, "after the rerun");
     }
 }
@@ -243,8 +224,8 @@ fn kill_9_at_random_moments_then_a_rerun_gives_the_same_objects() {
     let t0 = Instant::now();
     run_ok(d, &["run", "p.toml", "--jobs", "2", "--store", "ref"]);
     let duration = t0.elapsed();
-    let reference = files(&d.join("ref"), "objects");
-    let manifests = files(&d.join("ref"), "manifests").len();
+    let reference = store_files(&d.join("ref"), "objects");
+    let manifests = store_files(&d.join("ref"), "manifests").len();
     println!(
         "unkilled run: {:.2} s, {} objects",
         duration.as_secs_f64(),
@@ -269,7 +250,7 @@ fn kill_9_at_random_moments_then_a_rerun_gives_the_same_objects() {
         std::thread::sleep(duration.mul_f64(fraction));
         child.kill().unwrap(); // SIGKILL
         let status = child.wait().unwrap();
-        let at = files(&d.join(&store), "manifests").len();
+        let at = store_files(&d.join(&store), "manifests").len();
         let context = format!(
             "kill {k} at {:.0}% of the run ({at} of {manifests} entries stored, {status})",
             100.0 * fraction
@@ -279,7 +260,7 @@ fn kill_9_at_random_moments_then_a_rerun_gives_the_same_objects() {
             verify_clean(d, &store, Allow::TempAndOrphans, &context);
         }
         run_ok(d, &args);
-        let after = files(&d.join(&store), "objects");
+        let after = store_files(&d.join(&store), "objects");
         assert_eq!(
             after.iter().map(|f| &f.0).collect::<Vec<_>>(),
             reference.iter().map(|f| &f.0).collect::<Vec<_>>(),
@@ -289,7 +270,7 @@ fn kill_9_at_random_moments_then_a_rerun_gives_the_same_objects() {
             assert!(a.1 == b.1, "{context}: object {} differs", a.0);
         }
         verify_clean(d, &store, Allow::Temp, &context);
-        assert_eq!(files(&d.join(&store), "manifests").len(), manifests);
+        assert_eq!(store_files(&d.join(&store), "manifests").len(), manifests);
     }
 }
 

@@ -4,12 +4,16 @@
 //! provenance of a modulus ([`explain`]).
 
 pub mod ensemble;
+pub mod estimate;
 pub mod explain;
+pub mod graph;
 pub mod monitor;
 pub mod plan;
 pub mod results;
+pub mod slurm;
 pub mod spec;
 pub mod tradeoff;
+pub mod worker;
 
 pub use plan::{Plan, PlannedState, ProbeJob, StateRef, Task, TaskKind, plan};
 
@@ -60,6 +64,31 @@ pub struct Snapshot {
     pub qn_over_p0: f64,
     pub qt_over_p0: f64,
     pub id: ObjectId,
+}
+
+impl Snapshot {
+    /// The record of planned state `state` reached along `path` (empty: the
+    /// preparation, whose observables are `iso`), stresses over `p0`.
+    pub fn of(state: &PlannedState, path: &[TrajectoryRow], iso: &Observables, p0: f64) -> Self {
+        match path.last() {
+            None => Snapshot {
+                target_gamma_over_delta0: state.target,
+                gamma_over_delta0: 0.0,
+                q_over_p0: iso.q / p0,
+                qn_over_p0: iso.q_normal / p0,
+                qt_over_p0: iso.q_tangential / p0,
+                id: state.snapshot,
+            },
+            Some(last) => Snapshot {
+                target_gamma_over_delta0: state.target,
+                gamma_over_delta0: last.gamma_over_delta0,
+                q_over_p0: last.q_over_p0,
+                qn_over_p0: last.qn_over_p0,
+                qt_over_p0: last.qt_over_p0,
+                id: state.snapshot,
+            },
+        }
+    }
 }
 
 /// `results/<name>/run.json`: what the last run reused and computed.
@@ -287,28 +316,12 @@ impl Runner {
             }
         };
         let iso = Observables::of(&prepared.state.system);
-        let mut snapshots = Vec::new();
-        for (index, state) in plan.states.iter().enumerate() {
-            let (_, path) = frozen(index);
-            snapshots.push(match path.last() {
-                None => Snapshot {
-                    target_gamma_over_delta0: state.target,
-                    gamma_over_delta0: 0.0,
-                    q_over_p0: iso.q / p0,
-                    qn_over_p0: iso.q_normal / p0,
-                    qt_over_p0: iso.q_tangential / p0,
-                    id: state.snapshot,
-                },
-                Some(last) => Snapshot {
-                    target_gamma_over_delta0: state.target,
-                    gamma_over_delta0: last.gamma_over_delta0,
-                    q_over_p0: last.q_over_p0,
-                    qn_over_p0: last.qn_over_p0,
-                    qt_over_p0: last.qt_over_p0,
-                    id: state.snapshot,
-                },
-            });
-        }
+        let snapshots: Vec<Snapshot> = plan
+            .states
+            .iter()
+            .enumerate()
+            .map(|(index, state)| Snapshot::of(state, frozen(index).1, &iso, p0))
+            .collect();
         let peak = Peak::of(&rows);
 
         // references, then every probe of every state in parallel
@@ -391,34 +404,7 @@ impl Runner {
         }
         let mut report = None;
         if let Some(t) = tasks.iter().find(|t| t.kind == TaskKind::Evaluate) {
-            let r = &prepared.report;
-            let input = EvaluateInput {
-                pipeline: self.spec.name.clone(),
-                prepared: PreparedSummary {
-                    phi: r.phi,
-                    z: r.z,
-                    z_no_rattlers: r.z_no_rattlers,
-                    p: r.pressure,
-                    delta0,
-                },
-                states: snapshots
-                    .iter()
-                    .zip(&tensors)
-                    .map(|(s, (_, tensor))| StateInput {
-                        target_gamma_over_delta0: s.target_gamma_over_delta0,
-                        gamma_over_delta0: s.gamma_over_delta0,
-                        q_over_p0: s.q_over_p0,
-                        qn_over_p0: s.qn_over_p0,
-                        qt_over_p0: s.qt_over_p0,
-                        snapshot: s.id.to_hex(),
-                        tensor,
-                    })
-                    .collect(),
-                peak_q_over_p0: peak.map(|p| p.q_over_p0),
-                peak_gamma_over_delta0: peak.map(|p| p.gamma_over_delta0),
-                peak_reached: peak.is_some_and(|p| p.reached),
-                qt_peak_gamma_over_delta0: Peak::of_qt(&rows),
-            };
+            let input = self.evaluate_input(&prepared, delta0, &snapshots, &tensors, &rows);
             let (rep, rec) = self.evaluate_task(t, &input)?;
             report_task(&rec, show_reused);
             report = Some(rep);
@@ -449,6 +435,47 @@ impl Runner {
             },
             plan,
         ))
+    }
+
+    /// What the evaluation reads: the preparation's summary, each state's
+    /// snapshot and tensor (in plan order) and the trajectory's peak.
+    fn evaluate_input<'a>(
+        &self,
+        prepared: &Prepared,
+        delta0: f64,
+        snapshots: &[Snapshot],
+        tensors: &'a [(f64, StateTensor)],
+        rows: &[TrajectoryRow],
+    ) -> EvaluateInput<'a> {
+        let r = &prepared.report;
+        let peak = Peak::of(rows);
+        EvaluateInput {
+            pipeline: self.spec.name.clone(),
+            prepared: PreparedSummary {
+                phi: r.phi,
+                z: r.z,
+                z_no_rattlers: r.z_no_rattlers,
+                p: r.pressure,
+                delta0,
+            },
+            states: snapshots
+                .iter()
+                .zip(tensors)
+                .map(|(s, (_, tensor))| StateInput {
+                    target_gamma_over_delta0: s.target_gamma_over_delta0,
+                    gamma_over_delta0: s.gamma_over_delta0,
+                    q_over_p0: s.q_over_p0,
+                    qn_over_p0: s.qn_over_p0,
+                    qt_over_p0: s.qt_over_p0,
+                    snapshot: s.id.to_hex(),
+                    tensor,
+                })
+                .collect(),
+            peak_q_over_p0: peak.map(|p| p.q_over_p0),
+            peak_gamma_over_delta0: peak.map(|p| p.gamma_over_delta0),
+            peak_reached: peak.is_some_and(|p| p.reached),
+            qt_peak_gamma_over_delta0: Peak::of_qt(rows),
+        }
     }
 
     fn log_name(task: &Task) -> String {

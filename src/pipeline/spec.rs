@@ -8,6 +8,7 @@ use crate::stages::probe::{Direction, ProbeParams, Sign};
 use crate::stages::shear::ShearParams;
 use serde::{Deserialize, Serialize};
 use shearband_params::ParamError;
+use std::collections::BTreeMap;
 use std::path::Path;
 
 /// A whole study: how to prepare, how to shear, which states to freeze.
@@ -31,6 +32,9 @@ pub struct PipelineSpec {
     pub analysis: AnalysisSpec,
     #[serde(default)]
     pub log: LogSpec,
+    /// How `run --executor slurm` asks for its jobs; not part of any key.
+    #[serde(default)]
+    pub slurm: SlurmSpec,
     /// `prepare.seeds`: the seeds of an ensemble, each running the whole
     /// chain with `prepare.seed` set to it (empty: the one `prepare.seed`).
     /// Read from the file, not part of any task's key: each seed's
@@ -355,6 +359,88 @@ impl Default for LogSpec {
     }
 }
 
+/// The Slurm executor's requests (`shearband run --executor slurm`); the
+/// command line's `--partition` and `--sbatch-arg` win over these.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SlurmSpec {
+    /// Partition the jobs go to (absent: the cluster's default).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub partition: Option<String>,
+    /// Further `sbatch` arguments for every job, e.g. `["--account=geo"]`.
+    pub sbatch_args: Vec<String>,
+    /// Time limit per job of a kind, in minutes (absent: from the plan's
+    /// estimate, see `pipeline::estimate::request`).
+    pub time_minutes: BTreeMap<String, u64>,
+    /// Memory per job of a kind, in MiB (absent: from the estimate).
+    pub memory_mib: BTreeMap<String, u64>,
+    /// CPUs per job of a kind (absent: 2 for the preparation, the shear and
+    /// the references, whose steps a team of two threads runs 1.8x faster;
+    /// 1 for the probes and the analysis).
+    pub cpus: BTreeMap<String, u32>,
+}
+
+/// The task kinds, as the `[slurm]` tables name them.
+pub const TASK_KINDS: [&str; 6] = [
+    "prepare",
+    "shear",
+    "reference",
+    "probe",
+    "assemble",
+    "evaluate",
+];
+
+impl SlurmSpec {
+    /// Each per-kind table names kinds that exist, with a positive value;
+    /// keys relative to `[slurm]`.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        let tables = [
+            ("time_minutes", &self.time_minutes, 60 * 24 * 365),
+            ("memory_mib", &self.memory_mib, 1 << 30),
+        ];
+        for (table, map, most) in tables {
+            for (kind, &v) in map.iter() {
+                if !TASK_KINDS.contains(&kind.as_str()) {
+                    return Err(ParamError::new(
+                        &format!("{table}.{kind}"),
+                        v,
+                        format!(
+                            "names no task kind; the kinds are {}",
+                            TASK_KINDS.join(", ")
+                        ),
+                    ));
+                }
+                if v == 0 || v > most {
+                    return Err(ParamError::new(
+                        &format!("{table}.{kind}"),
+                        v,
+                        format!("must lie in [1, {most}]"),
+                    ));
+                }
+            }
+        }
+        for (kind, &v) in &self.cpus {
+            if !TASK_KINDS.contains(&kind.as_str()) || !(1..=1024).contains(&v) {
+                return Err(ParamError::new(
+                    &format!("cpus.{kind}"),
+                    v,
+                    format!("a task kind ({}) and 1 to 1024 CPUs", TASK_KINDS.join(", ")),
+                ));
+            }
+        }
+        if let Some(p) = &self.partition
+            && (p.is_empty() || p.contains(char::is_whitespace))
+        {
+            return Err(ParamError::new(
+                "partition",
+                format!("{p:?}"),
+                "a partition name: no spaces",
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// A pipeline file could not be used.
 #[derive(Debug, thiserror::Error)]
 pub enum SpecError {
@@ -560,6 +646,7 @@ impl PipelineSpec {
             }
         };
         self.prepare.validate().map_err(|e| at("prepare", e))?;
+        self.slurm.validate().map_err(|e| at("slurm", e))?;
         self.shear.validate().map_err(|e| at("shear", e))?;
         self.probe
             .relax

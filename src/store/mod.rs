@@ -204,8 +204,9 @@ impl Store {
         self.root.join(LOGS).join(name)
     }
 
-    /// A fresh path in `tmp/`, unique across threads (a counter) and processes
-    /// (the pid, plus the clock's nanoseconds against pid reuse). `gc` removes
+    /// A fresh path in `tmp/`, unique across threads (a counter), processes
+    /// (the pid, plus the clock's nanoseconds against pid reuse) and the
+    /// nodes of a cluster sharing the store (the host's name). `gc` removes
     /// temp files only once they are an hour old, so a running writer's file
     /// is safe. Separators in `prefix` are replaced by `_`.
     pub fn temp_path(&self, prefix: &str) -> PathBuf {
@@ -216,7 +217,8 @@ impl Store {
             .map_or(0, |d| d.subsec_nanos());
         let prefix = prefix.replace(['/', '\\'], "_");
         self.root.join(TMP).join(format!(
-            "{prefix}.{}.{n}.{nanos:09}.tmp",
+            "{prefix}.{}.{}.{n}.{nanos:09}.tmp",
+            host_name(),
             std::process::id()
         ))
     }
@@ -563,6 +565,27 @@ pub(crate) fn remove_if_present(path: &Path) -> Result<bool, StoreError> {
         Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(false),
         Err(e) => Err(io_err("remove", path)(e)),
     }
+}
+
+/// This host's name, for temporary files that processes on many nodes
+/// write into one shared store (Linux's; "host" where it cannot be read),
+/// kept to the characters a file name can carry anywhere.
+fn host_name() -> &'static str {
+    static NAME: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    NAME.get_or_init(|| {
+        let raw = fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+        let clean: String = raw
+            .trim()
+            .chars()
+            .filter(|c| c.is_ascii_alphanumeric() || *c == '-')
+            .take(64)
+            .collect();
+        if clean.is_empty() {
+            "host".into()
+        } else {
+            clean
+        }
+    })
 }
 
 /// fsync a directory so that renames and removals in it are durable. File

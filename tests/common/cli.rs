@@ -38,3 +38,29 @@ pub fn run_ok(dir: &Path, args: &[&str]) -> String {
     assert!(o.status.success(), "shearband {args:?} failed:\n{t}");
     t
 }
+
+/// Every file of the store at `store`'s `sub` folder (objects or
+/// manifests), by file name (its id), with its bytes, sorted. A store
+/// without that folder holds none.
+pub fn store_files(store: &Path, sub: &str) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let Ok(shards) = std::fs::read_dir(store.join(sub)) else {
+        return out;
+    };
+    for shard in shards {
+        for f in std::fs::read_dir(shard.unwrap().path()).unwrap() {
+            let p = f.unwrap().path();
+            out.push((
+                p.file_name().unwrap().to_string_lossy().to_string(),
+                std::fs::read(&p).unwrap(),
+            ));
+        }
+    }
+    out.sort();
+    out
+}
+
+/// Every object of a store: two stores are the same when these are equal.
+pub fn objects(store: &Path) -> Vec<(String, Vec<u8>)> {
+    store_files(store, "objects")
+}
