@@ -67,6 +67,21 @@ fn on_the_cluster() -> Option<(MutexGuard<'static, ()>, tempfile::TempDir)> {
     Some((one, dir))
 }
 
+/// Job ids of the driver tagged `tag` in `state` whose names end in `kind`.
+fn our_jobs(tag: &str, state: &str, kind: &str) -> Vec<String> {
+    let out = Command::new("squeue")
+        .args(["-h", "-t", state, "-o", "%A %j"])
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| {
+            let (id, name) = l.split_once(' ')?;
+            (name.starts_with(&format!("{tag}w")) && name.ends_with(kind)).then(|| id.to_string())
+        })
+        .collect()
+}
+
 fn slurm_run(dir: &Path, store: &str) -> Command {
     let mut c = command(
         dir,
@@ -158,14 +173,35 @@ fn cancelled_jobs_and_a_killed_worker_are_recomputed_by_the_rerun() {
         .spawn()
         .unwrap();
     let tag = format!("sb{}", driver.id());
-    // once a worker runs: every job of the driver still pending is
-    // cancelled, then the worker is killed
+    // while a stretch of shear runs (the preparation done, everything after
+    // the stretch waiting on it), the probe arrays still pending are
+    // cancelled, then the stretch's worker is killed (the next one's, if
+    // it ended between the look and the kill: the chain has five)
     let started = Instant::now();
-    let worker = loop {
+    let deadline = |what: &str| {
         assert!(
-            started.elapsed() < Duration::from_secs(120),
-            "no worker started"
-        );
+            started.elapsed() < Duration::from_secs(180),
+            "timed out waiting for {what}"
+        )
+    };
+    while our_jobs(&tag, "RUNNING", "-shear").is_empty() {
+        deadline("a running stretch of shear");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let probes = our_jobs(&tag, "PENDING", "-probe");
+    assert!(
+        !probes.is_empty(),
+        "no probe array pending behind the shear"
+    );
+    assert!(
+        Command::new("scancel")
+            .args(&probes)
+            .status()
+            .unwrap()
+            .success()
+    );
+    loop {
+        deadline("a worker to kill");
         let workers = Command::new("pgrep")
             .args([
                 "-f",
@@ -174,43 +210,24 @@ fn cancelled_jobs_and_a_killed_worker_are_recomputed_by_the_rerun() {
             .output()
             .unwrap();
         let pids = String::from_utf8_lossy(&workers.stdout).to_string();
-        if let Some(pid) = pids.split_whitespace().next() {
-            break pid.to_string();
+        let killed = pids.split_whitespace().any(|pid| {
+            Command::new("kill")
+                .args(["-9", pid])
+                .stderr(Stdio::null())
+                .status()
+                .unwrap()
+                .success()
+        });
+        if killed {
+            break;
         }
         std::thread::sleep(Duration::from_millis(20));
-    };
-    let queued = Command::new("squeue")
-        .args(["-h", "-t", "PENDING", "-o", "%A %j"])
-        .output()
-        .unwrap();
-    let pending: Vec<String> = String::from_utf8_lossy(&queued.stdout)
-        .lines()
-        .filter(|l| {
-            l.split_whitespace()
-                .nth(1)
-                .is_some_and(|n| n.starts_with(&tag))
-        })
-        .map(|l| l.split_whitespace().next().unwrap().to_string())
-        .collect();
-    assert!(!pending.is_empty(), "nothing pending while a worker ran");
-    assert!(
-        Command::new("scancel")
-            .args(&pending)
-            .status()
-            .unwrap()
-            .success()
-    );
-    assert!(
-        Command::new("kill")
-            .args(["-9", &worker])
-            .status()
-            .unwrap()
-            .success()
-    );
+    }
     let out = driver.wait_with_output().unwrap();
     let t = text(&out);
     assert!(!out.status.success(), "the run should fail:\n{t}");
     assert!(t.contains("failed: "), "{t}");
+    assert!(t.contains("never ran"), "the cancelled probes:\n{t}");
     assert!(t.contains("rerun to submit only what is missing"), "{t}");
 
     let o = slurm_run(d, "cluster").output().unwrap();
