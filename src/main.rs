@@ -274,6 +274,8 @@ fn is_disk_full(e: &anyhow::Error) -> bool {
 
 fn run_cli() -> Result<()> {
     let cli = Cli::parse();
+    // a forced instruction-set path the CPU lacks is refused before any work
+    shearband::physics::simd::isa_from_env()?;
     match cli.command {
         Command::Run {
             pipeline,
@@ -617,6 +619,13 @@ fn run_cli() -> Result<()> {
             pressure,
         } => {
             use shearband::bench;
+            use shearband::physics::simd;
+            println!(
+                "bench cpu=\"{}\" isa={} widest_here={}",
+                simd::cpu_model(),
+                simd::active().name(),
+                simd::detected().name()
+            );
             for &count in &n {
                 // peak memory per N (packing construction included)
                 bench::reset_peak_memory();

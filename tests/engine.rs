@@ -577,3 +577,54 @@ fn damped_dynamics_stops_a_spin_that_meets_no_torque() {
         "{spin} vs {expected}"
     );
 }
+
+/// `SHEARBAND_ISA` forces a path the CPU has (the benchmark says which ran,
+/// and on what CPU), and refuses a name that is no path, or one this CPU
+/// lacks, before any work, with the allowed names.
+#[test]
+fn shearband_isa_forces_a_path_or_is_refused() {
+    use common::cli::{command, text};
+    use shearband::physics::simd::{Isa, detected};
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let bench = |isa: &str| {
+        let args = [
+            "bench",
+            "--n",
+            "64",
+            "--threads",
+            "1",
+            "--steps",
+            "20",
+            "--friction",
+            "0.5",
+            "--store",
+        ];
+        let mut c = command(dir.path(), &args);
+        c.arg(&store).env("SHEARBAND_ISA", isa);
+        c.output().unwrap()
+    };
+    for isa in Isa::ALL {
+        let o = bench(isa.name());
+        let t = text(&o);
+        if isa <= detected() {
+            assert!(o.status.success(), "{t}");
+            assert!(t.contains("bench cpu="), "{t}");
+            assert!(t.contains(&format!(" isa={} ", isa.name())), "{t}");
+        } else {
+            assert!(!o.status.success(), "{t}");
+            assert!(
+                t.contains(&format!("SHEARBAND_ISA = {}", isa.name()))
+                    && t.contains("this CPU lacks")
+                    && !t.contains("bench N="),
+                "{t}"
+            );
+        }
+    }
+    let o = bench("sse9");
+    let t = text(&o);
+    assert!(
+        !o.status.success() && t.contains("allowed: baseline, avx2, avx512"),
+        "{t}"
+    );
+}

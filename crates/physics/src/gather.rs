@@ -5,9 +5,9 @@
 //! on the thread count.
 //!
 //! One particle at a time, the two loops end after a varying number of
-//! pairs, and most loop ends are mispredicted branches. On CPUs with
+//! pairs, and most loop ends are mispredicted branches. On CPUs with AVX2 or
 //! AVX-512, eight consecutive particles are summed together instead, one per
-//! vector lane, in lockstep: a [`GatherPlan`] lists each group's pairs step by
+//! vector lane (one register of eight, or two of four), in lockstep: a [`GatherPlan`] lists each group's pairs step by
 //! step, a lane whose particle has no pair left is masked off, and so every
 //! lane does exactly the adds of the one-at-a-time loop, in its order, and
 //! gives its bits (the test below and `tests/engine.rs` check it). The
@@ -17,9 +17,11 @@
 use super::kernel::PairOutput;
 use super::neighbor::NeighborList;
 use super::simd::{self, Isa};
+#[cfg(target_arch = "x86_64")]
+use super::simd::{Avx2, Avx512, Lanes};
 use nalgebra::Vector3;
 
-/// Particles summed together, one per AVX-512 lane of doubles.
+/// Particles summed together: one AVX-512 register of doubles, two of AVX2.
 pub(crate) const GROUP: usize = 8;
 
 /// The pairs of each group of [`GROUP`] consecutive particles, step by step:
@@ -45,7 +47,7 @@ pub struct GatherPlan {
 impl GatherPlan {
     pub fn build(nl: &NeighborList) -> Self {
         let n = nl.first.len() - 1;
-        // the AVX-512 copy addresses pair q's record at 6 q doubles, and
+        // the lane copies address pair q's record at 6 q doubles, and
         // loads without bounds checks what the plan names: every pair
         // number it copies must be one of the list's
         assert!(
@@ -127,8 +129,8 @@ impl GatherPlan {
 /// What a gather reads.
 pub struct Pairs<'a> {
     pub neighbors: &'a NeighborList,
-    /// The plan of `neighbors` (see [`GatherPlan::is_for`]); only the AVX-512
-    /// copy reads it.
+    /// The plan of `neighbors` (see [`GatherPlan::is_for`]); only the lane
+    /// copies read it.
     pub plan: &'a GatherPlan,
     pub output: &'a [PairOutput],
     /// Overlap of each pair (m): the torque's lever arm is R - delta/2.
@@ -180,15 +182,22 @@ pub fn gather_and_kick<const FRICTIONAL: bool>(
             && pairs.delta.len() == nl.len(),
         "gather inputs disagree with the neighbour list"
     );
-    match simd::active() {
+    let isa = simd::active();
+    if isa > Isa::Baseline {
+        assert!(pairs.plan.is_for(nl), "a gather plan for another list");
+    }
+    // SAFETY (both lane copies): the lanes exist, so the CPU has their
+    // features; the plan is the list's, so its pair indices are < the pair
+    // count, and its groups cover the particles (checked above)
+    match isa {
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => {
-            assert!(pairs.plan.is_for(nl), "a gather plan for another list");
-            // SAFETY: the CPU has AVX-512F; the plan is the list's, so its
-            // pair indices are < the pair count, and its groups cover the
-            // particles (checked above)
-            unsafe { gather_and_kick_avx512::<FRICTIONAL>(pairs, kick, first, p) }
-        }
+        Isa::Avx512 => unsafe {
+            gather_and_kick_avx512::<FRICTIONAL>(Avx512::new().unwrap(), pairs, kick, first, p)
+        },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe {
+            gather_and_kick_avx2::<FRICTIONAL>(Avx2::new().unwrap(), pairs, kick, first, p)
+        },
         _ => {
             sums_scalar::<FRICTIONAL>(pairs, first, p.force, p.torque);
             kick_scalar::<FRICTIONAL>(kick, first, p, 0..len)
@@ -270,73 +279,88 @@ fn sums_scalar<const FRICTIONAL: bool>(
     }
 }
 
-/// Eight particles at a time, one per lane (see the module's comment); a
-/// whole group's sums are transposed to the particle arrays' layout in
-/// registers and kicked there, a last short group is kicked one particle at
-/// a time.
+/// A group of [`GROUP`] particles at a time, one per lane, in `GROUP /
+/// V::N` registers of lanes (see the module's comment); a whole group's sums
+/// are transposed to the particle arrays' layout in registers and kicked
+/// there, a last short group is kicked one particle at a time.
 ///
 /// # Safety
-/// The CPU has AVX-512F; `pairs.plan` is the plan of `pairs.neighbors`,
-/// `output` and `delta` hold one entry per pair of it, and the particle
-/// arrays hold the task's particles (checked by [`gather_and_kick`]).
+/// `pairs.plan` is the plan of `pairs.neighbors`, `output` and `delta` hold
+/// one entry per pair of it, and the particle arrays hold the task's
+/// particles (checked by [`gather_and_kick`]).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn gather_and_kick_avx512<const FRICTIONAL: bool>(
+#[inline(always)]
+unsafe fn gather_and_kick_lanes<V: Lanes, const FRICTIONAL: bool>(
+    lanes: V,
     pairs: &Pairs,
     kick: &Kick,
     first: usize,
     p: ParticlesMut,
 ) -> Option<usize> {
-    use std::arch::x86_64::*;
     let plan = pairs.plan;
+    let n = V::N;
+    // registers per group: 1 with AVX-512, 2 with AVX2
+    let regs = GROUP / n;
+    const MAX_REGS: usize = 2;
+    assert!(regs * n == GROUP && regs <= MAX_REGS);
+    let all_on = (1u32 << n) - 1;
     // PairOutput is 6 doubles: force, then lever
     const _: () = assert!(std::mem::size_of::<PairOutput>() == 48);
     let out = pairs.output.as_ptr() as *const f64;
     let delta = pairs.delta.as_ptr();
     let len = p.force.len();
     let mut bad = None;
+    let zero = lanes.splat(0.0);
+    let half = lanes.splat(0.5);
     for start in (0..len).step_by(GROUP) {
         let valid = GROUP.min(len - start);
         let g = (first + start) / GROUP;
         let i0 = first + start;
-        let lanes: __mmask8 = ((1u16 << valid) - 1) as u8;
-        // SAFETY: AVX-512F; the radii of particles i0.. (lanes beyond
-        // `valid` are not loaded); the plan's offsets index pairs of the
-        // list and its masks leave the others off; a whole group's 24
-        // doubles of each particle array exist
+        // SAFETY: the plan's offsets index pairs of the list (lanes off a
+        // step's masks name pair 0, which exists where a step does); a whole
+        // group's 24 doubles of each particle array exist
         unsafe {
-            let radius = _mm512_maskz_loadu_pd(lanes, pairs.radius.as_ptr().add(i0));
-            let half = _mm512_set1_pd(0.5);
-            let mut f = [_mm512_setzero_pd(); 3];
-            let mut t = [_mm512_setzero_pd(); 3];
+            // the group's radii (0 beyond the last particle)
+            let mut radii = [0.0f64; GROUP];
+            radii[..valid].copy_from_slice(&pairs.radius[i0..i0 + valid]);
+            let mut radius = [zero; MAX_REGS];
+            for (h, r) in radius.iter_mut().enumerate().take(regs) {
+                *r = lanes.load(radii.as_ptr().add(h * n));
+            }
+            let mut f = [[zero; 3]; MAX_REGS];
+            let mut t = [[zero; 3]; MAX_REGS];
             let steps = plan.group_steps[g] as usize..plan.group_steps[g + 1] as usize;
             for m in steps {
-                let q = _mm256_loadu_si256(plan.pair[m].as_ptr() as *const __m256i);
-                let (adds, subtracts) = (plan.adds[m], plan.subtracts[m]);
-                let on = adds | subtracts;
-                let q6 = _mm256_slli_epi32::<1>(_mm256_add_epi32(_mm256_add_epi32(q, q), q));
-                for (c, fc) in f.iter_mut().enumerate() {
-                    let offset = _mm256_add_epi32(q6, _mm256_set1_epi32(c as i32));
-                    let x = _mm512_mask_i32gather_pd::<8>(_mm512_setzero_pd(), on, offset, out);
-                    *fc = _mm512_mask_add_pd(*fc, adds, *fc, x);
-                    *fc = _mm512_mask_sub_pd(*fc, subtracts, *fc, x);
-                }
-                if FRICTIONAL {
-                    let d = _mm512_mask_i32gather_pd::<8>(_mm512_setzero_pd(), on, q, delta);
-                    // R - 0.5 delta, as the scalar loop computes it
-                    let arm = _mm512_sub_pd(radius, _mm512_mul_pd(half, d));
-                    for (c, tc) in t.iter_mut().enumerate() {
-                        let offset = _mm256_add_epi32(q6, _mm256_set1_epi32(3 + c as i32));
-                        let x = _mm512_mask_i32gather_pd::<8>(_mm512_setzero_pd(), on, offset, out);
-                        *tc = _mm512_mask_add_pd(*tc, on, *tc, _mm512_mul_pd(x, arm));
+                for h in 0..regs {
+                    let q = lanes.load_index(plan.pair[m].as_ptr().add(h * n));
+                    let adds = (plan.adds[m] as u32 >> (h * n)) & all_on;
+                    let subtracts = (plan.subtracts[m] as u32 >> (h * n)) & all_on;
+                    let on = lanes.mask(adds | subtracts);
+                    let (adds, subtracts) = (lanes.mask(adds), lanes.mask(subtracts));
+                    for (c, fc) in f[h].iter_mut().enumerate() {
+                        let x = lanes.gather_where(on, out, lanes.scale_index(q, 6, c as i32));
+                        *fc = lanes.add_where(adds, *fc, x);
+                        *fc = lanes.sub_where(subtracts, *fc, x);
+                    }
+                    if FRICTIONAL {
+                        let d = lanes.gather_where(on, delta, q);
+                        // R - 0.5 delta, as the scalar loop computes it
+                        let arm = lanes.sub(radius[h], lanes.mul(half, d));
+                        for (c, tc) in t[h].iter_mut().enumerate() {
+                            let offset = lanes.scale_index(q, 6, 3 + c as i32);
+                            let x = lanes.gather_where(on, out, offset);
+                            *tc = lanes.add_where(on, *tc, lanes.mul(x, arm));
+                        }
                     }
                 }
             }
             if valid < GROUP {
                 let mut lanes_of = [[0.0f64; GROUP]; 6];
-                for c in 0..3 {
-                    _mm512_storeu_pd(lanes_of[c].as_mut_ptr(), f[c]);
-                    _mm512_storeu_pd(lanes_of[3 + c].as_mut_ptr(), t[c]);
+                for h in 0..regs {
+                    for c in 0..3 {
+                        lanes.store(lanes_of[c].as_mut_ptr().add(h * n), f[h][c]);
+                        lanes.store(lanes_of[3 + c].as_mut_ptr().add(h * n), t[h][c]);
+                    }
                 }
                 let lane = |c: usize, l: usize| {
                     Vector3::new(lanes_of[c][l], lanes_of[c + 1][l], lanes_of[c + 2][l])
@@ -358,44 +382,37 @@ unsafe fn gather_and_kick_avx512<const FRICTIONAL: bool>(
                 let tail_bad = kick_scalar::<FRICTIONAL>(kick, first, rest, start..len);
                 return bad.or(tail_bad);
             }
-            // the kick, element by element in the arrays' layout: v + F m
-            let at = |a: *mut Vector3<f64>, c: usize| (a as *mut f64).add(3 * start + 8 * c);
-            let kicked = |sums: [__m512d; 3],
-                          into: *mut Vector3<f64>,
-                          by: *mut Vector3<f64>,
-                          factor: *const f64| {
-                let m = _mm512_mul_pd(
-                    _mm512_loadu_pd(factor.add(i0)),
-                    _mm512_set1_pd(kick.half_dt),
+            // the kick, element by element in the arrays' layout: v + F m,
+            // register h covering particles h n.. of the group
+            let mut ok = true;
+            for h in 0..regs {
+                let (k0, i) = (start + h * n, first + start + h * n);
+                ok &= kick_group(
+                    lanes,
+                    f[h],
+                    p.velocity,
+                    p.force,
+                    k0,
+                    kick.inv_mass,
+                    i,
+                    kick.half_dt,
                 );
-                let sums = simd::to_triples(sums);
-                let before = [0, 1, 2].map(|c| _mm512_loadu_pd(at(into, c)));
-                let after = simd::add_scaled_triples(before, sums, m);
-                let mut ok: __mmask8 = 0xff;
-                for c in 0..3 {
-                    _mm512_storeu_pd(at(by, c), sums[c]);
-                    _mm512_storeu_pd(at(into, c), after[c]);
-                    ok &= finite_enough(sums[c]) & finite_enough(after[c]);
+                if FRICTIONAL {
+                    ok &= kick_group(
+                        lanes,
+                        t[h],
+                        p.spin,
+                        p.torque,
+                        k0,
+                        kick.inv_inertia,
+                        i,
+                        kick.half_dt,
+                    );
                 }
-                ok
-            };
-            let mut ok = kicked(
-                f,
-                p.velocity.as_mut_ptr(),
-                p.force.as_mut_ptr(),
-                kick.inv_mass.as_ptr(),
-            );
-            if FRICTIONAL {
-                ok &= kicked(
-                    t,
-                    p.spin.as_mut_ptr(),
-                    p.torque.as_mut_ptr(),
-                    kick.inv_inertia.as_ptr(),
-                );
             }
             // every element within 1e300: all sums are finite; else ask
             // each particle as the one-at-a-time loop does
-            if ok != 0xff && bad.is_none() {
+            if !ok && bad.is_none() {
                 bad = (start..start + GROUP)
                     .find(|&k| !finite::<FRICTIONAL>(&p, k))
                     .map(|k| first + k);
@@ -405,13 +422,73 @@ unsafe fn gather_and_kick_avx512<const FRICTIONAL: bool>(
     bad
 }
 
-/// The lanes whose |x| <= 1e300 (NaN fails).
+/// One register's worth of sums (one per component, `V::N` particles from
+/// `k` of the task's slices, `i` of the particle arrays) written to `sums`
+/// in the arrays' layout, and the kick `into <- into + sums (factor
+/// half_dt)`. Whether every element of both is within 1e300.
+///
+/// # Safety
+/// `V::N` particles of each slice exist from `k`, and of `factor` from `i`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+#[allow(clippy::too_many_arguments)] // one register's kick, from its parts
+#[allow(clippy::needless_range_loop)] // loops over the three registers index several arrays
+unsafe fn kick_group<V: Lanes>(
+    lanes: V,
+    components: [V::F; 3],
+    into: &mut [Vector3<f64>],
+    sums: &mut [Vector3<f64>],
+    k: usize,
+    factor: &[f64],
+    i: usize,
+    half_dt: f64,
+) -> bool {
+    let n = V::N;
+    let (into, by) = (into.as_mut_ptr() as *mut f64, sums.as_mut_ptr() as *mut f64);
+    // SAFETY: the caller's promise; element 3k + n c begins register c
+    unsafe {
+        let m = lanes.mul(lanes.load(factor.as_ptr().add(i)), lanes.splat(half_dt));
+        let triples = lanes.to_triples(components);
+        let mut before = triples;
+        for c in 0..3 {
+            before[c] = lanes.load(into.add(3 * k + n * c));
+        }
+        let after = lanes.add_scaled_triples(before, triples, m);
+        let all_on = (1u32 << n) - 1;
+        let mut ok = all_on;
+        for c in 0..3 {
+            lanes.store(by.add(3 * k + n * c), triples[c]);
+            lanes.store(into.add(3 * k + n * c), after[c]);
+            ok &= lanes.finite_bits(triples[c]) & lanes.finite_bits(after[c]);
+        }
+        ok == all_on
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-#[inline]
-fn finite_enough(x: std::arch::x86_64::__m512d) -> std::arch::x86_64::__mmask8 {
-    use std::arch::x86_64::*;
-    _mm512_cmp_pd_mask::<_CMP_LE_OQ>(_mm512_abs_pd(x), _mm512_set1_pd(1e300))
+unsafe fn gather_and_kick_avx512<const FRICTIONAL: bool>(
+    lanes: Avx512,
+    pairs: &Pairs,
+    kick: &Kick,
+    first: usize,
+    p: ParticlesMut,
+) -> Option<usize> {
+    // SAFETY: the caller's promise
+    unsafe { gather_and_kick_lanes::<_, FRICTIONAL>(lanes, pairs, kick, first, p) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn gather_and_kick_avx2<const FRICTIONAL: bool>(
+    lanes: Avx2,
+    pairs: &Pairs,
+    kick: &Kick,
+    first: usize,
+    p: ParticlesMut,
+) -> Option<usize> {
+    // SAFETY: the caller's promise
+    unsafe { gather_and_kick_lanes::<_, FRICTIONAL>(lanes, pairs, kick, first, p) }
 }
 
 #[cfg(test)]

@@ -8,13 +8,16 @@
 //!   s <- s + H^-1 (v dt),
 //!   d^2 = |H (s - s_ref)|^2,
 //! each matrix row summed left to right. The particle arrays hold 3-vectors
-//! side by side; with AVX-512 eight particles (24 doubles, three registers)
-//! are updated together: the kicks element by element, the matrix products
+//! side by side; with vector lanes (eight with AVX-512, four with AVX2)
+//! that many particles (3 lanes' worth of doubles, three registers) are
+//! updated together: the kicks element by element, the matrix products
 //! after a transpose to one register per component. Every element gets the
 //! operations of the one-particle loop in its order, so both give the same
 //! bits (the test below checks it).
 
 use super::simd::{self, Isa};
+#[cfg(target_arch = "x86_64")]
+use super::simd::{Avx2, Avx512, Lanes};
 use nalgebra::{Matrix3, Vector3};
 
 /// What the drift reads besides the particles it moves.
@@ -33,7 +36,8 @@ pub struct Drift<'a> {
     pub frictional: bool,
 }
 
-/// Particles moved together, one 3-vector component set per register.
+/// Particles moved together at the widest lanes (a team member's share
+/// starts at a multiple of it, so that every width's groups line up).
 pub(crate) const GROUP: usize = 8;
 
 /// Kick and drift particles `first..first + s.len()` (positions `s`,
@@ -62,9 +66,12 @@ pub fn kick_drift(
         "particle arrays of different lengths"
     );
     let grouped = match simd::active() {
+        // SAFETY (both): the lanes exist, so the CPU has their features;
+        // the arrays hold the particles (above)
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: the CPU has AVX-512F; the arrays hold the particles (above)
-        Isa::Avx512 => unsafe { groups_avx512(d, first, s, v, w) },
+        Isa::Avx512 => unsafe { groups_avx512(Avx512::new().unwrap(), d, first, s, v, w) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { groups_avx2(Avx2::new().unwrap(), d, first, s, v, w) },
         _ => (0, 0.0),
     };
     let (done, mut max2) = grouped;
@@ -104,96 +111,172 @@ fn one(
     u.x * u.x + u.y * u.y + u.z * u.z
 }
 
-/// The whole groups of eight; returns how many particles they covered and
-/// their largest squared displacement.
+/// The whole groups of `V::N` particles; returns how many particles they
+/// covered and their largest squared displacement.
 ///
 /// # Safety
-/// The CPU has AVX-512F; the slices and the arrays of `d` hold the
-/// particles (checked by [`kick_drift`]).
+/// The slices and the arrays of `d` hold the particles (checked by
+/// [`kick_drift`]).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn groups_avx512(
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // loops over the three registers index several arrays
+unsafe fn groups<V: Lanes>(
+    lanes: V,
     d: &Drift,
     first: usize,
     s: &mut [Vector3<f64>],
     v: &mut [Vector3<f64>],
     w: &mut [Vector3<f64>],
 ) -> (usize, f64) {
-    use std::arch::x86_64::*;
-    let groups = s.len() / GROUP;
-    let half = 0.5 * d.dt;
-    let dt = _mm512_set1_pd(d.dt);
-    let matrix = |m: &Matrix3<f64>| -> [[__m512d; 3]; 3] {
-        std::array::from_fn(|r| std::array::from_fn(|c| _mm512_set1_pd(m[(r, c)])))
-    };
-    let (h, h_inv) = (matrix(d.h), matrix(d.h_inv));
-    let mut max2 = _mm512_setzero_pd();
+    let n = V::N;
+    let groups = s.len() / n;
+    let half = lanes.splat(0.5 * d.dt);
+    let dt = lanes.splat(d.dt);
+    let zero = lanes.splat(0.0);
+    let (mut h, mut h_inv) = ([[zero; 3]; 3], [[zero; 3]; 3]);
+    for r in 0..3 {
+        for c in 0..3 {
+            h[r][c] = lanes.splat(d.h[(r, c)]);
+            h_inv[r][c] = lanes.splat(d.h_inv[(r, c)]);
+        }
+    }
+    let mut max2 = zero;
     for g in 0..groups {
-        let k = g * GROUP;
+        let k = g * n;
         let i = first + k;
-        // SAFETY: AVX-512F; particles k..k + 8 of the slices and i..i + 8 of
-        // the arrays exist (3 doubles each)
+        // SAFETY: particles k..k + n of the slices and i..i + n of the
+        // arrays exist (3 doubles each: element 3k + n c begins register c)
         unsafe {
-            let at = |p: *const Vector3<f64>, c: usize| (p as *const f64).add(3 * k + 8 * c);
-            let at_i = |p: *const Vector3<f64>, c: usize| (p as *const f64).add(3 * i + 8 * c);
-            let kick = |x: *mut Vector3<f64>, by: *const Vector3<f64>, factor: *const f64| {
-                let m = _mm512_mul_pd(_mm512_loadu_pd(factor.add(i)), _mm512_set1_pd(half));
-                let x = x as *mut f64;
-                let before = [0, 1, 2].map(|c| _mm512_loadu_pd(x.add(3 * k + 8 * c)));
-                let by = [0, 1, 2].map(|c| _mm512_loadu_pd(at_i(by, c)));
-                let after = simd::add_scaled_triples(before, by, m);
-                for (c, a) in after.iter().enumerate() {
-                    _mm512_storeu_pd(x.add(3 * k + 8 * c), *a);
-                }
-                after
-            };
-            let vel = kick(v.as_mut_ptr(), d.force.as_ptr(), d.inv_mass.as_ptr());
+            let vel = kick_triples(
+                lanes,
+                v.as_mut_ptr(),
+                k,
+                d.force.as_ptr(),
+                d.inv_mass.as_ptr(),
+                i,
+                half,
+            );
             if d.frictional {
-                kick(w.as_mut_ptr(), d.torque.as_ptr(), d.inv_inertia.as_ptr());
+                kick_triples(
+                    lanes,
+                    w.as_mut_ptr(),
+                    k,
+                    d.torque.as_ptr(),
+                    d.inv_inertia.as_ptr(),
+                    i,
+                    half,
+                );
             }
-            let x = simd::to_components([
-                _mm512_mul_pd(vel[0], dt),
-                _mm512_mul_pd(vel[1], dt),
-                _mm512_mul_pd(vel[2], dt),
-            ]);
-            let ds = simd::to_triples(std::array::from_fn(|r| row_avx512(&h_inv[r], &x)));
-            let sp = s.as_mut_ptr();
-            let mut e = [_mm512_setzero_pd(); 3];
+            let mut x = vel;
             for c in 0..3 {
-                let moved = _mm512_add_pd(_mm512_loadu_pd(at(sp, c)), ds[c]);
-                _mm512_storeu_pd(at(sp, c) as *mut f64, moved);
-                e[c] = _mm512_sub_pd(moved, _mm512_loadu_pd(at_i(d.reference.as_ptr(), c)));
+                x[c] = lanes.mul(vel[c], dt);
             }
-            let e = simd::to_components(e);
-            let u: [__m512d; 3] = std::array::from_fn(|r| row_avx512(&h[r], &e));
-            let d2 = _mm512_add_pd(
-                _mm512_add_pd(_mm512_mul_pd(u[0], u[0]), _mm512_mul_pd(u[1], u[1])),
-                _mm512_mul_pd(u[2], u[2]),
+            let x = lanes.to_components(x);
+            let mut ds = x;
+            for r in 0..3 {
+                ds[r] = row_lanes(lanes, &h_inv[r], &x);
+            }
+            let ds = lanes.to_triples(ds);
+            let sp = s.as_mut_ptr() as *mut f64;
+            let reference = d.reference.as_ptr() as *const f64;
+            let mut e = ds;
+            for c in 0..3 {
+                let moved = lanes.add(lanes.load(sp.add(3 * k + n * c)), ds[c]);
+                lanes.store(sp.add(3 * k + n * c), moved);
+                e[c] = lanes.sub(moved, lanes.load(reference.add(3 * i + n * c)));
+            }
+            let e = lanes.to_components(e);
+            let mut u = e;
+            for r in 0..3 {
+                u[r] = row_lanes(lanes, &h[r], &e);
+            }
+            let d2 = lanes.add(
+                lanes.add(lanes.mul(u[0], u[0]), lanes.mul(u[1], u[1])),
+                lanes.mul(u[2], u[2]),
             );
             // with a NaN operand max returns its second: NaN is left out, as
             // f64::max leaves it out
-            max2 = _mm512_max_pd(d2, max2);
+            max2 = lanes.max(d2, max2);
         }
     }
-    let mut lanes = [0.0f64; GROUP];
-    // SAFETY: AVX-512F; 8 doubles
-    unsafe { _mm512_storeu_pd(lanes.as_mut_ptr(), max2) };
-    (groups * GROUP, lanes.into_iter().fold(0.0, f64::max))
+    let mut all = [0.0f64; 8];
+    // SAFETY: N <= 8 doubles
+    unsafe { lanes.store(all.as_mut_ptr(), max2) };
+    (groups * n, all[..n].iter().copied().fold(0.0, f64::max))
 }
 
-/// Row r of M x for eight particles, summed left to right.
+/// Row r of M x for `V::N` particles, summed left to right.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn row_lanes<V: Lanes>(lanes: V, m: &[V::F; 3], x: &[V::F; 3]) -> V::F {
+    lanes.add(
+        lanes.add(lanes.mul(m[0], x[0]), lanes.mul(m[1], x[1])),
+        lanes.mul(m[2], x[2]),
+    )
+}
+
+/// The kick x <- x + by (factor half) of particles k.. of a slice `x`
+/// (`by` and `factor` indexed from particle i): returns the kicked triples.
+///
+/// # Safety
+/// `V::N` particles of each exist from there.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // loops over the three registers index several arrays
+unsafe fn kick_triples<V: Lanes>(
+    lanes: V,
+    x: *mut Vector3<f64>,
+    k: usize,
+    by: *const Vector3<f64>,
+    factor: *const f64,
+    i: usize,
+    half: V::F,
+) -> [V::F; 3] {
+    let n = V::N;
+    let (x, by) = (x as *mut f64, by as *const f64);
+    // SAFETY: the caller's promise
+    unsafe {
+        let m = lanes.mul(lanes.load(factor.add(i)), half);
+        let zero = lanes.splat(0.0);
+        let (mut before, mut add) = ([zero; 3], [zero; 3]);
+        for c in 0..3 {
+            before[c] = lanes.load(x.add(3 * k + n * c));
+            add[c] = lanes.load(by.add(3 * i + n * c));
+        }
+        let after = lanes.add_scaled_triples(before, add, m);
+        for c in 0..3 {
+            lanes.store(x.add(3 * k + n * c), after[c]);
+        }
+        after
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-#[inline]
-fn row_avx512(
-    m: &[std::arch::x86_64::__m512d; 3],
-    x: &[std::arch::x86_64::__m512d; 3],
-) -> std::arch::x86_64::__m512d {
-    use std::arch::x86_64::*;
-    _mm512_add_pd(
-        _mm512_add_pd(_mm512_mul_pd(m[0], x[0]), _mm512_mul_pd(m[1], x[1])),
-        _mm512_mul_pd(m[2], x[2]),
-    )
+unsafe fn groups_avx512(
+    lanes: Avx512,
+    d: &Drift,
+    first: usize,
+    s: &mut [Vector3<f64>],
+    v: &mut [Vector3<f64>],
+    w: &mut [Vector3<f64>],
+) -> (usize, f64) {
+    // SAFETY: the caller's promise
+    unsafe { groups(lanes, d, first, s, v, w) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn groups_avx2(
+    lanes: Avx2,
+    d: &Drift,
+    first: usize,
+    s: &mut [Vector3<f64>],
+    v: &mut [Vector3<f64>],
+    w: &mut [Vector3<f64>],
+) -> (usize, f64) {
+    // SAFETY: the caller's promise
+    unsafe { groups(lanes, d, first, s, v, w) }
 }
 
 #[cfg(test)]

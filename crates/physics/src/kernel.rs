@@ -24,6 +24,8 @@ use super::material::effective_radius;
 use super::neighbor::NeighborList;
 use super::particles::Particles;
 use super::simd::{self, Isa};
+#[cfg(target_arch = "x86_64")]
+use super::simd::{Avx2, Avx512, Lanes};
 use super::soa::{Vec3s, Vec3sMut};
 use super::stress::{STRESS_CHUNK, StressSums, touching_stress};
 use nalgebra::Vector3;
@@ -262,25 +264,47 @@ pub(crate) fn evaluate_chunk<L: ContactLaw>(scene: &Scene<L>, pairs: PairsMut) -
         );
     }
     let uniform = scene.uniform_radius.is_some();
+    // SAFETY (every lane copy): the lanes exist, so the CPU has their features
     match (simd::active(), uniform) {
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: the CPU has the features the copy was built for.
-        (Isa::Avx512, true) => unsafe { chunk_avx512::<L, true>(scene, pairs) },
+        (Isa::Avx512, true) => unsafe {
+            chunk_avx512::<L, true>(Avx512::new().unwrap(), scene, pairs)
+        },
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: as above.
-        (Isa::Avx512, false) => unsafe { chunk_avx512::<L, false>(scene, pairs) },
+        (Isa::Avx512, false) => unsafe {
+            chunk_avx512::<L, false>(Avx512::new().unwrap(), scene, pairs)
+        },
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2, true) => unsafe { chunk_avx2::<L, true>(Avx2::new().unwrap(), scene, pairs) },
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2, false) => unsafe { chunk_avx2::<L, false>(Avx2::new().unwrap(), scene, pairs) },
         _ => scalar_chunk(scene, pairs),
     }
 }
 
+/// The blocked kernel built for AVX-512F: its lane loops become eight-lane
+/// vector code.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn chunk_avx512<L: ContactLaw, const UNIFORM: bool>(
+    lanes: Avx512,
     scene: &Scene<L>,
     pairs: PairsMut,
 ) -> Option<BadPair> {
-    // SAFETY: we run with AVX-512F (the caller's promise)
-    unsafe { chunk_body::<L, UNIFORM>(scene, pairs) }
+    // SAFETY: the lanes prove the features
+    unsafe { chunk_body::<L, UNIFORM, _>(lanes, scene, pairs) }
+}
+
+/// The blocked kernel built for AVX2: four-lane vector code.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn chunk_avx2<L: ContactLaw, const UNIFORM: bool>(
+    lanes: Avx2,
+    scene: &Scene<L>,
+    pairs: PairsMut,
+) -> Option<BadPair> {
+    // SAFETY: the lanes prove the features
+    unsafe { chunk_body::<L, UNIFORM, _>(lanes, scene, pairs) }
 }
 
 /// Without AVX-512: the pairs one at a time, with branches. (The blocked
@@ -367,13 +391,15 @@ fn scalar_chunk<L: ContactLaw>(scene: &Scene<L>, mut pairs: PairsMut) -> Option<
     bad
 }
 
-/// The blocked kernel.
+/// The blocked kernel, for any lane width.
 ///
 /// # Safety
-/// The CPU has AVX-512F.
+/// None beyond [`evaluate_chunk`]'s contract (an `unsafe fn` so that it
+/// inlines into the `target_feature` copies).
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
+unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool, V: Lanes>(
+    lanes: V,
     scene: &Scene<L>,
     pairs: PairsMut,
 ) -> Option<BadPair> {
@@ -448,10 +474,11 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool>(
             }
         }
 
-        // SAFETY: AVX-512F (the caller's promise); the indices are < n, the
-        // length of every particle array (above)
+        // SAFETY: the indices are < n, the length of every particle array
+        // (above)
         unsafe {
-            gather_avx512(
+            gather_lanes(
+                lanes,
                 p,
                 &index_i,
                 &index_j,
@@ -698,14 +725,16 @@ fn evaluate_block<L: ContactLaw, const UNIFORM: bool>(
     (any_inexact, any_bad)
 }
 
-/// Particle data of a block's pairs by AVX-512 gathers, 8 lanes at a time.
+/// Particle data of a block's pairs by vector gathers, `V::N` lanes at a
+/// time.
 ///
 /// # Safety
-/// The CPU has AVX-512F; every index is < the length of every particle array.
+/// Every index is < the length of every particle array.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn gather_avx512(
+#[inline(always)]
+#[allow(clippy::too_many_arguments)] // the block, its indices and what to load
+unsafe fn gather_lanes<V: Lanes>(
+    lanes: V,
     p: &Particles,
     index_i: &[i32; LANES],
     index_j: &[i32; LANES],
@@ -714,43 +743,36 @@ unsafe fn gather_avx512(
     mass: bool,
     radii: bool,
 ) {
-    use std::arch::x86_64::*;
     let pos = p.position.as_ptr() as *const f64;
     let vel = p.velocity.as_ptr() as *const f64;
     let spin = p.spin.as_ptr() as *const f64;
-    for l in (0..LANES).step_by(8) {
+    for l in (0..LANES).step_by(V::N) {
+        // SAFETY: the indices are those of particles (the caller's
+        // promise), 3 doubles each; lanes l..l + N of each block row exist
         unsafe {
-            let ii = _mm256_loadu_si256(index_i.as_ptr().add(l) as *const __m256i);
-            let jj = _mm256_loadu_si256(index_j.as_ptr().add(l) as *const __m256i);
-            let i3 = _mm256_add_epi32(_mm256_add_epi32(ii, ii), ii);
-            let j3 = _mm256_add_epi32(_mm256_add_epi32(jj, jj), jj);
+            let ii = lanes.load_index(index_i.as_ptr().add(l));
+            let jj = lanes.load_index(index_j.as_ptr().add(l));
             for c in 0..3 {
-                let ic = _mm256_add_epi32(i3, _mm256_set1_epi32(c as i32));
-                let jc = _mm256_add_epi32(j3, _mm256_set1_epi32(c as i32));
-                let si = _mm512_i32gather_pd::<8>(ic, pos);
-                let sj = _mm512_i32gather_pd::<8>(jc, pos);
-                _mm512_storeu_pd(b.si[c].as_mut_ptr().add(l), si);
-                _mm512_storeu_pd(b.sj[c].as_mut_ptr().add(l), sj);
-                let vi = _mm512_i32gather_pd::<8>(ic, vel);
-                let vj = _mm512_i32gather_pd::<8>(jc, vel);
-                _mm512_storeu_pd(b.dv[c].as_mut_ptr().add(l), _mm512_sub_pd(vj, vi));
+                let ic = lanes.scale_index(ii, 3, c as i32);
+                let jc = lanes.scale_index(jj, 3, c as i32);
+                lanes.store(b.si[c].as_mut_ptr().add(l), lanes.gather(pos, ic));
+                lanes.store(b.sj[c].as_mut_ptr().add(l), lanes.gather(pos, jc));
+                let (vi, vj) = (lanes.gather(vel, ic), lanes.gather(vel, jc));
+                lanes.store(b.dv[c].as_mut_ptr().add(l), lanes.sub(vj, vi));
                 if frictional {
-                    let wi = _mm512_i32gather_pd::<8>(ic, spin);
-                    let wj = _mm512_i32gather_pd::<8>(jc, spin);
-                    _mm512_storeu_pd(b.wi[c].as_mut_ptr().add(l), wi);
-                    _mm512_storeu_pd(b.wj[c].as_mut_ptr().add(l), wj);
+                    lanes.store(b.wi[c].as_mut_ptr().add(l), lanes.gather(spin, ic));
+                    lanes.store(b.wj[c].as_mut_ptr().add(l), lanes.gather(spin, jc));
                 }
             }
             if radii {
-                let ri = _mm512_i32gather_pd::<8>(ii, p.radius.as_ptr());
-                let rj = _mm512_i32gather_pd::<8>(jj, p.radius.as_ptr());
-                _mm512_storeu_pd(b.ri.as_mut_ptr().add(l), ri);
-                _mm512_storeu_pd(b.rj.as_mut_ptr().add(l), rj);
+                let r = p.radius.as_ptr();
+                lanes.store(b.ri.as_mut_ptr().add(l), lanes.gather(r, ii));
+                lanes.store(b.rj.as_mut_ptr().add(l), lanes.gather(r, jj));
             }
             if mass {
-                let mi = _mm512_i32gather_pd::<8>(ii, p.inv_mass.as_ptr());
-                let mj = _mm512_i32gather_pd::<8>(jj, p.inv_mass.as_ptr());
-                _mm512_storeu_pd(b.inv_m.as_mut_ptr().add(l), _mm512_add_pd(mi, mj));
+                let m = p.inv_mass.as_ptr();
+                let (mi, mj) = (lanes.gather(m, ii), lanes.gather(m, jj));
+                lanes.store(b.inv_m.as_mut_ptr().add(l), lanes.add(mi, mj));
             }
         }
     }

@@ -4,8 +4,8 @@
 //! as much as the force evaluation when written pair by pair with branches.
 //!
 //! Here each pass takes its pairs in blocks of [`BLOCK`] with no branch per
-//! pair, so that the compiler vectorizes it (on CPUs with AVX-512, in a copy
-//! built for them). Every lane does the IEEE operations of the per-pair
+//! pair, so that the compiler vectorizes it (in a copy built for AVX2 and
+//! one built for AVX-512, chosen at run time). Every lane does the IEEE operations of the per-pair
 //! formula ([`pair_stress`](crate::stress::pair_stress), [`pair_slip`]) in the same order, and the stress
 //! sums add the pairs in list order, so the results have the bits of the
 //! formula summed pair by pair (but for the sign and payload of a NaN, which
@@ -114,6 +114,12 @@ pub fn stress_sums(
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
         (Isa::Avx512, false) => unsafe { stress_avx512::<false>(view, output, range) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        (Isa::Avx2, true) => unsafe { stress_avx2::<true>(view, output, range) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        (Isa::Avx2, false) => unsafe { stress_avx2::<false>(view, output, range) },
         // SAFETY: checked above.
         (_, true) => unsafe { stress_body::<true>(view, output, range) },
         // SAFETY: as above.
@@ -127,6 +133,20 @@ pub fn stress_sums(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn stress_avx512<const FRICTIONAL: bool>(
+    view: &PairView,
+    output: &[PairOutput],
+    range: Range<usize>,
+) -> StressSums {
+    // SAFETY: the caller's promise
+    unsafe { stress_body::<FRICTIONAL>(view, output, range) }
+}
+
+/// # Safety
+/// The CPU has AVX2; the range passed the view's check, and `output` has an
+/// entry per pair.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn stress_avx2<const FRICTIONAL: bool>(
     view: &PairView,
     output: &[PairOutput],
     range: Range<usize>,
@@ -208,6 +228,9 @@ pub fn add_affine_slip<L: ContactLaw>(
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the CPU has the features the copy was built for; checked above.
         Isa::Avx512 => unsafe { slip_avx512(view, law, deps, first, tangential) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        Isa::Avx2 => unsafe { slip_avx2(view, law, deps, first, tangential) },
         // SAFETY: checked above.
         _ => unsafe { slip_body(view, law, deps, first, tangential) },
     }
@@ -218,6 +241,21 @@ pub fn add_affine_slip<L: ContactLaw>(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn slip_avx512<L: ContactLaw>(
+    view: &PairView,
+    law: &L,
+    deps: &Matrix3<f64>,
+    first: usize,
+    tangential: Vec3sMut,
+) {
+    // SAFETY: the caller's promise
+    unsafe { slip_body(view, law, deps, first, tangential) }
+}
+
+/// # Safety
+/// The CPU has AVX2; the pairs passed the view's check.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn slip_avx2<L: ContactLaw>(
     view: &PairView,
     law: &L,
     deps: &Matrix3<f64>,
