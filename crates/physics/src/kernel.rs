@@ -19,7 +19,9 @@
 
 use super::cell::Cell;
 use super::contact::tangential::{select, select3};
-use super::contact::{ContactForce, ContactHistory, ContactLaw, PairKinematics};
+use super::contact::{
+    ContactForce, ContactHistory, ContactLaw, HertzMindlin, PairKinematics, TangentialVariant,
+};
 use super::material::effective_radius;
 use super::neighbor::NeighborList;
 use super::particles::Particles;
@@ -500,7 +502,8 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool, V: Lanes>(
                 block.delta_old[l] = ds[k];
             }
         }
-        let (any_inexact, any_bad) = evaluate_block::<L, UNIFORM>(
+        let (any_inexact, any_bad) = evaluate_block::<L, UNIFORM, V>(
+            lanes,
             law,
             cell,
             &block,
@@ -695,7 +698,8 @@ fn set_lane(out: &mut BlockOut, l: usize, touching: bool, kin: &PairKinematics, 
 /// whether any is over the overlap limit.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)] // the block, its scratch and results, the law's step
-fn evaluate_block<L: ContactLaw, const UNIFORM: bool>(
+fn evaluate_block<L: ContactLaw, const UNIFORM: bool, V: Lanes>(
+    lanes: V,
     law: &L,
     cell: &Cell,
     b: &Block,
@@ -711,6 +715,19 @@ fn evaluate_block<L: ContactLaw, const UNIFORM: bool>(
         geometry.delta[l] = delta;
         geometry.touching[l] = touching;
     }
+    if V::EXPLICIT_LAW
+        && let Some(law) = law.as_hertz_mindlin()
+    {
+        let (mut inexact, mut bad) = (0, 0);
+        for l in (0..LANES).step_by(V::N) {
+            // SAFETY: l + N <= LANES (N divides LANES)
+            let (i, b) = unsafe {
+                hertz_mindlin_lanes::<V, UNIFORM>(lanes, law, b, shape, geometry, out, dt, limit, l)
+            };
+            (inexact, bad) = (inexact | i, bad | b);
+        }
+        return (inexact != 0, bad != 0);
+    }
     let (mut any_inexact, mut any_bad) = (false, false);
     for l in 0..LANES {
         let touching = geometry.touching[l];
@@ -723,6 +740,252 @@ fn evaluate_block<L: ContactLaw, const UNIFORM: bool>(
         any_bad |= touching & overlap_bad(kin.delta, kin.r_star, limit);
     }
     (any_inexact, any_bad)
+}
+
+/// 3-vector helpers in lanes, each in nalgebra's order of operations (so a
+/// lane has the bits of the per-pair code): a dot product (a0 b0 + a1 b1) +
+/// a2 b2, a cross product's components a_y b_z - a_z b_y and so on.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn dot3<V: Lanes>(v: V, a: &[V::F; 3], b: &[V::F; 3]) -> V::F {
+    v.add(
+        v.add(v.mul(a[0], b[0]), v.mul(a[1], b[1])),
+        v.mul(a[2], b[2]),
+    )
+}
+
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn cross3<V: Lanes>(v: V, a: &[V::F; 3], b: &[V::F; 3]) -> [V::F; 3] {
+    [
+        v.sub(v.mul(a[1], b[2]), v.mul(a[2], b[1])),
+        v.sub(v.mul(a[2], b[0]), v.mul(a[0], b[2])),
+        v.sub(v.mul(a[0], b[1]), v.mul(a[1], b[0])),
+    ]
+}
+
+/// Lanes `l..l + V::N` of a block row.
+///
+/// # Safety
+/// `l + V::N <= LANES`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn row<V: Lanes>(v: V, r: &[f64; LANES], l: usize) -> V::F {
+    // SAFETY: the caller's promise
+    unsafe { v.load(r.as_ptr().add(l)) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn row3<V: Lanes>(v: V, r: &[[f64; LANES]; 3], l: usize) -> [V::F; 3] {
+    // SAFETY: the caller's promise
+    unsafe { [row(v, &r[0], l), row(v, &r[1], l), row(v, &r[2], l)] }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn set_row3<V: Lanes>(v: V, r: &mut [[f64; LANES]; 3], l: usize, x: &[V::F; 3]) {
+    // SAFETY: the caller's promise
+    unsafe {
+        for c in 0..3 {
+            v.store(r[c].as_mut_ptr().add(l), x[c]);
+        }
+    }
+}
+
+/// The Hertz-Mindlin law's common case ([`HertzMindlin::contact_common`]:
+/// Hertz, the optional dashpot, then [`mindlin_step_common`]) on lanes
+/// `l..l + V::N` of a block, written in lanes operation for operation in the
+/// per-pair code's order, and its results written as [`set_lane`] writes
+/// them. Returns the bits of the lanes that touch and are inexact, and of
+/// those over the overlap limit.
+///
+/// [`mindlin_step_common`]: crate::contact::mindlin_step_common
+///
+/// # Safety
+/// `l + V::N <= LANES`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+#[allow(clippy::too_many_arguments)] // the block, its geometry and results, the law's step
+unsafe fn hertz_mindlin_lanes<V: Lanes, const UNIFORM: bool>(
+    v: V,
+    law: &HertzMindlin,
+    b: &Block,
+    shape: &Shape,
+    g: &Geometry,
+    out: &mut BlockOut,
+    dt: f64,
+    limit: f64,
+    l: usize,
+) -> (u32, u32) {
+    let k = |x: f64| v.splat(x);
+    // SAFETY: the caller's promise
+    let (n, delta, ri, rj, dv, wi, wj, fo, delta_old, inv_m) = unsafe {
+        (
+            row3(v, &g.normal, l),
+            row(v, &g.delta, l),
+            row(v, &b.ri, l),
+            row(v, &b.rj, l),
+            row3(v, &b.dv, l),
+            row3(v, &b.wi, l),
+            row3(v, &b.wj, l),
+            row3(v, &b.ft, l),
+            row(v, &b.delta_old, l),
+            row(v, &b.inv_m, l),
+        )
+    };
+    let mut touching_bits = 0u32;
+    for e in 0..V::N {
+        touching_bits |= (g.touching[l + e] as u32) << e;
+    }
+    let touching = v.mask(touching_bits);
+    let r_star = if UNIFORM {
+        k(shape.r_star)
+    } else {
+        // effective_radius: ri rj / (ri + rj)
+        v.div(v.mul(ri, rj), v.add(ri, rj))
+    };
+    // Hertz: a = sqrt(R* delta), F = (4/3) E* a delta, k_n = 2 E* a
+    let a = v.sqrt(v.mul(r_star, delta));
+    let force_n = v.mul(v.mul(k(4.0 / 3.0 * law.e_star), a), delta);
+    let damp = match law.damping {
+        // NormalDamping::force: -alpha sqrt(k_n / m) v_n
+        Some(d) => {
+            let k_n = v.mul(k(2.0 * law.e_star), a);
+            let v_n = dot3(v, &dv, &n);
+            v.mul(v.mul(k(-d.alpha), v.sqrt(v.div(k_n, inv_m))), v_n)
+        }
+        None => k(0.0),
+    };
+    // the contact point's relative velocity, its tangential part, the twist
+    let half_delta = v.mul(k(0.5), delta);
+    let (arm_i, arm_j) = (v.sub(ri, half_delta), v.sub(rj, half_delta));
+    let mut w = wi;
+    let mut w_sum = wi;
+    for c in 0..3 {
+        w[c] = v.add(v.mul(wi[c], arm_i), v.mul(wj[c], arm_j));
+        w_sum[c] = v.add(wi[c], wj[c]);
+    }
+    let turn = cross3(v, &w, &n);
+    let mut vc = dv;
+    for c in 0..3 {
+        vc[c] = v.sub(dv[c], turn[c]);
+    }
+    let along_v = dot3(v, &n, &vc);
+    let mut slip = vc;
+    for c in 0..3 {
+        slip[c] = v.mul(v.sub(vc[c], v.mul(n[c], along_v)), k(dt));
+    }
+    let twist = v.mul(v.mul(k(0.5), dot3(v, &w_sum, &n)), k(dt));
+    let stiffness = v.mul(k(8.0 * law.g_star), a);
+    let coulomb = v.mul(k(law.friction), force_n);
+
+    // mindlin_step_common: the reciprocals from one division
+    let mag2 = dot3(v, &fo, &fo);
+    let product = v.mul(mag2, delta_old);
+    let shared = v.and(
+        v.le(k(f64::MIN_POSITIVE), product),
+        v.lt(product, k(f64::INFINITY)),
+    );
+    let r = v.div(k(1.0), v.select(shared, product, k(1.0)));
+    let (inv_mag2, inv_delta_old) = (v.mul(r, delta_old), v.mul(r, mag2));
+    // the stored force into the tangent plane, turned by the twist, its
+    // magnitude restored by the series
+    let along = dot3(v, &n, &fo);
+    let mut p = fo;
+    for c in 0..3 {
+        p[c] = v.sub(fo[c], v.mul(n[c], along));
+    }
+    let np = cross3(v, &n, &p);
+    for c in 0..3 {
+        p[c] = v.add(p[c], v.mul(np[c], twist));
+    }
+    let u = v.mul(v.mul(along, along), inv_mag2);
+    let t2 = v.mul(twist, twist);
+    let range = k(1e-6);
+    let in_series = v.and(shared, v.and(v.lt(u, range), v.lt(t2, range)));
+    // 1 + u/2 - t2/2 + 3u^2/8 + 3t2^2/8 - u t2/4, left to right
+    let series = v.sub(
+        v.add(
+            v.add(
+                v.sub(v.add(k(1.0), v.mul(k(0.5), u)), v.mul(k(0.5), t2)),
+                v.mul(v.mul(k(0.375), u), u),
+            ),
+            v.mul(v.mul(k(0.375), t2), t2),
+        ),
+        v.mul(v.mul(k(0.25), u), t2),
+    );
+    let no_stored = v.eq(mag2, k(0.0));
+    let rotation_exact = v.or(in_series, no_stored);
+    // the rescale on unloading, by the series of sqrt(1 + y)
+    let unloading = if law.variant == TangentialVariant::Rescale {
+        v.lt(delta, delta_old)
+    } else {
+        v.mask(0)
+    };
+    let y = v.sub(v.mul(delta, inv_delta_old), k(1.0));
+    let ratio_in_series = v.and(shared, v.lt(v.abs(y), k(1e-3)));
+    let sqrt_series = v.add(
+        k(1.0),
+        v.mul(
+            y,
+            v.add(
+                k(0.5),
+                v.mul(
+                    y,
+                    v.add(
+                        k(-0.125),
+                        v.mul(y, v.sub(k(0.0625), v.mul(k(0.0390625), y))),
+                    ),
+                ),
+            ),
+        ),
+    );
+    let rescale = v.select(unloading, sqrt_series, k(1.0));
+    let no_force = v.and(
+        v.eq(fo[0], k(0.0)),
+        v.and(v.eq(fo[1], k(0.0)), v.eq(fo[2], k(0.0))),
+    );
+    let rescale_exact = v.or(
+        v.or(v.not(unloading), ratio_in_series),
+        v.and(no_force, v.le(k(0.0), delta)),
+    );
+    let mut f = fo;
+    for c in 0..3 {
+        let rotated = v.select(no_stored, fo[c], v.mul(p[c], series));
+        f[c] = v.add(v.mul(rotated, rescale), v.mul(slip[c], stiffness));
+    }
+    let sliding = v.lt(v.mul(coulomb, coulomb), dot3(v, &f, &f));
+    let exact = v.and(v.and(rotation_exact, rescale_exact), v.not(sliding));
+    let normal = v.add(force_n, damp);
+
+    // set_lane: the empty contact where the pair does not touch
+    let zero = k(0.0);
+    let lever = cross3(v, &n, &f);
+    let (mut force, mut tangential, mut torque) = (f, f, f);
+    for c in 0..3 {
+        force[c] = v.select(touching, v.sub(f[c], v.mul(n[c], normal)), zero);
+        tangential[c] = v.select(touching, f[c], zero);
+        torque[c] = v.select(touching, lever[c], zero);
+    }
+    // SAFETY: the caller's promise
+    unsafe {
+        v.store(
+            out.delta.as_mut_ptr().add(l),
+            v.select(touching, delta, zero),
+        );
+        v.store(out.r_star.as_mut_ptr().add(l), r_star);
+        set_row3(v, &mut out.force, l, &force);
+        set_row3(v, &mut out.tangential, l, &tangential);
+        set_row3(v, &mut out.lever, l, &torque);
+    }
+    let exact_bits = v.bits(exact);
+    for e in 0..V::N {
+        out.touching[l + e] = touching_bits >> e & 1 == 1;
+        out.exact[l + e] = exact_bits >> e & 1 == 1;
+    }
+    let over = v.or(v.lt(v.mul(k(limit), r_star), delta), v.is_nan(delta));
+    (touching_bits & !exact_bits, touching_bits & v.bits(over))
 }
 
 /// Particle data of a block's pairs by vector gathers, `V::N` lanes at a

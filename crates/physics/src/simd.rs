@@ -176,6 +176,27 @@ pub(crate) trait Lanes: Copy {
     /// max(a, b) with `b` where either is NaN (so `max(d, acc)` leaves a
     /// NaN `d` out, as `f64::max` does).
     fn max(self, a: Self::F, b: Self::F) -> Self::F;
+    /// Whether the pair kernel runs the Hertz-Mindlin law's common case
+    /// written in these lanes ([`crate::kernel`]) rather than the law's
+    /// per-pair code in a loop the compiler vectorizes: the compiler does
+    /// that loop for AVX-512 but not for AVX2.
+    const EXPLICIT_LAW: bool;
+    fn div(self, a: Self::F, b: Self::F) -> Self::F;
+    fn sqrt(self, a: Self::F) -> Self::F;
+    fn abs(self, a: Self::F) -> Self::F;
+    /// The comparisons of Rust's operators (false where either is NaN).
+    fn lt(self, a: Self::F, b: Self::F) -> Self::Mask;
+    fn le(self, a: Self::F, b: Self::F) -> Self::Mask;
+    fn eq(self, a: Self::F, b: Self::F) -> Self::Mask;
+    /// Lanes that are NaN.
+    fn is_nan(self, a: Self::F) -> Self::Mask;
+    fn and(self, a: Self::Mask, b: Self::Mask) -> Self::Mask;
+    fn or(self, a: Self::Mask, b: Self::Mask) -> Self::Mask;
+    fn not(self, a: Self::Mask) -> Self::Mask;
+    /// `a` on the lanes of `m`, `b` elsewhere.
+    fn select(self, m: Self::Mask, a: Self::F, b: Self::F) -> Self::F;
+    /// Bit l set where lane l of `m` is on: the inverse of [`Self::mask`].
+    fn bits(self, m: Self::Mask) -> u32;
     /// Lane l on where bit l of `bits` is set.
     fn mask(self, bits: u32) -> Self::Mask;
     /// a + b on the lanes of `m`, a elsewhere.
@@ -381,6 +402,59 @@ impl Lanes for Avx512 {
     fn max(self, a: Self::F, b: Self::F) -> Self::F {
         unsafe { std::arch::x86_64::_mm512_max_pd(a, b) }
     }
+    const EXPLICIT_LAW: bool = false;
+    #[inline(always)]
+    fn div(self, a: Self::F, b: Self::F) -> Self::F {
+        unsafe { std::arch::x86_64::_mm512_div_pd(a, b) }
+    }
+    #[inline(always)]
+    fn sqrt(self, a: Self::F) -> Self::F {
+        unsafe { std::arch::x86_64::_mm512_sqrt_pd(a) }
+    }
+    #[inline(always)]
+    fn abs(self, a: Self::F) -> Self::F {
+        unsafe { std::arch::x86_64::_mm512_abs_pd(a) }
+    }
+    #[inline(always)]
+    fn lt(self, a: Self::F, b: Self::F) -> Self::Mask {
+        use std::arch::x86_64::*;
+        unsafe { _mm512_cmp_pd_mask::<_CMP_LT_OQ>(a, b) }
+    }
+    #[inline(always)]
+    fn le(self, a: Self::F, b: Self::F) -> Self::Mask {
+        use std::arch::x86_64::*;
+        unsafe { _mm512_cmp_pd_mask::<_CMP_LE_OQ>(a, b) }
+    }
+    #[inline(always)]
+    fn eq(self, a: Self::F, b: Self::F) -> Self::Mask {
+        use std::arch::x86_64::*;
+        unsafe { _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(a, b) }
+    }
+    #[inline(always)]
+    fn is_nan(self, a: Self::F) -> Self::Mask {
+        use std::arch::x86_64::*;
+        unsafe { _mm512_cmp_pd_mask::<_CMP_UNORD_Q>(a, a) }
+    }
+    #[inline(always)]
+    fn and(self, a: Self::Mask, b: Self::Mask) -> Self::Mask {
+        a & b
+    }
+    #[inline(always)]
+    fn or(self, a: Self::Mask, b: Self::Mask) -> Self::Mask {
+        a | b
+    }
+    #[inline(always)]
+    fn not(self, a: Self::Mask) -> Self::Mask {
+        !a
+    }
+    #[inline(always)]
+    fn select(self, m: Self::Mask, a: Self::F, b: Self::F) -> Self::F {
+        unsafe { std::arch::x86_64::_mm512_mask_blend_pd(m, b, a) }
+    }
+    #[inline(always)]
+    fn bits(self, m: Self::Mask) -> u32 {
+        m as u32
+    }
     #[inline(always)]
     fn mask(self, bits: u32) -> Self::Mask {
         bits as u8
@@ -475,6 +549,61 @@ impl Lanes for Avx2 {
     #[inline(always)]
     fn max(self, a: Self::F, b: Self::F) -> Self::F {
         unsafe { std::arch::x86_64::_mm256_max_pd(a, b) }
+    }
+    const EXPLICIT_LAW: bool = true;
+    #[inline(always)]
+    fn div(self, a: Self::F, b: Self::F) -> Self::F {
+        unsafe { std::arch::x86_64::_mm256_div_pd(a, b) }
+    }
+    #[inline(always)]
+    fn sqrt(self, a: Self::F) -> Self::F {
+        unsafe { std::arch::x86_64::_mm256_sqrt_pd(a) }
+    }
+    #[inline(always)]
+    fn abs(self, a: Self::F) -> Self::F {
+        use std::arch::x86_64::*;
+        unsafe { _mm256_andnot_pd(_mm256_set1_pd(-0.0), a) }
+    }
+    #[inline(always)]
+    fn lt(self, a: Self::F, b: Self::F) -> Self::Mask {
+        use std::arch::x86_64::*;
+        unsafe { _mm256_cmp_pd::<_CMP_LT_OQ>(a, b) }
+    }
+    #[inline(always)]
+    fn le(self, a: Self::F, b: Self::F) -> Self::Mask {
+        use std::arch::x86_64::*;
+        unsafe { _mm256_cmp_pd::<_CMP_LE_OQ>(a, b) }
+    }
+    #[inline(always)]
+    fn eq(self, a: Self::F, b: Self::F) -> Self::Mask {
+        use std::arch::x86_64::*;
+        unsafe { _mm256_cmp_pd::<_CMP_EQ_OQ>(a, b) }
+    }
+    #[inline(always)]
+    fn is_nan(self, a: Self::F) -> Self::Mask {
+        use std::arch::x86_64::*;
+        unsafe { _mm256_cmp_pd::<_CMP_UNORD_Q>(a, a) }
+    }
+    #[inline(always)]
+    fn and(self, a: Self::Mask, b: Self::Mask) -> Self::Mask {
+        unsafe { std::arch::x86_64::_mm256_and_pd(a, b) }
+    }
+    #[inline(always)]
+    fn or(self, a: Self::Mask, b: Self::Mask) -> Self::Mask {
+        unsafe { std::arch::x86_64::_mm256_or_pd(a, b) }
+    }
+    #[inline(always)]
+    fn not(self, a: Self::Mask) -> Self::Mask {
+        use std::arch::x86_64::*;
+        unsafe { _mm256_xor_pd(a, _mm256_castsi256_pd(_mm256_set1_epi64x(-1))) }
+    }
+    #[inline(always)]
+    fn select(self, m: Self::Mask, a: Self::F, b: Self::F) -> Self::F {
+        unsafe { std::arch::x86_64::_mm256_blendv_pd(b, a, m) }
+    }
+    #[inline(always)]
+    fn bits(self, m: Self::Mask) -> u32 {
+        unsafe { std::arch::x86_64::_mm256_movemask_pd(m) as u32 }
     }
     #[inline(always)]
     fn mask(self, bits: u32) -> Self::Mask {
@@ -623,7 +752,8 @@ mod tests {
             let want: Vec<f64> = (0..n).map(|e| factors[(r * n + e) / 3]).collect();
             assert_eq!(out(v.spread_over_triples(reg(&factors), r)), want);
         }
-        let bits = 0b1010_0110 & ((1u32 << n) - 1);
+        let all = (1u32 << n) - 1;
+        let bits = 0b1010_0110 & all;
         let (a, b) = (reg(&triples), reg(&factors));
         let data = [7.0, -1.0, f64::NAN, f64::INFINITY, 1e300, -2e300, -0.0, 3.0];
         let idx: Vec<i32> = (0..n as i32).map(|l| (5 * l + 3) % 8).collect();
@@ -644,6 +774,35 @@ mod tests {
             assert_eq!(masked[l].to_bits(), want.to_bits());
             assert_eq!(scaled[l], triples[2 * idx[l] as usize + 1]);
             assert_eq!(finite >> l & 1 == 1, data[l].abs() <= 1e300, "lane {l}");
+        }
+        // the comparisons, selects and mask logic against Rust's operators
+        let x = [1.0, f64::NAN, -0.0, 2.0, 0.0, -3.0, f64::INFINITY, 1.0];
+        let y = [1.0, 1.0, 0.0, -2.0, f64::NAN, -3.5, 1.0, 2.0];
+        let (xr, yr) = (reg(&x), reg(&y));
+        let on = |m: V::Mask| v.bits(m);
+        let want = |f: &dyn Fn(f64, f64) -> bool| {
+            (0..n)
+                .filter(|&l| f(x[l], y[l]))
+                .map(|l| 1u32 << l)
+                .sum::<u32>()
+        };
+        assert_eq!(on(v.lt(xr, yr)), want(&|a, b| a < b));
+        assert_eq!(on(v.le(xr, yr)), want(&|a, b| a <= b));
+        assert_eq!(on(v.eq(xr, yr)), want(&|a, b| a == b));
+        assert_eq!(on(v.is_nan(xr)), want(&|a, _| a.is_nan()));
+        let (p, q) = (v.lt(xr, yr), v.eq(xr, yr));
+        assert_eq!(on(v.and(p, q)), on(p) & on(q));
+        assert_eq!(on(v.or(p, q)), on(p) | on(q));
+        assert_eq!(on(v.not(p)), !on(p) & all);
+        assert_eq!(on(v.mask(bits)), bits);
+        let sel = out(v.select(v.mask(bits), xr, yr));
+        let (dv, sq, ab) = (out(v.div(xr, yr)), out(v.sqrt(xr)), out(v.abs(xr)));
+        for l in 0..n {
+            let pick = if bits >> l & 1 == 1 { x[l] } else { y[l] };
+            assert_eq!(sel[l].to_bits(), pick.to_bits());
+            assert!(dv[l] == x[l] / y[l] || dv[l].is_nan() && (x[l] / y[l]).is_nan());
+            assert!(sq[l] == x[l].sqrt() || sq[l].is_nan() && x[l].sqrt().is_nan());
+            assert_eq!(ab[l].to_bits(), x[l].abs().to_bits());
         }
         let nan = reg(&[f64::NAN; 8]);
         assert_eq!(

@@ -80,6 +80,12 @@ pub trait ContactLaw: Sync + Send {
     ) -> (ContactForce, bool) {
         (self.contact(k, history, dt), true)
     }
+    /// The law as [`HertzMindlin`], for the pair kernel's copy of its
+    /// common case in vector lanes (where the compiler does not vectorize
+    /// the per-pair code); None for any other law.
+    fn as_hertz_mindlin(&self) -> Option<&HertzMindlin> {
+        None
+    }
     /// Whether the law reads the pair's mass (`PairKinematics::inv_m_star`):
     /// only a dashpot does, so an undamped law's kernel does not load masses.
     fn uses_mass(&self) -> bool;
@@ -230,6 +236,10 @@ impl ContactLaw for HertzMindlin {
         dt: f64,
     ) -> (ContactForce, bool) {
         self.contact_with::<false>(k, h, dt)
+    }
+
+    fn as_hertz_mindlin(&self) -> Option<&HertzMindlin> {
+        Some(self)
     }
 
     fn uses_mass(&self) -> bool {
