@@ -628,3 +628,53 @@ fn shearband_isa_forces_a_path_or_is_refused() {
         "{t}"
     );
 }
+
+/// `run(n)` fuses each step's gather and second kick with the next step's
+/// first kick and drift: its trajectory is that of `n` calls of `step`, bit
+/// for bit, on one thread and on two, through neighbour rebuilds and the
+/// time-step checks (every 128 steps and after each rebuild), frictional and
+/// frictionless, with runs of one step and of many.
+#[test]
+fn run_fuses_phases_and_keeps_the_bits_of_single_steps() {
+    let pool = |t| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build()
+            .unwrap()
+    };
+    // a thin skin, so that the list is rebuilt often
+    let params = EngineParams {
+        skin: 0.005,
+        ..EngineParams::default()
+    };
+    let mut base = pool(2).install(|| glass_packing(700, 2e5, params, 23));
+    for mu in [0.4, 0.0] {
+        base.set_friction(mu).unwrap();
+        stir(&mut base, 0.2, 7);
+        let by_steps = {
+            let mut s = base.clone();
+            for _ in 0..300 {
+                s.step().unwrap();
+            }
+            s
+        };
+        assert!(
+            by_steps.neighbor_builds() > base.neighbor_builds() + 2,
+            "mu {mu}: rebuilds"
+        );
+        for threads in [1, 2] {
+            let mut s = base.clone();
+            pool(threads).install(|| {
+                for n in [1, 130, 0, 2, 167] {
+                    s.run(n).unwrap();
+                }
+            });
+            assert_eq!(s.steps(), by_steps.steps());
+            assert_eq!(
+                state_bits(&s),
+                state_bits(&by_steps),
+                "mu {mu}, {threads} thread(s)"
+            );
+        }
+    }
+}

@@ -1,19 +1,22 @@
 //! The pair-force kernel: every pair of the neighbour list through a contact
 //! law.
 //!
-//! On CPUs with AVX-512 the pairs are taken in blocks of [`LANES`]: their
-//! particle data are gathered into structure-of-arrays form, every lane's
-//! geometry (normal, overlap) is computed, then the law's
-//! common case runs once per lane in a loop with no branches (see
-//! [`ContactLaw::contact_common`]), the rare lanes it cannot answer (a
-//! sliding contact, a contact frame turned by more than ~1e-3 rad in a step,
-//! an overlap that fell by more than 1e-3 of itself)
-//! go through the full law one by one, and the results are written back.
-//! The compiler turns the lane loop into AVX-512 instructions, one pair per
-//! vector lane. Elsewhere the pairs go through the law one at a time.
+//! On CPUs with AVX2 or AVX-512 the pairs are taken in blocks of [`LANES`]:
+//! their particle data are gathered into structure-of-arrays form, every
+//! lane's geometry (normal, overlap) is computed, then the law's common case
+//! runs on every lane with no branches (see [`ContactLaw::contact_common`]),
+//! the rare lanes it cannot answer (a sliding contact, a contact frame
+//! turned by more than ~1e-3 rad in a step, an overlap that fell by more
+//! than 1e-3 of itself) go through the full law one by one, and the results
+//! are written back. One body ([`chunk_body`]) serves both widths, compiled
+//! once per instruction set. The law's common case runs as the per-pair code
+//! in a lane loop, which the compiler turns into AVX-512 instructions, one
+//! pair per vector lane; for AVX2 it does not, so there the Hertz-Mindlin
+//! common case is written in lanes ([`hertz_mindlin_lanes`]). Elsewhere the
+//! pairs go through the law one at a time.
 //!
 //! Every lane does exactly the IEEE operations of the law called on its pair
-//! (no fused multiply-add, no reordering), so the two paths give the same
+//! (no fused multiply-add, no reordering), so every path gives the same
 //! bits; the tests below and `tests/engine.rs` check it.
 #![cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 
@@ -309,9 +312,8 @@ unsafe fn chunk_avx2<L: ContactLaw, const UNIFORM: bool>(
     unsafe { chunk_body::<L, UNIFORM, _>(lanes, scene, pairs) }
 }
 
-/// Without AVX-512: the pairs one at a time, with branches. (The blocked
-/// kernel pays for its branch-free lanes only with wide vectors and mask
-/// registers; built for AVX2, its lane loop does not vectorize.)
+/// Without vector lanes: the pairs one at a time, with branches (the order
+/// every lane copy follows).
 fn scalar_chunk<L: ContactLaw>(scene: &Scene<L>, mut pairs: PairsMut) -> Option<BadPair> {
     let Scene {
         law,

@@ -439,9 +439,7 @@ impl System {
     /// 128 steps).
     pub fn step(&mut self) -> Result<(), PhysicsError> {
         let dt = self.dt;
-        if self.stability.due || self.step.is_multiple_of(STABILITY_INTERVAL) {
-            self.check_time_step(dt, "velocity-Verlet")?;
-        }
+        self.check_time_step_if_due(dt)?;
         let t0 = Instant::now();
         let moved = self.kick_drift(dt);
         let t1 = Instant::now();
@@ -492,10 +490,74 @@ impl System {
         self.contact_stress.is_some()
     }
 
-    /// `n` steps.
+    /// `n` steps, as `n` calls of [`Self::step`] would make them, to the bit,
+    /// but in two phases of the thread team per step instead of three: step
+    /// k's gather and second half kick share a phase with step k + 1's first
+    /// half kick and drift. Each member's particles are the same in both,
+    /// and neither part reads another member's particles (the gather reads
+    /// the pairs' outputs, the drift its own particles), so no barrier is
+    /// needed between them, and each particle gets the operations of
+    /// [`Self::step`] in their order. Step k + 1's time-step check runs
+    /// before that phase (it reads only the contacts, which the phase leaves
+    /// alone). One difference, on failure only: where step k's gather finds
+    /// a force that is not finite, the error comes after step k + 1's drift.
     pub fn run(&mut self, n: u64) -> Result<(), PhysicsError> {
-        for _ in 0..n {
-            self.step()?;
+        if n == 0 {
+            return Ok(());
+        }
+        let dt = self.dt;
+        self.check_time_step_if_due(dt)?;
+        let t0 = Instant::now();
+        let mut moved = self.kick_drift(dt);
+        self.timings.kick_drift += t0.elapsed().as_secs_f64();
+        for k in 0..n {
+            let t1 = Instant::now();
+            if self.neighbors.needs_rebuild(&self.cell, moved) {
+                self.rebuild_neighbors()?;
+                self.timings.neighbors += t1.elapsed().as_secs_f64();
+            }
+            self.step += 1;
+            self.contact_stress = None;
+            let t2 = Instant::now();
+            let frictional = with_law!(self.law(), |law| {
+                self.evaluate_pairs(&law, dt)?;
+                law.frictional()
+            });
+            let t3 = Instant::now();
+            self.timings.pairs += (t3 - t2).as_secs_f64();
+            // the next step's check, before anything moves for it
+            let next = if k + 1 < n {
+                Some(self.check_time_step_if_due(dt))
+            } else {
+                None
+            };
+            match next {
+                Some(Ok(())) => {
+                    moved = if frictional {
+                        self.gather_kick_drift::<true>(dt)?
+                    } else {
+                        self.gather_kick_drift::<false>(dt)?
+                    };
+                }
+                _ => {
+                    if frictional {
+                        self.gather_and_kick::<true>(dt)?;
+                    } else {
+                        self.gather_and_kick::<false>(dt)?;
+                    }
+                    next.unwrap_or(Ok(()))?;
+                }
+            }
+            self.timings.gather += t3.elapsed().as_secs_f64();
+        }
+        Ok(())
+    }
+
+    /// [`Self::check_time_step`] where [`Self::step`] would run it: after a
+    /// neighbour rebuild or a change of dt, and every 128 steps.
+    fn check_time_step_if_due(&mut self, dt: f64) -> Result<(), PhysicsError> {
+        if self.stability.due || self.step.is_multiple_of(STABILITY_INTERVAL) {
+            self.check_time_step(dt, "velocity-Verlet")?;
         }
         Ok(())
     }
@@ -888,10 +950,30 @@ impl System {
         Ok(())
     }
 
+    /// Gather the pair forces onto the particles and kick them by `kick_dt / 2`.
     fn gather_and_kick<const FRICTIONAL: bool>(
         &mut self,
         kick_dt: f64,
     ) -> Result<(), PhysicsError> {
+        self.gather_phase::<FRICTIONAL>(kick_dt, None).map(|_| ())
+    }
+
+    /// [`Self::gather_and_kick`] of this step, then in the same phase of the
+    /// team [`Self::kick_drift`] of the next (see [`Self::run`]); returns the
+    /// next step's largest displacement since the last neighbour build (m).
+    fn gather_kick_drift<const FRICTIONAL: bool>(&mut self, dt: f64) -> Result<f64, PhysicsError> {
+        self.gather_phase::<FRICTIONAL>(dt, Some(dt))
+    }
+
+    /// The gather and second half kick by `kick_dt / 2`, then, with
+    /// `drift_dt`, the next step's first half kick and drift in the same
+    /// phase, each member on its own particles; returns the largest
+    /// displacement since the last neighbour build (m; 0 without a drift).
+    fn gather_phase<const FRICTIONAL: bool>(
+        &mut self,
+        kick_dt: f64,
+        drift_dt: Option<f64>,
+    ) -> Result<f64, PhysicsError> {
         if !self.gather_plan.is_for(&self.neighbors) {
             self.gather_plan = GatherPlan::build(&self.neighbors);
         }
@@ -909,33 +991,58 @@ impl System {
             inv_mass: &p.inv_mass,
             inv_inertia: &p.inv_inertia,
         };
+        let (h, h_inv) = (self.cell.matrix(), self.cell.inverse());
+        let reference = &self.neighbors.reference;
+        // the shares of both parts (the same alignment and minimum)
+        const _: () = assert!(gather::GROUP == integrate::GROUP);
         let points = team::split_points(p.len(), gather::GROUP, MIN_PARTICLES_PER_MEMBER);
         let pieces: Vec<_> = team::split_at_points(&mut p.force, &points)
             .into_iter()
             .zip(team::split_at_points(&mut p.torque, &points))
             .zip(team::split_at_points(&mut p.velocity, &points))
             .zip(team::split_at_points(&mut p.spin, &points))
+            .zip(team::split_at_points(&mut p.position, &points))
             .collect();
-        let bad = team::map_pieces(pieces, |k, (((force, torque), velocity), spin)| {
-            let mine = gather::ParticlesMut {
-                force,
-                torque,
-                velocity,
-                spin,
-            };
-            gather::gather_and_kick::<FRICTIONAL>(&pairs, &kick, points[k], mine)
-        })
-        .into_iter()
-        .flatten()
-        .min();
-        match bad {
-            Some(i) => Err(PhysicsError::NonFinite {
+        let results = team::map_pieces(
+            pieces,
+            |k, ((((force, torque), velocity), spin), position)| {
+                let first = points[k];
+                let mine = gather::ParticlesMut {
+                    force: &mut *force,
+                    torque: &mut *torque,
+                    velocity: &mut *velocity,
+                    spin: &mut *spin,
+                };
+                let bad = gather::gather_and_kick::<FRICTIONAL>(&pairs, &kick, first, mine);
+                let Some(dt) = drift_dt else {
+                    return (bad, 0.0);
+                };
+                // the drift of this share's particles, indexed from its first
+                let end = first + force.len();
+                let drift = integrate::Drift {
+                    h,
+                    h_inv,
+                    dt,
+                    force,
+                    torque,
+                    inv_mass: &kick.inv_mass[first..end],
+                    inv_inertia: &kick.inv_inertia[first..end],
+                    reference: &reference[first..end],
+                    frictional: FRICTIONAL,
+                };
+                let max2 = integrate::kick_drift(&drift, 0, position, velocity, spin);
+                (bad, max2)
+            },
+        );
+        let bad = results.iter().filter_map(|r| r.0).min();
+        if let Some(i) = bad {
+            return Err(PhysicsError::NonFinite {
                 quantity: "force or velocity",
                 particle: i,
                 step: self.step,
-            }),
-            None => Ok(()),
+            });
         }
+        Ok(results.iter().map(|r| r.1).fold(0.0, f64::max).sqrt())
     }
 
     /// First half kick and drift; returns the largest displacement since the
