@@ -7,8 +7,9 @@
 //! One particle at a time, the two loops end after a varying number of
 //! pairs, and most loop ends are mispredicted branches. On CPUs with AVX2 or
 //! AVX-512, eight consecutive particles are summed together instead, one per
-//! vector lane (one register of eight, or two of four), in lockstep: a [`GatherPlan`] lists each group's pairs step by
-//! step, a lane whose particle has no pair left is masked off, and so every
+//! vector lane (one register of eight, or two of four), in lockstep: a
+//! [`GatherPlan`] lists each group's pairs step by step, a lane whose
+//! particle has no pair left is masked off, and so every
 //! lane does exactly the adds of the one-at-a-time loop, in its order, and
 //! gives its bits (the test below and `tests/engine.rs` check it). The
 //! second half kick of velocity Verlet follows the sums in the same pass,

@@ -698,6 +698,7 @@ fn set_lane(out: &mut BlockOut, l: usize, touching: bool, kin: &PairKinematics, 
 /// lane, so the loop vectorizes. Lanes the common case cannot answer are
 /// marked in `exact`. Returns whether any touching lane is inexact, and
 /// whether any is over the overlap limit.
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
 #[allow(clippy::too_many_arguments)] // the block, its scratch and results, the law's step
 fn evaluate_block<L: ContactLaw, const UNIFORM: bool, V: Lanes>(
