@@ -517,14 +517,8 @@ impl System {
                 self.timings.neighbors += t1.elapsed().as_secs_f64();
             }
             self.step += 1;
-            self.contact_stress = None;
-            let t2 = Instant::now();
-            let frictional = with_law!(self.law(), |law| {
-                self.evaluate_pairs(&law, dt)?;
-                law.frictional()
-            });
+            let frictional = self.evaluate_contacts(dt)?;
             let t3 = Instant::now();
-            self.timings.pairs += (t3 - t2).as_secs_f64();
             // the next step's check, before anything moves for it
             let next = if k + 1 < n {
                 Some(self.check_time_step_if_due(dt))
@@ -859,21 +853,28 @@ impl System {
     /// Contact forces (tangential increment over `slip_dt`), then gather them
     /// onto the particles and kick velocities by `kick_dt / 2`.
     fn evaluate(&mut self, slip_dt: f64, kick_dt: f64) -> Result<(), PhysicsError> {
-        self.contact_stress = None;
-        let t0 = Instant::now();
-        let frictional = with_law!(self.law(), |law| {
-            self.evaluate_pairs(&law, slip_dt)?;
-            law.frictional()
-        });
+        let frictional = self.evaluate_contacts(slip_dt)?;
         let t1 = Instant::now();
         let result = if frictional {
             self.gather_and_kick::<true>(kick_dt)
         } else {
             self.gather_and_kick::<false>(kick_dt)
         };
-        self.timings.pairs += (t1 - t0).as_secs_f64();
         self.timings.gather += t1.elapsed().as_secs_f64();
         result
+    }
+
+    /// The pair kernel through the law in force (tangential increment over
+    /// `slip_dt`), timed; returns whether that law is frictional.
+    fn evaluate_contacts(&mut self, slip_dt: f64) -> Result<bool, PhysicsError> {
+        self.contact_stress = None;
+        let t0 = Instant::now();
+        let frictional = with_law!(self.law(), |law| {
+            self.evaluate_pairs(&law, slip_dt)?;
+            law.frictional()
+        });
+        self.timings.pairs += t0.elapsed().as_secs_f64();
+        Ok(frictional)
     }
 
     fn evaluate_pairs<L: ContactLaw>(&mut self, law: &L, dt: f64) -> Result<(), PhysicsError> {
