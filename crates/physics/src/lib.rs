@@ -11,6 +11,7 @@ pub mod error;
 pub(crate) mod gather;
 pub(crate) mod integrate;
 pub(crate) mod kernel;
+pub mod linear_response;
 pub mod material;
 pub mod neighbor;
 pub mod packing;

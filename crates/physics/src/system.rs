@@ -9,12 +9,14 @@
 
 use super::cell::{Cell, wrap};
 use super::contact::{
-    ContactHistory, ContactLaw, ContactModel, Law, LawConstants, NormalDamping, with_law,
+    ContactHistory, ContactLaw, ContactModel, Law, LawConstants, NormalDamping, TangentialVariant,
+    with_law,
 };
 use super::error::{PhysicsError, check};
 use super::gather::{self, GatherPlan};
 use super::integrate;
 use super::kernel::{self, Histories, PairOutput, PairsMut, Scene};
+use super::linear_response::{Network, NetworkContact};
 use super::material::{Material, effective_radius, effective_shear, effective_young};
 use super::neighbor::NeighborList;
 use super::pair_passes::{self, PairView};
@@ -415,6 +417,47 @@ impl System {
                 }
             })
             .collect()
+    }
+
+    /// The contact network of the current state, linearisable: every
+    /// touching contact's geometry, stiffnesses and forces (see
+    /// [`crate::linear_response`]).
+    pub fn network(&self) -> Network {
+        with_law!(self.law(), |law| self.network_of(&law))
+    }
+
+    fn network_of<L: ContactLaw>(&self, law: &L) -> Network {
+        let (nl, p) = (&self.neighbors, &self.particles);
+        let contacts = self
+            .history
+            .iter()
+            .enumerate()
+            .filter(|(_, h)| h.delta > 0.0)
+            .map(|(q, h)| {
+                let r_star = pair_r_star(nl, &p.radius, q);
+                let (i, j) = (nl.pair_i[q], nl.pair_j[q]);
+                NetworkContact {
+                    i,
+                    j,
+                    branch: self.pair_branch(q),
+                    delta: h.delta,
+                    arm_i: p.radius[i as usize] - 0.5 * h.delta,
+                    arm_j: p.radius[j as usize] - 0.5 * h.delta,
+                    k_n: law.normal_stiffness(r_star, h.delta),
+                    k_t: law.tangential_stiffness(r_star, h.delta),
+                    normal_force: law.elastic_normal_force(r_star, h.delta),
+                    tangential: h.tangential,
+                    at_limit: law.sliding(r_star, &h),
+                }
+            })
+            .collect();
+        Network {
+            particles: self.len(),
+            volume: self.cell.volume(),
+            friction: if L::FRICTIONAL { self.friction } else { 0.0 },
+            rescale: self.params.contact.tangential == TangentialVariant::Rescale,
+            contacts,
+        }
     }
 
     /// Whether the law in force has a tangential spring (mu > 0).

@@ -96,6 +96,9 @@ pub trait ContactLaw: Sync + Send {
     fn tangential_stiffness(&self, r_star: f64, delta: f64) -> f64;
     /// Normal tangent stiffness dF_n/d delta at overlap `delta` > 0 (N/m).
     fn normal_stiffness(&self, r_star: f64, delta: f64) -> f64;
+    /// Elastic normal force at overlap `delta` > 0 (N), the dashpot's part
+    /// left out (a relaxed state is at rest).
+    fn elastic_normal_force(&self, r_star: f64, delta: f64) -> f64;
     /// Elastic energy a touching contact stores (J): the normal law's and
     /// the tangential spring's.
     fn energy(&self, r_star: f64, h: &ContactHistory) -> f64;
@@ -150,6 +153,10 @@ impl ContactLaw for Frictionless {
 
     fn normal_stiffness(&self, r_star: f64, delta: f64) -> f64 {
         model::hertz_normal_stiffness(self.e_star, r_star, delta)
+    }
+
+    fn elastic_normal_force(&self, r_star: f64, delta: f64) -> f64 {
+        hertz(self.e_star, r_star, delta).force
     }
 
     fn energy(&self, r_star: f64, h: &ContactHistory) -> f64 {
@@ -252,6 +259,10 @@ impl ContactLaw for HertzMindlin {
 
     fn normal_stiffness(&self, r_star: f64, delta: f64) -> f64 {
         model::hertz_normal_stiffness(self.e_star, r_star, delta)
+    }
+
+    fn elastic_normal_force(&self, r_star: f64, delta: f64) -> f64 {
+        hertz(self.e_star, r_star, delta).force
     }
 
     fn energy(&self, r_star: f64, h: &ContactHistory) -> f64 {

@@ -1,0 +1,1129 @@
+//! The stiffness of a relaxed packing from its contact network, without
+//! dynamics: the engine's force laws linearised about the equilibrium, the
+//! particles' non-affine response condensed out by a sparse direct solve.
+//!
+//! Degrees of freedom: the translation u and, with friction, the rotation
+//! theta of every load-bearing particle (rattlers removed, one particle's
+//! translation pinned against the rigid translations of the periodic
+//! cell), driven by an imposed strain eps (x -> (I + eps) x). For a contact
+//! (i, j) with branch l = x_j - x_i, L = |l|, n = l / L, P = I - n n,
+//! overlap delta, normal force F >= 0 (on i: -F n), tangential force F_t
+//! (on i) and lever arms a_i = R_i - delta/2, a_j = R_j - delta/2, the
+//! increments follow the engine's update rules one by one (SPEC 3, 4):
+//!
+//! - dl = u_j - u_i + eps l; d delta = -n.dl; dn = P dl / L;
+//! - normal: d(-F n) = k_n (n.dl) n - (F / L) P dl (k_n = 2 E* a, and the
+//!   force turning with the branch);
+//! - tangential, sticking: the spring's slip k_t P (dl - (a_i theta_i +
+//!   a_j theta_j) x n) (k_t = 8 G* a, the affine part included as the
+//!   engine adds it to every imposed strain); the stored force carried into
+//!   the new tangent plane, -n (dn.F_t), and turned by the twist
+//!   (theta_i + theta_j).n / 2 about n; with the rescale variant, scaled by
+//!   k_t(new)/k_t(old) where the overlap falls: F_t d delta / (2 delta);
+//! - tangential, sliding (a contact at the Coulomb limit, with unit
+//!   direction t = F_t / |F_t|, that the increment loads further): the
+//!   truncation to mu F_n keeps the sticking increment across t and
+//!   replaces its part along t by mu dF_n;
+//! - torques a_i n x F_t on i and a_j n x F_t on j, with d a = (n.dl) / 2;
+//! - stress sigma = (1/V) sum f (x) l: d sigma = (1/V) sum (df (x) l +
+//!   f (x) dl) - sigma tr(eps).
+//!
+//! Two rules are one-sided: the rescale acts only where the overlap falls,
+//! and a contact at the limit slides only where it is loaded further. So
+//! each strain column is solved for its own sign (the probes' forward
+//! sign), and its set of unloading and sliding contacts is found by
+//! iteration: solve with the sets the last solution implied, until they no
+//! longer change. The matrix is not symmetric (the turning tangential
+//! forces, the rescale and the sliding rule), so the solve is faer's sparse
+//! LU with partial pivoting; a frictionless packing has no rotations and no
+//! tangential terms.
+
+use faer::Mat;
+use faer::Side;
+use faer::prelude::Solve;
+use faer::sparse::linalg::solvers::Llt;
+use faer::sparse::{SparseColMat, Triplet};
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Which tangent the contacts at the Coulomb limit get.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Branch {
+    /// Every contact sticks: the response to the smallest probes.
+    Elastic,
+    /// A contact at the Coulomb limit that the increment loads further
+    /// slides (no tangential stiffness along its slip): the incrementally
+    /// frictionless branch of La Ragione et al.
+    Sliding,
+}
+
+impl Branch {
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::Elastic => "elastic",
+            Self::Sliding => "sliding",
+        }
+    }
+}
+
+/// The strain components, as the columns (and stress rows) of
+/// [`LinearResponse::voigt`]: zero-based (p, q).
+pub const COMPONENTS: [(usize, usize); 6] = [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)];
+
+/// "11", "22", ... of [`COMPONENTS`].
+pub const COMPONENT_LABELS: [&str; 6] = ["11", "22", "33", "12", "13", "23"];
+
+/// Row or column of the component (p, q) in [`COMPONENTS`].
+pub fn component_index(p: usize, q: usize) -> usize {
+    let (p, q) = (p.min(q), p.max(q));
+    COMPONENTS
+        .iter()
+        .position(|&c| c == (p, q))
+        .expect("p, q < 3")
+}
+
+/// One touching contact of a relaxed state, as the linearisation reads it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NetworkContact {
+    pub i: u32,
+    pub j: u32,
+    /// x_j - x_i, minimum image (m).
+    pub branch: Vector3<f64>,
+    /// Overlap (m), > 0.
+    pub delta: f64,
+    /// Lever arms from the centres to the contact point (m).
+    pub arm_i: f64,
+    pub arm_j: f64,
+    /// Normal and tangential stiffness (N/m): 2 E* a and 8 G* a (0 without friction).
+    pub k_n: f64,
+    pub k_t: f64,
+    /// Elastic normal force (N), repulsive positive.
+    pub normal_force: f64,
+    /// Tangential force on i from j (N).
+    pub tangential: Vector3<f64>,
+    /// At the Coulomb limit (to rounding: the truncation leaves it there).
+    pub at_limit: bool,
+}
+
+/// A relaxed state's contact network: what [`linear_response`] needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Network {
+    pub particles: usize,
+    /// Cell volume (m^3).
+    pub volume: f64,
+    /// Friction coefficient mu; 0: no rotations, no tangential terms.
+    pub friction: f64,
+    /// Whether the tangential force is rescaled with k_t on unloading.
+    pub rescale: bool,
+    pub contacts: Vec<NetworkContact>,
+}
+
+impl Network {
+    pub fn frictional(&self) -> bool {
+        self.friction > 0.0
+    }
+
+    /// Contact stress (1/V) sum f (x) l (Pa).
+    pub fn stress(&self) -> Matrix3<f64> {
+        let mut s = Matrix3::zeros();
+        for c in &self.contacts {
+            let n = c.branch / c.branch.norm();
+            s += (c.tangential - n * c.normal_force) * c.branch.transpose();
+        }
+        s / self.volume
+    }
+}
+
+/// What one strain column's solve did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ColumnReport {
+    /// "11", ..., "23".
+    pub component: String,
+    /// Sign of the strain the column was solved for (+1 or -1).
+    pub sign: f64,
+    /// |K x + b|_inf / |b|_inf of the final solve.
+    pub residual: f64,
+    /// Solves until the sets of unloading and sliding contacts settled.
+    pub iterations: u32,
+    /// Krylov iterations over those solves.
+    pub krylov_iterations: usize,
+    /// Whether they settled (within [`MAX_SET_ITERATIONS`]).
+    pub settled: bool,
+    /// Contacts whose overlap falls (rescaled, with the rescale variant).
+    pub unloading: usize,
+    /// Contacts at the limit that slide in this column (sliding branch).
+    pub sliding: usize,
+}
+
+/// The linear-response tensor of one branch, and how it was solved.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LinearResponse {
+    pub branch: Branch,
+    /// A_ijpq (Pa): row ij, column pq in the order of [`COMPONENTS`]; a
+    /// shear column is dSigma_ij / (2 e) of the strain eps_pq = eps_qp = e.
+    pub voigt: [[f64; 6]; 6],
+    pub columns: Vec<ColumnReport>,
+    /// Particles kept, and rattlers removed (fewer than the contacts a
+    /// particle needs to carry load, removed until none is left).
+    pub load_bearing: usize,
+    pub rattlers: usize,
+    /// Contacts between load-bearing particles, and those dropped with the rattlers.
+    pub contacts: usize,
+    pub rattler_contacts: usize,
+    /// Contacts of the network at the Coulomb limit.
+    pub at_limit: usize,
+    /// Unknowns of the solve.
+    pub unknowns: usize,
+    /// The solver, in words.
+    pub solver: String,
+    /// Largest residual over the columns.
+    pub residual: f64,
+}
+
+impl LinearResponse {
+    /// A_ijpq (Pa), zero-based indices, with the minor symmetries.
+    pub fn modulus(&self, i: usize, j: usize, p: usize, q: usize) -> f64 {
+        self.voigt[component_index(i, j)][component_index(p, q)]
+    }
+}
+
+/// Why a linear response could not be computed.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum LinearError {
+    #[error(
+        "no load-bearing particles: every one of the {particles} particles has fewer than {needed} contacts once rattlers are removed (is the packing jammed?)"
+    )]
+    NoNetwork { particles: usize, needed: usize },
+    #[error(
+        "the stiffness matrix of {unknowns} unknowns is singular ({cause}); {weak} load-bearing particles have only {needed} contacts, whose zero modes are the usual cause"
+    )]
+    Singular {
+        unknowns: usize,
+        cause: String,
+        weak: usize,
+        needed: usize,
+    },
+}
+
+/// Solves per column before giving up on settled sets.
+pub const MAX_SET_ITERATIONS: u32 = 30;
+
+/// Contacts a particle needs to carry load: d + 1 = 4 without friction
+/// (fewer cannot balance positive normal forces stably), 2 with friction.
+fn contacts_needed(frictional: bool) -> usize {
+    if frictional { 2 } else { 4 }
+}
+
+/// The linearised increments of one contact, as matrices on
+/// dl = u_j - u_i + eps l and on the rotations: the force on i,
+/// df = f_l dl + t_i th_i + t_j th_j (the normal force does not depend on
+/// the rotations), and the torques on i and j, ti_* and tj_*.
+#[derive(Debug, Clone, Copy)]
+struct Tangent {
+    f_l: Matrix3<f64>,
+    t_i: Matrix3<f64>,
+    t_j: Matrix3<f64>,
+    ti_l: Matrix3<f64>,
+    ti_i: Matrix3<f64>,
+    ti_j: Matrix3<f64>,
+    tj_l: Matrix3<f64>,
+    tj_i: Matrix3<f64>,
+    tj_j: Matrix3<f64>,
+}
+
+/// [u]x: the matrix of v -> u x v.
+fn cross_matrix(u: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -u.z, u.y, u.z, 0.0, -u.x, -u.y, u.x, 0.0)
+}
+
+/// The sticking tangential increment of a contact (see the module's
+/// comment): matrices on dl, theta_i and theta_j.
+fn sticking(
+    c: &NetworkContact,
+    unloading: bool,
+    rescale: bool,
+) -> (Matrix3<f64>, Matrix3<f64>, Matrix3<f64>) {
+    let len = c.branch.norm();
+    let n = c.branch / len;
+    let p = Matrix3::identity() - n * n.transpose();
+    let ft = c.tangential;
+    let mut t_l = p * c.k_t - n * ft.transpose() / len;
+    if rescale && unloading {
+        // F_t d delta / (2 delta), d delta = -n.dl
+        t_l -= ft * n.transpose() / (2.0 * c.delta);
+    }
+    let twist = (n.cross(&ft)) * n.transpose() * 0.5;
+    let nx = cross_matrix(&n);
+    (
+        t_l,
+        twist + nx * (c.k_t * c.arm_i),
+        twist + nx * (c.k_t * c.arm_j),
+    )
+}
+
+fn tangent(c: &NetworkContact, unloading: bool, sliding: bool, net: &Network) -> Tangent {
+    let len = c.branch.norm();
+    let n = c.branch / len;
+    let p = Matrix3::identity() - n * n.transpose();
+    let normal = n * n.transpose() * c.k_n - p * (c.normal_force / len);
+    if !net.frictional() {
+        let z = Matrix3::zeros();
+        return Tangent {
+            f_l: normal,
+
+            t_i: z,
+            t_j: z,
+            ti_l: z,
+            ti_i: z,
+            ti_j: z,
+            tj_l: z,
+            tj_i: z,
+            tj_j: z,
+        };
+    }
+    let (mut t_l, mut t_i, mut t_j) = sticking(c, unloading, net.rescale);
+    if sliding {
+        let t = c.tangential / c.tangential.norm();
+        let across = Matrix3::identity() - t * t.transpose();
+        // the rescale is along t: the truncation replaces it anyway
+        t_l = across * t_l - t * n.transpose() * (net.friction * c.k_n);
+        t_i = across * t_i;
+        t_j = across * t_j;
+    }
+    let ft = c.tangential;
+    let nx = cross_matrix(&n);
+    let arm_change = n.cross(&ft) * n.transpose() * 0.5;
+    let turning = cross_matrix(&ft) * p / len;
+    Tangent {
+        f_l: normal + t_l,
+        t_i,
+        t_j,
+        ti_l: arm_change - turning * c.arm_i + nx * t_l * c.arm_i,
+        ti_i: nx * t_i * c.arm_i,
+        ti_j: nx * t_j * c.arm_i,
+        tj_l: arm_change - turning * c.arm_j + nx * t_l * c.arm_j,
+        tj_i: nx * t_i * c.arm_j,
+        tj_j: nx * t_j * c.arm_j,
+    }
+}
+
+/// Where each particle's unknowns sit: translation and rotation offsets
+/// (None: removed as a rattler, or pinned).
+#[derive(Debug, Clone)]
+struct Unknowns {
+    translation: Vec<Option<usize>>,
+    rotation: Vec<Option<usize>>,
+    count: usize,
+}
+
+impl Unknowns {
+    fn new(load_bearing: &[bool], frictional: bool) -> Self {
+        let n = load_bearing.len();
+        let (mut translation, mut rotation) = (vec![None; n], vec![None; n]);
+        let mut count = 0;
+        let mut pinned = false;
+        for p in 0..n {
+            if !load_bearing[p] {
+                continue;
+            }
+            // the first load-bearing particle's translation is pinned: the
+            // periodic network's rigid translations are its zero modes
+            if pinned {
+                translation[p] = Some(count);
+                count += 3;
+            }
+            pinned = true;
+            if frictional {
+                rotation[p] = Some(count);
+                count += 3;
+            }
+        }
+        Self {
+            translation,
+            rotation,
+            count,
+        }
+    }
+}
+
+/// Iteratively drop particles with fewer than `needed` contacts among
+/// those kept; returns which particles carry load.
+fn load_bearing(net: &Network, needed: usize) -> Vec<bool> {
+    let mut keep = vec![true; net.particles];
+    loop {
+        let mut count = vec![0usize; net.particles];
+        for c in &net.contacts {
+            let (i, j) = (c.i as usize, c.j as usize);
+            if keep[i] && keep[j] {
+                count[i] += 1;
+                count[j] += 1;
+            }
+        }
+        let mut changed = false;
+        for p in 0..net.particles {
+            if keep[p] && count[p] < needed {
+                keep[p] = false;
+                changed = true;
+            }
+        }
+        if !changed {
+            return keep;
+        }
+    }
+}
+
+/// The increments of one contact given the unknowns: (dl, theta_i, theta_j).
+fn contact_motion(
+    c: &NetworkContact,
+    x: &[f64],
+    u: &Unknowns,
+    eps: &Matrix3<f64>,
+) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
+    let read =
+        |o: Option<usize>| o.map_or(Vector3::zeros(), |k| Vector3::new(x[k], x[k + 1], x[k + 2]));
+    let (i, j) = (c.i as usize, c.j as usize);
+    let dl = read(u.translation[j]) - read(u.translation[i]) + eps * c.branch;
+    (dl, read(u.rotation[i]), read(u.rotation[j]))
+}
+
+/// One column's matrix and right-hand side for the given sets: K (triplets)
+/// and b with K x + b = 0 the linearised balance of forces and torques.
+fn assemble(
+    net: &Network,
+    kept: &[usize],
+    tangents: &[Tangent],
+    u: &Unknowns,
+    eps: &Matrix3<f64>,
+) -> (Vec<Triplet<usize, usize, f64>>, Vec<f64>) {
+    let mut triplets = Vec::with_capacity(kept.len() * 144);
+    let mut b = vec![0.0; u.count];
+    let mut block = |rows: Option<usize>, cols: Option<usize>, m: &Matrix3<f64>| {
+        if let (Some(r), Some(c)) = (rows, cols) {
+            for a in 0..3 {
+                for k in 0..3 {
+                    triplets.push(Triplet::new(r + a, c + k, m[(a, k)]));
+                }
+            }
+        }
+    };
+    for (&k, t) in kept.iter().zip(tangents) {
+        let c = &net.contacts[k];
+        let (i, j) = (c.i as usize, c.j as usize);
+        let (ui, uj) = (u.translation[i], u.translation[j]);
+        let (ri, rj) = (u.rotation[i], u.rotation[j]);
+        // rows: force on i (+df), torque on i, force on j (-df), torque on j;
+        // columns: u_i (-d/d dl), u_j (+d/d dl), theta_i, theta_j
+        for (row, l, th_i, th_j) in [
+            (ui, t.f_l, t.t_i, t.t_j),
+            (ri, t.ti_l, t.ti_i, t.ti_j),
+            (uj, -t.f_l, -t.t_i, -t.t_j),
+            (rj, t.tj_l, t.tj_i, t.tj_j),
+        ] {
+            block(row, ui, &-l);
+            block(row, uj, &l);
+            block(row, ri, &th_i);
+            block(row, rj, &th_j);
+            if let Some(r) = row {
+                let g = l * (eps * c.branch);
+                for a in 0..3 {
+                    b[r + a] += g[a];
+                }
+            }
+        }
+    }
+    (triplets, b)
+}
+
+/// The linear response of `net` on `branch`, each column solved for the
+/// strain sign `signs[k]` of [`COMPONENTS`]`[k]` (the probes' forward sign;
+/// +1 where there is none).
+pub fn linear_response(
+    net: &Network,
+    branch: Branch,
+    signs: [f64; 6],
+) -> Result<LinearResponse, LinearError> {
+    let mut all = linear_responses(net, &[branch], signs)?;
+    Ok(all.remove(0))
+}
+
+/// [`linear_response`] for several branches, sharing the factorization.
+pub fn linear_responses(
+    net: &Network,
+    branches: &[Branch],
+    signs: [f64; 6],
+) -> Result<Vec<LinearResponse>, LinearError> {
+    // one thread per solve, so that the bits do not depend on a thread
+    // count (the pipeline runs its tasks side by side)
+    faer::set_global_parallelism(faer::Par::Seq);
+    let frictional = net.frictional();
+    let needed = contacts_needed(frictional);
+    let keep = load_bearing(net, needed);
+    let load_bearing_count = keep.iter().filter(|&&k| k).count();
+    if load_bearing_count == 0 {
+        return Err(LinearError::NoNetwork {
+            particles: net.particles,
+            needed,
+        });
+    }
+    let kept: Vec<usize> = (0..net.contacts.len())
+        .filter(|&k| {
+            let c = &net.contacts[k];
+            keep[c.i as usize] && keep[c.j as usize]
+        })
+        .collect();
+    let u = Unknowns::new(&keep, frictional);
+    let weak = {
+        let mut count = vec![0usize; net.particles];
+        for &k in &kept {
+            count[net.contacts[k].i as usize] += 1;
+            count[net.contacts[k].j as usize] += 1;
+        }
+        count.iter().filter(|&&c| c == needed).count()
+    };
+    let singular = |cause: String| LinearError::Singular {
+        unknowns: u.count,
+        cause,
+        weak,
+        needed,
+    };
+    let preconditioner = Preconditioner::new(net, &kept, &u).map_err(singular)?;
+    let stress0 = net.stress();
+    let at_limit = kept.iter().filter(|&&k| net.contacts[k].at_limit).count();
+    let mut out = Vec::with_capacity(branches.len());
+    for &branch in branches {
+        let mut voigt = [[0.0; 6]; 6];
+        let mut columns = Vec::with_capacity(6);
+        for (col, &(p, q)) in COMPONENTS.iter().enumerate() {
+            let sign = if signs[col] < 0.0 { -1.0 } else { 1.0 };
+            let mut eps = Matrix3::zeros();
+            eps[(p, q)] = sign;
+            eps[(q, p)] = sign;
+            let solved = solve_column(net, &kept, &u, &eps, branch, &preconditioner)
+                .map_err(|cause| singular(format!("column {}: {cause}", COMPONENT_LABELS[col])))?;
+            // the stress change of the solution
+            let mut dsigma = Matrix3::zeros();
+            for (&k, t) in kept.iter().zip(&solved.tangents) {
+                let c = &net.contacts[k];
+                let (dl, th_i, th_j) = contact_motion(c, &solved.x, &u, &eps);
+                let df = t.f_l * dl + t.t_i * th_i + t.t_j * th_j;
+                let n = c.branch / c.branch.norm();
+                let f = c.tangential - n * c.normal_force;
+                dsigma += df * c.branch.transpose() + f * dl.transpose();
+            }
+            dsigma = dsigma / net.volume - stress0 * eps.trace();
+            // shear columns: dSigma = 2 A e
+            let per_unit = sign * if p == q { 1.0 } else { 2.0 };
+            for (row, &(i, j)) in COMPONENTS.iter().enumerate() {
+                voigt[row][col] = dsigma[(i, j)] / per_unit;
+            }
+            columns.push(ColumnReport {
+                component: COMPONENT_LABELS[col].to_string(),
+                sign,
+                residual: solved.residual,
+                iterations: solved.iterations,
+                krylov_iterations: solved.krylov_iterations,
+                settled: solved.settled,
+                unloading: solved.sets.iter().filter(|s| s.0).count(),
+                sliding: solved.sets.iter().filter(|s| s.1).count(),
+            });
+        }
+        let residual = columns.iter().fold(0.0f64, |m, c| m.max(c.residual));
+        out.push(LinearResponse {
+            branch,
+            voigt,
+            columns,
+            load_bearing: load_bearing_count,
+            rattlers: net.particles - load_bearing_count,
+            contacts: kept.len(),
+            rattler_contacts: net.contacts.len() - kept.len(),
+            at_limit,
+            unknowns: u.count,
+            solver: SOLVER.to_string(),
+            residual,
+        });
+    }
+    Ok(out)
+}
+
+/// The solve, in words (for provenance).
+pub const SOLVER: &str = "GMRES(60), right-preconditioned by the sparse Cholesky factor (faer 0.24, sequential) of the contact springs' stiffness; relative residual 1e-12";
+
+/// Relative residual |K x + b|_2 / |b|_2 the Krylov solve stops at.
+pub const TOLERANCE: f64 = 1e-12;
+/// Krylov iterations per solve before giving up.
+pub const MAX_KRYLOV_ITERATIONS: usize = 2000;
+const RESTART: usize = 60;
+/// Relative diagonal shift of the preconditioner (see [`Preconditioner::new`]).
+const SHIFT: f64 = 1e-9;
+
+/// The Cholesky factor of the contact springs' stiffness (k_n n n and k_t
+/// P with their lever arms, no pre-stress and no one-sided rules): a
+/// symmetric positive definite matrix once rattlers and the rigid
+/// translation are removed, close enough to the full tangent that a few
+/// Krylov iterations finish the solve.
+struct Preconditioner {
+    llt: Llt<usize, f64>,
+}
+
+impl Preconditioner {
+    fn new(net: &Network, kept: &[usize], u: &Unknowns) -> Result<Self, String> {
+        let springs: Vec<Tangent> = kept
+            .iter()
+            .map(|&k| {
+                let bare = NetworkContact {
+                    normal_force: 0.0,
+                    tangential: Vector3::zeros(),
+                    ..net.contacts[k]
+                };
+                tangent(&bare, false, false, net)
+            })
+            .collect();
+        let (triplets, _) = assemble(net, kept, &springs, u, &Matrix3::zeros());
+        // K is d(net force)/dx, negative definite: factor -K, its diagonal
+        // raised by 1e-9 of itself so that the springs' own zero modes (a
+        // particle with two contacts rolls between them) do not stop the
+        // factorization; only the preconditioner changes, not the answer
+        let mut negated: Vec<Triplet<usize, usize, f64>> = triplets
+            .iter()
+            .map(|t| Triplet::new(t.row, t.col, -t.val))
+            .collect();
+        let mut diagonal = vec![0.0; u.count];
+        for t in &negated {
+            if t.row == t.col {
+                diagonal[t.row] += t.val;
+            }
+        }
+        negated.extend(
+            diagonal
+                .iter()
+                .enumerate()
+                .map(|(r, d)| Triplet::new(r, r, SHIFT * d)),
+        );
+        let s = SparseColMat::<usize, f64>::try_new_from_triplets(u.count, u.count, &negated)
+            .map_err(|e| format!("assembly: {e:?}"))?;
+        let llt = s
+            .sp_cholesky(Side::Lower)
+            .map_err(|e| format!("the springs' stiffness is not positive definite ({e:?})"))?;
+        Ok(Self { llt })
+    }
+
+    /// z = (-K_springs)^-1 r: a step towards the solution of K x = -r.
+    fn apply(&self, r: &[f64]) -> Vec<f64> {
+        let m = Mat::<f64>::from_fn(r.len(), 1, |k, _| r[k]);
+        let z = self.llt.solve(&m);
+        (0..r.len()).map(|k| -z[(k, 0)]).collect()
+    }
+}
+
+/// One column solved: the unknowns, the final sets and tangents, and how.
+struct Solved {
+    x: Vec<f64>,
+    sets: Vec<(bool, bool)>,
+    tangents: Vec<Tangent>,
+    residual: f64,
+    iterations: u32,
+    krylov_iterations: usize,
+    settled: bool,
+}
+
+fn solve_column(
+    net: &Network,
+    kept: &[usize],
+    u: &Unknowns,
+    eps: &Matrix3<f64>,
+    branch: Branch,
+    pre: &Preconditioner,
+) -> Result<Solved, String> {
+    // the sets the affine motion implies, then those of each solution
+    let mut x = vec![0.0; u.count];
+    let mut sets = contact_sets(net, kept, &x, u, eps, branch);
+    let mut iterations = 0;
+    let mut krylov_iterations = 0;
+    loop {
+        iterations += 1;
+        let tangents: Vec<Tangent> = kept
+            .iter()
+            .zip(&sets)
+            .map(|(&k, s)| tangent(&net.contacts[k], s.0, s.1, net))
+            .collect();
+        let (triplets, b) = assemble(net, kept, &tangents, u, eps);
+        let k = SparseColMat::<usize, f64>::try_new_from_triplets(u.count, u.count, &triplets)
+            .map_err(|e| format!("assembly: {e:?}"))?;
+        let minus_b: Vec<f64> = b.iter().map(|v| -v).collect();
+        let (next_x, used) = gmres(&k, pre, &minus_b, &x);
+        krylov_iterations += used;
+        x = next_x;
+        if x.iter().any(|v| !v.is_finite()) {
+            return Err("the solution is not finite (a zero mode?)".into());
+        }
+        let kx = multiply(&k, &x);
+        let scale = norm(&b);
+        let residual = norm(&kx.iter().zip(&b).map(|(a, c)| a + c).collect::<Vec<_>>())
+            / scale.max(f64::MIN_POSITIVE);
+        if residual > 1e-8 {
+            return Err(format!(
+                "relative residual {residual:.2e} after {krylov_iterations} Krylov iterations"
+            ));
+        }
+        let next = contact_sets(net, kept, &x, u, eps, branch);
+        let settled = next == sets;
+        if settled || iterations >= MAX_SET_ITERATIONS {
+            return Ok(Solved {
+                x,
+                sets,
+                tangents,
+                residual,
+                iterations,
+                krylov_iterations,
+                settled,
+            });
+        }
+        sets = next;
+    }
+}
+
+fn norm(v: &[f64]) -> f64 {
+    v.iter().map(|a| a * a).sum::<f64>().sqrt()
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+fn multiply(k: &SparseColMat<usize, f64>, x: &[f64]) -> Vec<f64> {
+    let m = Mat::<f64>::from_fn(x.len(), 1, |r, _| x[r]);
+    let y = k * &m;
+    (0..x.len()).map(|r| y[(r, 0)]).collect()
+}
+
+/// Restarted GMRES for K x = rhs from `x0`, right-preconditioned (Saad,
+/// Iterative Methods for Sparse Linear Systems, 9.3.2), modified
+/// Gram-Schmidt and Givens rotations; sequential, so the same bits every
+/// time. Returns x and the iterations used.
+fn gmres(
+    k: &SparseColMat<usize, f64>,
+    pre: &Preconditioner,
+    rhs: &[f64],
+    x0: &[f64],
+) -> (Vec<f64>, usize) {
+    let target = TOLERANCE * norm(rhs);
+    let mut x = x0.to_vec();
+    let mut used = 0;
+    while used < MAX_KRYLOV_ITERATIONS {
+        let kx = multiply(k, &x);
+        let r: Vec<f64> = rhs.iter().zip(&kx).map(|(a, b)| a - b).collect();
+        let beta = norm(&r);
+        if beta <= target {
+            break;
+        }
+        let mut v: Vec<Vec<f64>> = vec![r.iter().map(|a| a / beta).collect()];
+        let mut z: Vec<Vec<f64>> = Vec::new();
+        let mut h = vec![vec![0.0; RESTART]; RESTART + 1];
+        let (mut cs, mut sn) = (vec![0.0; RESTART], vec![0.0; RESTART]);
+        let mut g = vec![0.0; RESTART + 1];
+        g[0] = beta;
+        let mut steps = 0;
+        for j in 0..RESTART {
+            z.push(pre.apply(&v[j]));
+            let mut w = multiply(k, &z[j]);
+            for (i, vi) in v.iter().enumerate() {
+                h[i][j] = dot(&w, vi);
+                for (a, b) in w.iter_mut().zip(vi) {
+                    *a -= h[i][j] * b;
+                }
+            }
+            h[j + 1][j] = norm(&w);
+            for i in 0..j {
+                let t = cs[i] * h[i][j] + sn[i] * h[i + 1][j];
+                h[i + 1][j] = -sn[i] * h[i][j] + cs[i] * h[i + 1][j];
+                h[i][j] = t;
+            }
+            let d = h[j][j].hypot(h[j + 1][j]);
+            (cs[j], sn[j]) = if d > 0.0 {
+                (h[j][j] / d, h[j + 1][j] / d)
+            } else {
+                (1.0, 0.0)
+            };
+            h[j][j] = d;
+            h[j + 1][j] = 0.0;
+            g[j + 1] = -sn[j] * g[j];
+            g[j] *= cs[j];
+            steps = j + 1;
+            used += 1;
+            let next_norm = norm(&w);
+            if g[j + 1].abs() <= target || next_norm == 0.0 || used >= MAX_KRYLOV_ITERATIONS {
+                break;
+            }
+            v.push(w.iter().map(|a| a / next_norm).collect());
+        }
+        // back substitution for the least-squares coefficients
+        let mut y = vec![0.0; steps];
+        for i in (0..steps).rev() {
+            let s: f64 = (i + 1..steps).map(|l| h[i][l] * y[l]).sum();
+            y[i] = (g[i] - s) / h[i][i];
+        }
+        for (yi, zi) in y.iter().zip(&z) {
+            for (a, b) in x.iter_mut().zip(zi) {
+                *a += yi * b;
+            }
+        }
+    }
+    (x, used)
+}
+
+/// Each kept contact's (unloading, sliding) for the motion `x`: unloading
+/// where the overlap falls (-n.dl < 0; only with the rescale variant), and
+/// on the sliding branch, sliding where a contact at the limit is loaded
+/// past it (t.dF_t of the sticking increment > mu dF_n).
+fn contact_sets(
+    net: &Network,
+    kept: &[usize],
+    x: &[f64],
+    u: &Unknowns,
+    eps: &Matrix3<f64>,
+    branch: Branch,
+) -> Vec<(bool, bool)> {
+    kept.iter()
+        .map(|&k| {
+            let c = &net.contacts[k];
+            let (dl, th_i, th_j) = contact_motion(c, x, u, eps);
+            let n = c.branch / c.branch.norm();
+            let d_delta = -n.dot(&dl);
+            let unloading = net.rescale && d_delta < 0.0;
+            let sliding = branch == Branch::Sliding && net.frictional() && c.at_limit && {
+                let (t_l, t_i, t_j) = sticking(c, unloading, net.rescale);
+                let dft = t_l * dl + t_i * th_i + t_j * th_j;
+                let t = c.tangential / c.tangential.norm();
+                t.dot(&dft) > net.friction * c.k_n * d_delta
+            };
+            (unloading, sliding)
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cell::Cell;
+    use crate::contact::{
+        ContactHistory, ContactLaw, HertzMindlin, PairKinematics, TangentialVariant, hertz,
+    };
+    use crate::material::{Material, effective_shear, effective_young};
+    use crate::particles::Particles;
+    use crate::system::{EngineParams, System};
+
+    const R: f64 = 1e-4;
+
+    fn law(variant: TangentialVariant, friction: f64) -> HertzMindlin {
+        let g = Material::GLASS;
+        HertzMindlin {
+            e_star: effective_young(&g, &g),
+            g_star: effective_shear(&g, &g),
+            friction,
+            damping: None,
+            variant,
+        }
+    }
+
+    /// Two glass spheres of radius R touching along a tilted branch, with
+    /// a stored tangential force `ft_share` of the Coulomb limit.
+    fn pair(hm: &HertzMindlin, ft_share: f64) -> NetworkContact {
+        let delta = 1e-7;
+        let dir = Vector3::new(0.6, 0.48, 0.64).normalize();
+        let r_star = R / 2.0;
+        let hz = hertz(hm.e_star, r_star, delta);
+        let t = dir.cross(&Vector3::new(0.0, 0.0, 1.0)).normalize();
+        NetworkContact {
+            i: 0,
+            j: 1,
+            branch: dir * (2.0 * R - delta),
+            delta,
+            arm_i: R - delta / 2.0,
+            arm_j: R - delta / 2.0,
+            k_n: hm.normal_stiffness(r_star, delta),
+            k_t: hm.tangential_stiffness(r_star, delta),
+            normal_force: hz.force,
+            tangential: t * (ft_share * hm.friction * hz.force),
+            at_limit: ft_share >= 1.0,
+        }
+    }
+
+    /// The force on i and the torques on i and j after the pair moves by
+    /// (u_i, theta_i, u_j, theta_j) in one step of the engine's law.
+    fn law_after(
+        hm: &HertzMindlin,
+        c: &NetworkContact,
+        motion: &[Vector3<f64>; 4],
+    ) -> [Vector3<f64>; 3] {
+        let [ui, thi, uj, thj] = *motion;
+        let l = c.branch + uj - ui;
+        let n = l / l.norm();
+        let delta = 2.0 * R - l.norm();
+        let k = PairKinematics {
+            normal: n,
+            delta,
+            r_star: R / 2.0,
+            inv_m_star: 0.0,
+            arm_i: R - delta / 2.0,
+            arm_j: R - delta / 2.0,
+            dv: uj - ui,
+            wi: thi,
+            wj: thj,
+        };
+        let h = ContactHistory {
+            tangential: c.tangential,
+            delta: c.delta,
+        };
+        let f = hm.contact(&k, &h, 1.0);
+        let lever = n.cross(&f.tangential);
+        [
+            f.tangential - n * f.normal,
+            lever * k.arm_i,
+            lever * k.arm_j,
+        ]
+    }
+
+    /// The same from the linearisation.
+    fn linear(
+        hm: &HertzMindlin,
+        c: &NetworkContact,
+        motion: &[Vector3<f64>; 4],
+        sliding: bool,
+    ) -> [Vector3<f64>; 3] {
+        let net = Network {
+            particles: 2,
+            volume: 1.0,
+            friction: hm.friction,
+            rescale: hm.variant == TangentialVariant::Rescale,
+            contacts: vec![*c],
+        };
+        let [ui, thi, uj, thj] = *motion;
+        let dl = uj - ui;
+        let unloading = c.branch.dot(&dl) > 0.0;
+        let t = tangent(c, unloading, sliding, &net);
+        [
+            t.f_l * dl + t.t_i * thi + t.t_j * thj,
+            t.ti_l * dl + t.ti_i * thi + t.ti_j * thj,
+            t.tj_l * dl + t.tj_i * thi + t.tj_j * thj,
+        ]
+    }
+
+    /// The increments of one contact against the engine's own law moved by
+    /// a small step (forward differences at h and h/2, extrapolated), for
+    /// approach and separation, a stored tangential force, both variants,
+    /// and at the Coulomb limit loaded further. Before that, the analytic
+    /// stiffnesses: Hertz k_n = 2 E* a along n and Mindlin k_t = 8 G* a
+    /// across it, for a contact without stored force.
+    #[test]
+    fn two_spheres_follow_the_engines_law_to_first_order() {
+        let hm = law(TangentialVariant::Rescale, 0.5);
+        let bare = pair(&hm, 0.0);
+        let a = (R / 2.0 * bare.delta).sqrt();
+        let n = bare.branch.normalize();
+        let h = 1e-11;
+        let approach = linear(
+            &hm,
+            &bare,
+            &[Vector3::zeros(), Vector3::zeros(), -n * h, Vector3::zeros()],
+            false,
+        );
+        // -F n grows by k_n h along -n
+        let k_n = -approach[0].dot(&n) / h;
+        assert!(
+            (k_n / (2.0 * hm.e_star * a) - 1.0).abs() < 1e-12,
+            "k_n {k_n}"
+        );
+        let across = n.cross(&Vector3::new(0.0, 0.0, 1.0)).normalize();
+        let slid = linear(
+            &hm,
+            &bare,
+            &[
+                Vector3::zeros(),
+                Vector3::zeros(),
+                across * h,
+                Vector3::zeros(),
+            ],
+            false,
+        );
+        // the tangential force on i follows j, less the normal force turning
+        let k_t = slid[0].dot(&across) / h + bare.normal_force / bare.branch.norm();
+        assert!(
+            (k_t / (8.0 * hm.g_star * a) - 1.0).abs() < 1e-12,
+            "k_t {k_t}"
+        );
+
+        let motions = [
+            // j approaches and rolls, i turns about an oblique axis
+            [
+                Vector3::new(0.2, -0.1, 0.3),
+                Vector3::new(1e4, -2e4, 0.5e4),
+                Vector3::new(-0.5, 0.4, -0.2),
+                Vector3::new(-0.3e4, 0.1e4, 2e4),
+            ],
+            // the pair separates along n, with a twist about it
+            [
+                -n * 0.6,
+                n * 1e4,
+                Vector3::new(0.1, 0.2, -0.1) + n * 0.4,
+                n * 3e4 + Vector3::new(0.0, 1e4, 0.0),
+            ],
+        ];
+        for variant in [TangentialVariant::Rescale, TangentialVariant::Plain] {
+            let hm = law(variant, 0.5);
+            for share in [0.0, 0.6] {
+                let c = pair(&hm, share);
+                for m in &motions {
+                    let what = format!("{variant:?}, F_t {share} of the limit");
+                    agrees_with_the_law(&hm, &c, &m.map(|v| v * h), false, &what);
+                }
+            }
+            // at the limit, slipping further along F_t while approaching
+            let c = pair(&hm, 1.0);
+            let t = c.tangential.normalize();
+            let further = [
+                Vector3::zeros(),
+                n * (2e3 * h),
+                (t - n * 0.3) * h,
+                Vector3::zeros(),
+            ];
+            agrees_with_the_law(&hm, &c, &further, true, &format!("{variant:?}, sliding"));
+        }
+    }
+
+    /// The increments `linear` gives for `motion` against the law's, by
+    /// forward differences at the motion and half of it, extrapolated
+    /// (Richardson), within 1e-6 of the force increment.
+    fn agrees_with_the_law(
+        hm: &HertzMindlin,
+        c: &NetworkContact,
+        motion: &[Vector3<f64>; 4],
+        sliding: bool,
+        what: &str,
+    ) {
+        let lin = linear(hm, c, motion, sliding);
+        let before = law_after(hm, c, &[Vector3::zeros(); 4]);
+        let difference = |s: f64| {
+            let after = law_after(hm, c, &motion.map(|v| v * s));
+            [0, 1, 2].map(|k| (after[k] - before[k]) / s)
+        };
+        let (d1, d2) = (difference(1.0), difference(0.5));
+        for k in 0..3 {
+            let fd = d2[k] * 2.0 - d1[k];
+            let scale = lin[0].norm().max(lin[k].norm());
+            assert!(
+                (fd - lin[k]).norm() <= 1e-6 * scale,
+                "{what}, row {k}: {fd:?} against {:?}",
+                lin[k]
+            );
+        }
+    }
+
+    /// A simple cubic lattice of spheres under isotropic compression (every
+    /// particle a centre of symmetry, so the response is affine), against
+    /// its analytic tensor with the pre-stress terms: A1111 = k_n / L,
+    /// A2211 = A1122 = F / L^2, A1212 = k_t / (2 L) - F / L^2, for spacing L
+    /// and contact force F (with friction; A1212 = -F / L^2 without).
+    #[test]
+    fn a_cubic_lattice_has_its_analytic_tensor() {
+        let (m, delta) = (4usize, 2e-7);
+        let spacing = 2.0 * R - delta;
+        let side = spacing * m as f64;
+        let mut positions = Vec::new();
+        for a in 0..m {
+            for b in 0..m {
+                for c in 0..m {
+                    positions.push(Vector3::new(a as f64, b as f64, c as f64) / m as f64);
+                }
+            }
+        }
+        let g = Material::GLASS;
+        for friction in [0.0, 0.5] {
+            let particles =
+                Particles::new(positions.clone(), vec![R; positions.len()], &g).unwrap();
+            let sys = System::new(
+                Cell::cubic(side).unwrap(),
+                particles,
+                g,
+                friction,
+                EngineParams::default(),
+            )
+            .unwrap();
+            let net = sys.network();
+            assert_eq!(net.contacts.len(), 3 * m * m * m);
+            let hm = law(TangentialVariant::Rescale, friction);
+            let r_star = R / 2.0;
+            let (k_n, f) = (
+                hm.normal_stiffness(r_star, delta),
+                hertz(hm.e_star, r_star, delta).force,
+            );
+            let k_t = if friction > 0.0 {
+                hm.tangential_stiffness(r_star, delta)
+            } else {
+                0.0
+            };
+            let l = spacing;
+            let signs = [-1.0, 1.0, 1.0, 1.0, 1.0, 1.0];
+            let r = linear_response(&net, Branch::Elastic, signs).unwrap();
+            let close = |got: f64, want: f64, what: &str| {
+                assert!(
+                    (got - want).abs() <= 1e-9 * (k_n / l),
+                    "mu {friction} {what}: {got:e} against {want:e}"
+                );
+            };
+            close(r.modulus(0, 0, 0, 0), k_n / l, "A1111");
+            close(r.modulus(2, 2, 2, 2), k_n / l, "A3333");
+            close(r.modulus(1, 1, 0, 0), f / (l * l), "A2211");
+            close(r.modulus(0, 0, 1, 1), f / (l * l), "A1122");
+            close(
+                r.modulus(0, 1, 0, 1),
+                k_t / (2.0 * l) - f / (l * l),
+                "A1212",
+            );
+            close(
+                r.modulus(1, 2, 1, 2),
+                k_t / (2.0 * l) - f / (l * l),
+                "A2323",
+            );
+            close(r.modulus(0, 1, 0, 0), 0.0, "A1211");
+            assert_eq!(r.rattlers, 0);
+            assert!(r.residual < 1e-10, "{:?}", r.columns);
+        }
+    }
+
+    /// Spheres that touch no one carry no load: a clear error, not a NaN.
+    #[test]
+    fn a_loose_packing_is_refused_by_name() {
+        let g = Material::GLASS;
+        let particles = Particles::new(
+            vec![Vector3::new(0.1, 0.1, 0.1), Vector3::new(0.6, 0.6, 0.6)],
+            vec![R; 2],
+            &g,
+        )
+        .unwrap();
+        let sys = System::new(
+            Cell::cubic(1e-2).unwrap(),
+            particles,
+            g,
+            0.5,
+            EngineParams::default(),
+        )
+        .unwrap();
+        let err = linear_response(&sys.network(), Branch::Elastic, [1.0; 6]).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                LinearError::NoNetwork {
+                    particles: 2,
+                    needed: 2
+                }
+            ),
+            "{err}"
+        );
+        assert!(
+            err.to_string().contains("no load-bearing particles"),
+            "{err}"
+        );
+    }
+}
