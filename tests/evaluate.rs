@@ -8,11 +8,16 @@ use shearband::analysis::acoustic::{
     Coefficients, LocalizationParams, Moduli, StiffnessTensor, Verdict,
 };
 use shearband::analysis::plateau::PlateauParams;
+use shearband::physics::linear_response::{Branch, COMPONENTS, LinearResponse};
 use shearband::physics::relax::RelaxReport;
 use shearband::stages::assemble::{
     LabelledProbe, PlateauChoice, StateTensor, assemble, component_name,
 };
-use shearband::stages::evaluate::{EvaluateInput, PreparedSummary, StateInput, evaluate};
+use shearband::stages::evaluate::{
+    EvaluateInput, PreparedSummary, StateInput, TensorSource, evaluate,
+};
+use shearband::stages::linear::LinearTensor;
+use shearband::stages::probe::ForwardSigns;
 use shearband::stages::probe::{ContactChanges, Direction, ProbeResult, Sign, amplitudes};
 
 const GS: f64 = 29e9;
@@ -216,12 +221,14 @@ fn input_of<'a>(gammas: &[f64], tensors: &'a [StateTensor]) -> EvaluateInput<'a>
                 qt_over_p0: 0.0,
                 snapshot: "0".repeat(64),
                 tensor,
+                linear: None,
             })
             .collect(),
         peak_q_over_p0: Some(1.0),
         peak_gamma_over_delta0: Some(0.8),
         peak_reached: true,
         qt_peak_gamma_over_delta0: Some(0.25),
+        tensor: TensorSource::Probes,
     }
 }
 
@@ -413,4 +420,85 @@ fn plateaus_carry_their_contact_changes_and_sliding_is_not_elastic() {
     }
     // the others keep theirs
     assert!(t.used("A2222").is_some());
+}
+
+/// A linear-response tensor holding `a` on `branch` (nothing of a solve).
+fn linear_of(a: &StiffnessTensor, branch: Branch) -> LinearResponse {
+    let mut voigt = [[0.0; 6]; 6];
+    for (r, &(i, j)) in COMPONENTS.iter().enumerate() {
+        for (c, &(p, q)) in COMPONENTS.iter().enumerate() {
+            voigt[r][c] = a.get(i, j, p, q);
+        }
+    }
+    LinearResponse {
+        branch,
+        voigt,
+        columns: Vec::new(),
+        load_bearing: 100,
+        rattlers: 0,
+        contacts: 300,
+        rattler_contacts: 0,
+        at_limit: 0,
+        may_slide: 0,
+        unknowns: 600,
+        solver: "synthetic".into(),
+        residual: 0.0,
+    }
+}
+
+/// The designed path fed as linear-response tensors (`analysis.tensor =
+/// "sliding"`), while the probes hold an isotropic tensor at every state:
+/// the onset is the designed one, the report gives both branches beside
+/// the probes, `used` is the sliding branch's, and the onset of each
+/// source is listed (the probes' isotropic path has none).
+#[test]
+fn a_linear_response_feeds_the_acoustic_tensor_when_asked() {
+    let psi_star = 50.0;
+    let iso = StiffnessTensor::isotropic(2e8, 1.2e8);
+    let ts = [0.0, 0.5, 1.5, 2.0];
+    let probes: Vec<StateTensor> = (0..5).map(|k| tensor_state(&iso, &k.to_string())).collect();
+    let mut linear = vec![LinearTensor {
+        forward: ForwardSigns::ISOTROPIC,
+        responses: vec![
+            linear_of(&iso, Branch::Elastic),
+            linear_of(&iso, Branch::Sliding),
+        ],
+    }];
+    for &t in &ts {
+        let a = StiffnessTensor::transversely_isotropic_from_moduli(&moduli_at(t, psi_star), 0.6e8);
+        linear.push(LinearTensor {
+            forward: ForwardSigns::ISOTROPIC,
+            responses: vec![
+                linear_of(&iso, Branch::Elastic),
+                linear_of(&a, Branch::Sliding),
+            ],
+        });
+    }
+    let mut input = input_of(&[0.0, 0.1, 0.2, 0.3, 0.4], &probes);
+    for (s, l) in input.states.iter_mut().zip(&linear) {
+        s.linear = Some(l);
+    }
+    input.tensor = TensorSource::Sliding;
+    let report = evaluate(&input, &LocalizationParams::default()).unwrap();
+    assert_eq!(report.tensor, TensorSource::Sliding);
+    let onset = report.onset_gamma_over_delta0.expect("an onset");
+    assert!((0.2..=0.3).contains(&onset), "onset {onset}");
+    assert_eq!(report.onset_bracket, Some([0.2, 0.3]));
+    assert!((report.psi_deg.unwrap() - psi_star).abs() < 3.0);
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    let last = &report.states[4].moduli["A3311"];
+    let designed = moduli_at(2.0, psi_star).a3311;
+    assert!((last.linear_sliding.unwrap() / designed - 1.0).abs() < 1e-12);
+    assert_eq!(last.used, last.linear_sliding);
+    assert!((last.linear_elastic.unwrap() / iso.get(2, 2, 0, 0) - 1.0).abs() < 1e-12);
+    assert!((last.elastic.unwrap() / iso.get(2, 2, 0, 0) - 1.0).abs() < 1e-9);
+    let by: Vec<(TensorSource, Option<f64>)> = report
+        .onset_by_tensor
+        .iter()
+        .map(|o| (o.tensor, o.onset_gamma_over_delta0))
+        .collect();
+    assert_eq!(by.len(), 3, "{by:?}");
+    assert_eq!(by[0], (TensorSource::Probes, None));
+    assert_eq!(by[1], (TensorSource::Elastic, None));
+    assert_eq!(by[2], (TensorSource::Sliding, Some(onset)));
 }

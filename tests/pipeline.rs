@@ -1300,3 +1300,108 @@ fn one_task_at_a_time_from_stored_inputs() {
     let o = shearband(d, &["task", "p.toml", "shear@0.075"]);
     assert!(!o.status.success() && text(&o).contains("no task \"shear@0.075\""));
 }
+
+/// The contact network's linear response as a user asks for it: beside the
+/// probes (`analysis.linear`), one task per state, the report giving both
+/// branches beside the plateaus, valid against its schema; then feeding
+/// the acoustic tensor (`analysis.tensor`), which recomputes only the
+/// evaluation; `explain` showing how it was solved; and alone, without a
+/// single probe.
+#[test]
+fn the_linear_response_runs_beside_the_probes_and_alone() {
+    let with_linear = format!("{TINY}\n[analysis]\nlinear = [\"elastic\", \"sliding\"]\n");
+    let (dir, _) = setup(&with_linear);
+    let d = dir.path();
+    run_ok(d, &["run", "p.toml", "--jobs", "2"]);
+    let computed = computed_tasks(d);
+    for g in ["0.000", "0.050", "0.100"] {
+        assert!(computed.contains(&format!("linear@{g}")), "{computed:?}");
+    }
+    let report_path = d.join("results/tiny/report.json");
+    schema::assert_matches(
+        &report_path,
+        include_str!("../data-schema/report.schema.json"),
+    );
+    schema::assert_matches(
+        &d.join("results/tiny/run.json"),
+        include_str!("../data-schema/run.schema.json"),
+    );
+    let report = json(&report_path);
+    let mut compared = 0;
+    for state in report["states"].as_array().unwrap() {
+        for c in ["A1111", "A2222", "A3333", "A1212", "A1313"] {
+            let m = &state["moduli"][c];
+            assert!(m["linear_sliding"].as_f64().unwrap() > 0.0, "{c}: {m}");
+            let linear = m["linear_elastic"].as_f64().unwrap();
+            // where the finder found an elastic plateau: the same modulus
+            // (a factor 2 or a sign would show; a tiny packing's probes
+            // differ by the rescale's path, docs/linear-response.md)
+            if let Some(plateau) = m["elastic"].as_f64() {
+                assert!(
+                    (linear / plateau - 1.0).abs() < 0.1,
+                    "{c}: {linear} against {plateau}"
+                );
+                compared += 1;
+            }
+        }
+    }
+    assert!(compared >= 5, "only {compared} elastic plateaus to compare");
+    let sources: Vec<&str> = report["onset_by_tensor"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| o["tensor"].as_str().unwrap())
+        .collect();
+    assert_eq!(sources, ["probes", "elastic", "sliding"]);
+
+    // the elastic branch feeds the acoustic tensor: only the evaluation
+    std::fs::write(
+        d.join("p.toml"),
+        with_linear.replace("[analysis]\n", "[analysis]\ntensor = \"elastic\"\n"),
+    )
+    .unwrap();
+    run_ok(d, &["run", "p.toml"]);
+    assert_eq!(computed_tasks(d), ["evaluate"]);
+    let report = json(&report_path);
+    assert_eq!(report["tensor"], "elastic");
+    let m = &report["states"][1]["moduli"]["A1212"];
+    assert_eq!(m["used"], m["linear_elastic"]);
+    let why = run_ok(d, &["explain", "p.toml", "A1212@0.05"]);
+    assert!(
+        why.contains("linear response of the contact network"),
+        "{why}"
+    );
+    assert!(
+        why.contains("elastic branch") && why.contains("<- used"),
+        "{why}"
+    );
+    assert!(why.contains("residual") && why.contains("GMRES"), "{why}");
+    assert!(why.contains("reference@0.050"), "{why}");
+
+    // alone: no probe at all, the sliding branch feeds the tensor
+    let alone = format!(
+        "{}\ndirections = []\n[analysis]\ntensor = \"sliding\"\n",
+        TINY.replace("name = \"tiny\"", "name = \"alone\"")
+    );
+    std::fs::write(d.join("alone.toml"), alone).unwrap();
+    let out = run_ok(d, &["run", "alone.toml"]);
+    assert!(out.contains("onset of localization"), "{out}");
+    let report = json(&d.join("results/alone/report.json"));
+    schema::assert_matches(
+        &d.join("results/alone/report.json"),
+        include_str!("../data-schema/report.schema.json"),
+    );
+    let m = &report["states"][2]["moduli"]["A1111"];
+    assert!(m["elastic"].is_null(), "{m}");
+    assert_eq!(m["used"], m["linear_sliding"]);
+    assert!(m["used"].as_f64().unwrap() > 1e7, "{m}");
+    let run: serde_json::Value = json(&d.join("results/alone/run.json"));
+    assert!(
+        run["tasks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|t| t["kind"] != "probe"),
+        "a probe ran"
+    );
+}

@@ -4,7 +4,10 @@
 //! shear stretches and the preparation, with parameters and the MCAP logs.
 
 use super::{Runner, StateRef, Task, TaskKind};
+use crate::physics::linear_response::component_index;
 use crate::stages::assemble::{PlateauChoice, StateTensor};
+use crate::stages::evaluate::component_indices;
+use crate::stages::linear::LinearTensor;
 use crate::stages::probe::ProbeResult;
 use crate::store::{Lookup, ObjectId};
 use anyhow::{Context, Result, bail};
@@ -56,26 +59,95 @@ pub fn explain(runner: &Runner, query: &ModulusQuery) -> Result<String> {
             _ => None,
         })
         .collect();
-    if assembled.is_empty() {
+    let linears: Vec<(StateRef, &Task)> = tasks
+        .iter()
+        .filter_map(|t| match t.kind {
+            TaskKind::Linear { state } => Some((state, t)),
+            _ => None,
+        })
+        .collect();
+    if assembled.is_empty() && linears.is_empty() {
         bail!(
-            "pipeline {} probes nothing (probe.directions is empty): no modulus to explain",
+            "pipeline {} probes nothing (probe.directions is empty) and computes no linear response (analysis.linear): no modulus to explain",
             runner.spec.name
         );
     }
     let states: Vec<f64> = plan.states.iter().map(|s| s.target).collect();
     // the state the user typed: the one within 1e-6 of it (0.3625 as
     // printed names 0.3625; states lie further apart than that)
-    let Some(&(_, assemble)) = assembled
-        .iter()
-        .find(|(state, _)| (state.target - query.gamma_over_delta0).abs() < 1e-6)
-    else {
+    let at_state = |list: &[(StateRef, &Task)]| {
+        list.iter()
+            .position(|(state, _)| (state.target - query.gamma_over_delta0).abs() < 1e-6)
+    };
+    let assemble = at_state(&assembled).map(|k| assembled[k].1);
+    let linear = at_state(&linears).map(|k| linears[k].1);
+    if assemble.is_none() && linear.is_none() {
         bail!(
             "no frozen state at gamma/Delta0 = {} in pipeline {}; its states are {:?} (states.snapshots)",
             query.gamma_over_delta0,
             runner.spec.name,
             states
         );
-    };
+    }
+    let mut out = String::new();
+    let w = &mut out;
+    writeln!(
+        w,
+        "{} at gamma/Delta0 = {} (pipeline {}, store {})",
+        query.component,
+        query.gamma_over_delta0,
+        runner.spec.name,
+        runner.store.root().display()
+    )?;
+    let mut reference = None;
+    if let Some(assemble) = assemble {
+        reference = probes_section(runner, query, assemble, &by_name, w)?;
+    }
+    if let Some(linear) = linear {
+        reference = Some(linear_section(runner, query, linear, w)?);
+    }
+    // the chain back to the preparation
+    writeln!(w, "\nfrom:")?;
+    let mut next = reference;
+    while let Some(id) = next {
+        let Some(task) = by_id.get(&id) else {
+            writeln!(w, "  {id} (not in this plan)")?;
+            break;
+        };
+        let m = runner.store.manifest(id)?;
+        writeln!(w, "  {:<14} {}", task.name, task.id)?;
+        writeln!(w, "    params {}", task.params)?;
+        if let Some(m) = m {
+            writeln!(
+                w,
+                "    status {:?}, {:.2} s on {} threads, physics {}, shearband {}, log {}",
+                m.status,
+                m.wall_time_s,
+                m.threads,
+                m.physics_version,
+                m.crate_version,
+                m.log.as_deref().unwrap_or("-")
+            )?;
+        }
+        next = task.inputs.first().copied();
+    }
+    writeln!(
+        w,
+        "\nlogs are in {} (open them in Foxglove)",
+        runner.store.log_path("").display()
+    )?;
+    Ok(out)
+}
+
+/// The probes whose plateau gave the modulus, with their assembled tensor;
+/// returns their reference.
+fn probes_section(
+    runner: &Runner,
+    query: &ModulusQuery,
+    assemble: &Task,
+    by_name: &BTreeMap<&str, &Task>,
+    w: &mut String,
+) -> Result<Option<ObjectId>> {
     let tensor: StateTensor = match runner.store.get(assemble.id)? {
         Lookup::Found(t, _) => t,
         Lookup::Missing => bail!(
@@ -95,16 +167,6 @@ pub fn explain(runner: &Runner, query: &ModulusQuery) -> Result<String> {
             measured
         );
     };
-    let mut out = String::new();
-    let w = &mut out;
-    writeln!(
-        w,
-        "{} at gamma/Delta0 = {} (pipeline {}, store {})",
-        query.component,
-        query.gamma_over_delta0,
-        runner.spec.name,
-        runner.store.root().display()
-    )?;
     writeln!(
         w,
         "assembled by {} {} (plateau used: {:?})",
@@ -189,37 +251,68 @@ pub fn explain(runner: &Runner, query: &ModulusQuery) -> Result<String> {
             )?;
         }
     }
-    // the chain back to the preparation
-    writeln!(w, "\nfrom:")?;
-    let mut next = reference;
-    while let Some(id) = next {
-        let Some(task) = by_id.get(&id) else {
-            writeln!(w, "  {id} (not in this plan)")?;
-            break;
-        };
-        let m = runner.store.manifest(id)?;
-        writeln!(w, "  {:<14} {}", task.name, task.id)?;
-        writeln!(w, "    params {}", task.params)?;
-        if let Some(m) = m {
-            writeln!(
-                w,
-                "    status {:?}, {:.2} s on {} threads, physics {}, shearband {}, log {}",
-                m.status,
-                m.wall_time_s,
-                m.threads,
-                m.physics_version,
-                m.crate_version,
-                m.log.as_deref().unwrap_or("-")
-            )?;
-        }
-        next = task.inputs.first().copied();
-    }
+    Ok(reference)
+}
+
+/// The linear-response tensors of the state: the modulus on each branch
+/// and how it was solved; returns their reference.
+fn linear_section(
+    runner: &Runner,
+    query: &ModulusQuery,
+    task: &Task,
+    w: &mut String,
+) -> Result<ObjectId> {
+    let linear: LinearTensor = match runner.store.get(task.id)? {
+        Lookup::Found(t, _) => t,
+        Lookup::Missing => bail!(
+            "{} is not computed yet: run `shearband run` on this pipeline first",
+            task.name
+        ),
+        Lookup::Corrupt { reason } => bail!(
+            "{} is corrupt in the store ({reason}): rerun the pipeline",
+            task.name
+        ),
+    };
+    let [i, j, p, q] = component_indices(&query.component).expect("a checked component");
+    let used = runner.spec.analysis.tensor.branch();
     writeln!(
         w,
-        "\nlogs are in {} (open them in Foxglove)",
-        runner.store.log_path("").display()
+        "\nlinear response of the contact network: {} {}",
+        task.name, task.id
     )?;
-    Ok(out)
+    for r in &linear.responses {
+        let column = &r.columns[component_index(p, q)];
+        writeln!(
+            w,
+            "  {} branch: {:.5e} Pa{}",
+            r.branch.label(),
+            r.modulus(i, j, p, q),
+            if used == Some(r.branch) {
+                " <- used"
+            } else {
+                ""
+            }
+        )?;
+        writeln!(
+            w,
+            "    {} load-bearing particles ({} rattlers removed, with {} contacts), {} contacts ({} at the Coulomb limit), {} unknowns",
+            r.load_bearing, r.rattlers, r.rattler_contacts, r.contacts, r.at_limit, r.unknowns
+        )?;
+        writeln!(
+            w,
+            "    column {} solved for dEps {:+}: residual {:.1e}, {} solves ({} Krylov iterations) until the sets settled ({}), {} contacts unloading, {} sliding",
+            column.component,
+            column.sign,
+            column.residual,
+            column.iterations,
+            column.krylov_iterations,
+            column.settled,
+            column.unloading,
+            column.sliding
+        )?;
+        writeln!(w, "    solver: {}", r.solver)?;
+    }
+    Ok(task.inputs[0])
 }
 
 /// One probe of a stored frozen state (a `prepare` or `shear` object), for

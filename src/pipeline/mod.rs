@@ -22,6 +22,7 @@ use crate::physics::PHYSICS_VERSION;
 use crate::physics::team;
 use crate::stages::assemble::{LabelledProbe, StateTensor, assemble};
 use crate::stages::evaluate::{EvaluateInput, PreparedSummary, Report, StateInput, evaluate};
+use crate::stages::linear::{LinearTensor, linear};
 use crate::stages::prepare::{Prepared, prepare};
 use crate::stages::probe::{ForwardSigns, ProbeResult, Reference, probe, relax_reference};
 use crate::stages::shear::{Delta0Choice, Peak, ShearSegment, TrajectoryRow, shear};
@@ -339,6 +340,26 @@ impl Runner {
             references.insert(t.id, reference);
             records.push(rec);
         }
+        // each state's linear response, the states side by side
+        let linear_tasks: Vec<&Task> = tasks
+            .iter()
+            .filter(|t| matches!(t.kind, TaskKind::Linear { .. }))
+            .collect();
+        let linear_results: Vec<(LinearTensor, TaskRecord)> = pool.install(|| {
+            linear_tasks
+                .par_iter()
+                .map(|t| {
+                    let state = t.kind.state().expect("a state's task");
+                    self.linear_task(t, &references[&t.inputs[0]], frozen(state.index).0)
+                })
+                .collect::<Result<Vec<_>>>()
+        })?;
+        let mut linear = Vec::new();
+        for (t, (l, rec)) in linear_tasks.iter().zip(linear_results) {
+            report_task(&rec, show_reused);
+            records.push(rec);
+            linear.push((t.kind.end().expect("a state's task"), l));
+        }
         let probe_tasks: Vec<(&Task, ProbeJob)> = tasks
             .iter()
             .filter_map(|t| match t.kind {
@@ -404,7 +425,8 @@ impl Runner {
         }
         let mut report = None;
         if let Some(t) = tasks.iter().find(|t| t.kind == TaskKind::Evaluate) {
-            let input = self.evaluate_input(&prepared, delta0, &snapshots, &tensors, &rows);
+            let input =
+                self.evaluate_input(&prepared, delta0, &snapshots, &tensors, &linear, &rows);
             let (rep, rec) = self.evaluate_task(t, &input)?;
             report_task(&rec, show_reused);
             report = Some(rep);
@@ -445,8 +467,18 @@ impl Runner {
         delta0: f64,
         snapshots: &[Snapshot],
         tensors: &'a [(f64, StateTensor)],
+        linear: &'a [(f64, LinearTensor)],
         rows: &[TrajectoryRow],
     ) -> EvaluateInput<'a> {
+        // a pipeline without probes (the linear response only) has no sweeps
+        static NO_SWEEPS: std::sync::OnceLock<StateTensor> = std::sync::OnceLock::new();
+        let empty = NO_SWEEPS.get_or_init(|| StateTensor {
+            plateau_used: crate::stages::assemble::PlateauChoice::AtReference,
+            sweeps: Vec::new(),
+            axisymmetry: Vec::new(),
+            unconverged: Vec::new(),
+        });
+        let at = |g: f64, target: f64| (g - target).abs() < 1e-9;
         let r = &prepared.report;
         let peak = Peak::of(rows);
         EvaluateInput {
@@ -460,21 +492,28 @@ impl Runner {
             },
             states: snapshots
                 .iter()
-                .zip(tensors)
-                .map(|(s, (_, tensor))| StateInput {
-                    target_gamma_over_delta0: s.target_gamma_over_delta0,
-                    gamma_over_delta0: s.gamma_over_delta0,
-                    q_over_p0: s.q_over_p0,
-                    qn_over_p0: s.qn_over_p0,
-                    qt_over_p0: s.qt_over_p0,
-                    snapshot: s.id.to_hex(),
-                    tensor,
+                .map(|s| {
+                    let g = s.target_gamma_over_delta0;
+                    StateInput {
+                        target_gamma_over_delta0: g,
+                        gamma_over_delta0: s.gamma_over_delta0,
+                        q_over_p0: s.q_over_p0,
+                        qn_over_p0: s.qn_over_p0,
+                        qt_over_p0: s.qt_over_p0,
+                        snapshot: s.id.to_hex(),
+                        tensor: tensors
+                            .iter()
+                            .find(|(t, _)| at(*t, g))
+                            .map_or(empty, |(_, t)| t),
+                        linear: linear.iter().find(|(t, _)| at(*t, g)).map(|(_, l)| l),
+                    }
                 })
                 .collect(),
             peak_q_over_p0: peak.map(|p| p.q_over_p0),
             peak_gamma_over_delta0: peak.map(|p| p.gamma_over_delta0),
             peak_reached: peak.is_some_and(|p| p.reached),
             qt_peak_gamma_over_delta0: Peak::of_qt(rows),
+            tensor: self.spec.analysis.tensor,
         }
     }
 
@@ -786,6 +825,46 @@ impl Runner {
                 converged: tensor.unconverged.is_empty(),
                 notes,
                 value: tensor,
+            })
+        })
+    }
+
+    fn linear_task(
+        &self,
+        task: &Task,
+        reference: &Reference,
+        frozen: &PackingState,
+    ) -> Result<(LinearTensor, TaskRecord)> {
+        let branches = self.spec.analysis.linear_branches();
+        self.run_task(task, false, |monitor| {
+            let l = linear(reference, frozen, &branches)?;
+            for r in &l.responses {
+                monitor.event(
+                    Level::Info,
+                    &format!(
+                        "{} branch: {} load-bearing particles ({} rattlers), {} contacts ({} at the Coulomb limit, {} at it or sliding on the loading path), {} unknowns, residual {:.1e}; A1111 {:.4e} Pa, A1212 {:.4e} Pa",
+                        r.branch.label(),
+                        r.load_bearing,
+                        r.rattlers,
+                        r.contacts,
+                        r.at_limit,
+                        r.may_slide,
+                        r.unknowns,
+                        r.residual,
+                        r.modulus(0, 0, 0, 0),
+                        r.modulus(0, 1, 0, 1)
+                    ),
+                );
+            }
+            let settled = l.responses.iter().all(|r| r.columns.iter().all(|c| c.settled));
+            Ok(Computed {
+                converged: settled,
+                notes: l
+                    .responses
+                    .iter()
+                    .map(|r| format!("{} branch: residual {:.1e}, {}", r.branch.label(), r.residual, r.solver))
+                    .collect(),
+                value: l,
             })
         })
     }

@@ -8,8 +8,9 @@ use super::spec::PipelineSpec;
 use crate::analysis::acoustic::LocalizationParams;
 use crate::analysis::plateau::PlateauParams;
 use crate::physics::PHYSICS_VERSION;
+use crate::physics::linear_response::{Branch, SOLVER};
 use crate::stages::assemble::{PlateauChoice, StateTensor};
-use crate::stages::evaluate::Report;
+use crate::stages::evaluate::{Report, TensorSource};
 use crate::stages::probe::{Direction, ProbeParams, Sign};
 use crate::stages::shear::ShearParams;
 use crate::store::{Lookup, Manifest, ObjectId, Store};
@@ -41,6 +42,13 @@ struct ProbeKey<'a> {
     pub relax: &'a ProbeParams,
 }
 
+/// The key of a state's linear-response tensors (its reference is the input).
+#[derive(Serialize)]
+struct LinearKey<'a> {
+    pub branches: &'a [Branch],
+    pub solver: &'static str,
+}
+
 /// The key of an assembled tensor (its probes are its inputs).
 #[derive(Serialize)]
 struct AssembleKey<'a> {
@@ -61,6 +69,10 @@ struct EvaluateKey<'a> {
     pub analysis_version: u32,
     pub localization: &'a LocalizationParams,
     pub snapshots: &'a [f64],
+    /// The report's layout: 2 since it gives the linear-response moduli
+    /// (a stored report of layout 1 does not decode as one of 2).
+    pub report_version: u32,
+    pub tensor: TensorSource,
 }
 
 /// One probe of a sweep.
@@ -95,6 +107,9 @@ pub enum TaskKind {
     Reference { state: StateRef, amplitude: f64 },
     /// One probe of a state's sweep.
     Probe { state: StateRef, job: ProbeJob },
+    /// A state's linear-response tensors (`analysis.linear`), from its
+    /// reference and its snapshot (the contacts sliding on the loading path).
+    Linear { state: StateRef },
     /// A state's sweeps and moduli; `restricted` when its sweep holds only
     /// the tensor's amplitudes (`probe.sweep`), where no plateau is sought.
     Assemble { state: StateRef, restricted: bool },
@@ -110,6 +125,7 @@ impl TaskKind {
             TaskKind::Shear { .. } => "shear",
             TaskKind::Reference { .. } => "reference",
             TaskKind::Probe { .. } => "probe",
+            TaskKind::Linear { .. } => "linear",
             TaskKind::Assemble { .. } => "assemble",
             TaskKind::Evaluate => "evaluate",
         }
@@ -120,6 +136,7 @@ impl TaskKind {
         match *self {
             TaskKind::Reference { state, .. }
             | TaskKind::Probe { state, .. }
+            | TaskKind::Linear { state }
             | TaskKind::Assemble { state, .. } => Some(state),
             _ => None,
         }
@@ -252,6 +269,7 @@ impl<'de> Deserialize<'de> for Task {
                 state: state()?,
                 job: f.probe.ok_or_else(|| missing("probe"))?,
             },
+            "linear" => TaskKind::Linear { state: state()? },
             "assemble" => TaskKind::Assemble {
                 state: state()?,
                 restricted: f.restricted,
@@ -512,7 +530,8 @@ pub fn plan_with(spec: &PipelineSpec, added: &Additions) -> Result<Plan> {
         })
         .collect();
     let probe = &spec.probe;
-    if probe.directions.is_empty() {
+    let branches = spec.analysis.linear_branches();
+    if probe.directions.is_empty() && branches.is_empty() {
         return Ok(Plan { tasks, states });
     }
     // every state's reference relaxes to the tolerance of the grid's
@@ -520,6 +539,7 @@ pub fn plan_with(spec: &PipelineSpec, added: &Additions) -> Result<Plan> {
     // restricted sweep runs are the full sweep's own tasks
     let smallest = probe.amplitudes()[0];
     let mut assembled = Vec::new();
+    let mut linear = Vec::new();
     for (index, planned) in states.iter().enumerate() {
         let g = planned.target;
         let state = StateRef { index, target: g };
@@ -537,6 +557,22 @@ pub fn plan_with(spec: &PipelineSpec, added: &Additions) -> Result<Plan> {
         )?;
         let reference_id = reference.id;
         tasks.push(reference);
+        if !branches.is_empty() {
+            let t = Task::new(
+                format!("linear@{}", state_label(g)),
+                TaskKind::Linear { state },
+                &LinearKey {
+                    branches: &branches,
+                    solver: SOLVER,
+                },
+                vec![reference_id, planned.snapshot],
+            )?;
+            linear.push(t.id);
+            tasks.push(t);
+        }
+        if probe.directions.is_empty() {
+            continue;
+        }
         let (amplitudes, restricted) = sweep_at(spec, g, &added.widened);
         let mut probe_ids = Vec::new();
         for &direction in &probe.directions {
@@ -586,6 +622,7 @@ pub fn plan_with(spec: &PipelineSpec, added: &Additions) -> Result<Plan> {
     let mut inputs = vec![prepare_id];
     inputs.extend(segments.iter().map(|&(_, id)| id));
     inputs.extend(assembled);
+    inputs.extend(linear);
     tasks.push(Task::new(
         "evaluate".into(),
         TaskKind::Evaluate,
@@ -593,6 +630,8 @@ pub fn plan_with(spec: &PipelineSpec, added: &Additions) -> Result<Plan> {
             analysis_version: crate::analysis::ANALYSIS_VERSION,
             localization: &localization_params(spec),
             snapshots: &targets,
+            report_version: 2,
+            tensor: spec.analysis.tensor,
         },
         inputs,
     )?);

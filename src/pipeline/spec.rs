@@ -2,7 +2,9 @@
 //! `pipelines/README.md`; unknown keys are errors.
 
 use crate::analysis::plateau::PlateauParams;
+use crate::physics::linear_response::Branch;
 use crate::stages::assemble::PlateauChoice;
+use crate::stages::evaluate::TensorSource;
 use crate::stages::prepare::PrepareParams;
 use crate::stages::probe::{Direction, ProbeParams, Sign};
 use crate::stages::shear::ShearParams;
@@ -141,6 +143,27 @@ pub struct AnalysisSpec {
     pub double_root_rel_tol: f64,
     /// gamma/Delta0 of the state shown in Figure 3 (the nearest snapshot).
     pub figure3_state: f64,
+    /// What feeds the acoustic tensor: "probes" (default: the sweeps, read
+    /// as `plateau_used` says), or the linear-response tensor of the
+    /// contact network on the "elastic" or the "sliding" branch
+    /// (docs/linear-response.md).
+    pub tensor: TensorSource,
+    /// Linear-response branches to compute at every state besides, for
+    /// the report to give beside the probes (the branch `tensor` names is
+    /// always computed): e.g. ["elastic", "sliding"].
+    pub linear: Vec<Branch>,
+}
+
+impl AnalysisSpec {
+    /// The linear-response branches to compute: `linear` and the one
+    /// `tensor` names, in order, once each.
+    pub fn linear_branches(&self) -> Vec<Branch> {
+        let mut b = self.linear.clone();
+        b.extend(self.tensor.branch());
+        b.sort();
+        b.dedup();
+        b
+    }
 }
 
 impl Default for AnalysisSpec {
@@ -152,6 +175,8 @@ impl Default for AnalysisSpec {
             isotropy_rel_tol: l.isotropy_rel_tol,
             double_root_rel_tol: l.double_root_rel_tol,
             figure3_state: 0.4,
+            tensor: TensorSource::Probes,
+            linear: Vec::new(),
         }
     }
 }
@@ -381,11 +406,12 @@ pub struct SlurmSpec {
 }
 
 /// The task kinds, as the `[slurm]` tables name them.
-pub const TASK_KINDS: [&str; 6] = [
+pub const TASK_KINDS: [&str; 7] = [
     "prepare",
     "shear",
     "reference",
     "probe",
+    "linear",
     "assemble",
     "evaluate",
 ];

@@ -465,7 +465,7 @@ fn task_iterations(store: &Store, task: &super::Task) -> Result<u64> {
             .sum(),
         TaskKind::Reference { .. } => get::<Reference>(store, task)?.report.iterations,
         TaskKind::Probe { .. } => get::<ProbeResult>(store, task)?.probed.iterations,
-        TaskKind::Assemble { .. } | TaskKind::Evaluate => 0,
+        TaskKind::Linear { .. } | TaskKind::Assemble { .. } | TaskKind::Evaluate => 0,
     })
 }
 

@@ -11,6 +11,7 @@
 use super::plan::{self, Plan, Task, TaskKind};
 use super::{Runner, Snapshot, TaskRecord};
 use crate::stages::assemble::{LabelledProbe, StateTensor};
+use crate::stages::linear::LinearTensor;
 use crate::stages::prepare::Prepared;
 use crate::stages::probe::{ForwardSigns, ProbeResult, Reference};
 use crate::stages::shear::{ShearSegment, TrajectoryRow};
@@ -42,7 +43,8 @@ pub fn find_task<'a>(plan: &'a Plan, which: &str) -> Option<&'a Task> {
 
 /// What a task reads from the store besides its key: its inputs, and for a
 /// stretch the preparation (its Delta0), for a reference the stretches that
-/// lead to its state (the loading direction). Every executor orders jobs by
+/// lead to its state (the loading direction), for a linear response its
+/// reference and those stretches. Every executor orders jobs by
 /// [`Task::inputs`]; these are their ancestors, so they are in the store
 /// whenever the inputs are.
 pub fn reads(plan: &Plan, task: &Task) -> Vec<ObjectId> {
@@ -52,6 +54,12 @@ pub fn reads(plan: &Plan, task: &Task) -> Vec<ObjectId> {
         TaskKind::Reference { .. } => {
             ids = chain_to(plan, task.inputs[0]);
             ids.insert(0, plan.tasks[0].id);
+        }
+        // the reference, then the snapshot as a reference reads it
+        TaskKind::Linear { .. } => {
+            ids = vec![plan.tasks[0].id];
+            ids.extend(chain_to(plan, task.inputs[1]));
+            ids.push(task.inputs[0]);
         }
         _ => {}
     }
@@ -139,6 +147,11 @@ impl Runner {
                 let reference = self.stored::<Reference>(plan, &task, task.inputs[0])?;
                 crate::physics::team::one_thread_each(|| self.probe_task(&task, job, &reference))?.1
             }
+            TaskKind::Linear { .. } => {
+                let reference = self.stored::<Reference>(plan, &task, task.inputs[0])?;
+                let (frozen, _) = self.stored_state(plan, &task, task.inputs[1])?;
+                self.linear_task(&task, &reference, &frozen)?.1
+            }
             TaskKind::Assemble { restricted, .. } => {
                 let probes = self.stored_probes(plan, &task)?;
                 self.assemble_task(&task, &probes, restricted)?.1
@@ -147,14 +160,20 @@ impl Runner {
                 let prepared = prepared()?;
                 let delta0 = self.spec.shear.delta0.of(&prepared.report.delta0);
                 let (snapshots, rows) = self.stored_snapshots(plan, &task, &prepared)?;
-                let mut tensors = Vec::new();
+                let (mut tensors, mut linear) = (Vec::new(), Vec::new());
                 for t in &plan.tasks {
-                    if let TaskKind::Assemble { state, .. } = t.kind {
-                        tensors
-                            .push((state.target, self.stored::<StateTensor>(plan, &task, t.id)?));
+                    match t.kind {
+                        TaskKind::Assemble { state, .. } => tensors
+                            .push((state.target, self.stored::<StateTensor>(plan, &task, t.id)?)),
+                        TaskKind::Linear { state } => linear.push((
+                            state.target,
+                            self.stored::<LinearTensor>(plan, &task, t.id)?,
+                        )),
+                        _ => {}
                     }
                 }
-                let input = self.evaluate_input(&prepared, delta0, &snapshots, &tensors, &rows);
+                let input =
+                    self.evaluate_input(&prepared, delta0, &snapshots, &tensors, &linear, &rows);
                 self.evaluate_task(&task, &input)?.1
             }
         };

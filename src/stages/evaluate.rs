@@ -9,13 +9,39 @@
 
 use super::StageError;
 use super::assemble::{PlateauChoice, StateTensor};
+use super::linear::LinearTensor;
 use super::probe::ContactChanges;
 use crate::analysis::acoustic::{
     self, LocalizationParams, Moduli, StiffnessTensor, Verdict, scan_min,
 };
 use crate::analysis::plateau::Withheld;
+use crate::physics::linear_response::{Branch, LinearResponse};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+
+/// What feeds the acoustic tensor (`analysis.tensor`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TensorSource {
+    /// The probes' sweeps, read as `analysis.plateau_used` says.
+    #[default]
+    Probes,
+    /// The linear-response tensor with every contact sticking.
+    Elastic,
+    /// The linear-response tensor with the contacts at the Coulomb limit sliding.
+    Sliding,
+}
+
+impl TensorSource {
+    /// The linear-response branch it reads, if any.
+    pub fn branch(self) -> Option<Branch> {
+        match self {
+            Self::Probes => None,
+            Self::Elastic => Some(Branch::Elastic),
+            Self::Sliding => Some(Branch::Sliding),
+        }
+    }
+}
 
 /// The prepared isotropic state, as the report gives it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -40,6 +66,59 @@ pub struct StateInput<'a> {
     /// Object hash of the snapshot.
     pub snapshot: String,
     pub tensor: &'a StateTensor,
+    /// The state's linear-response tensors, where computed.
+    pub linear: Option<&'a LinearTensor>,
+}
+
+impl StateInput<'_> {
+    /// The modulus `component` ("A1111", ...) from `source` (Pa): the
+    /// used probe plateau, or a linear-response branch.
+    pub fn modulus(&self, component: &str, source: TensorSource) -> Option<f64> {
+        match source.branch() {
+            None => self.tensor.used(component),
+            Some(b) => {
+                let [i, j, p, q] = component_indices(component)?;
+                Some(self.linear?.branch(b)?.modulus(i, j, p, q))
+            }
+        }
+    }
+}
+
+/// Zero-based (i, j, p, q) of "Aijpq".
+pub fn component_indices(component: &str) -> Option<[usize; 4]> {
+    let digits: Vec<usize> = component
+        .strip_prefix('A')?
+        .chars()
+        .map(|c| c.to_digit(10).map(|d| d as usize))
+        .collect::<Option<_>>()?;
+    match digits[..] {
+        [i, j, p, q] if [i, j, p, q].iter().all(|d| (1..=3).contains(d)) => {
+            Some([i - 1, j - 1, p - 1, q - 1])
+        }
+        _ => None,
+    }
+}
+
+/// The components a linear-response tensor gives in the report: those the
+/// probes measure (the normal columns and the 12 and 13 shear moduli).
+const LINEAR_REPORTED: [&str; 11] = [
+    "A1111", "A2211", "A3311", "A1122", "A2222", "A3322", "A1133", "A2233", "A3333", "A1212",
+    "A1313",
+];
+
+/// The full tensor of a linear response, with its minor symmetries.
+fn linear_full_tensor(r: &LinearResponse) -> StiffnessTensor {
+    let mut a = StiffnessTensor::zeros();
+    for i in 0..3 {
+        for j in 0..3 {
+            for p in 0..3 {
+                for q in 0..3 {
+                    a.set(i, j, p, q, r.modulus(i, j, p, q));
+                }
+            }
+        }
+    }
+    a
 }
 
 /// Everything evaluate reads.
@@ -53,6 +132,8 @@ pub struct EvaluateInput<'a> {
     pub peak_reached: bool,
     /// gamma/Delta0 where qT/p0 is largest along the shear.
     pub qt_peak_gamma_over_delta0: Option<f64>,
+    /// What feeds the acoustic tensor.
+    pub tensor: TensorSource,
 }
 
 /// A modulus at one state (Pa): each plateau, and the one used; what the
@@ -62,6 +143,10 @@ pub struct EvaluateInput<'a> {
 pub struct ModulusReport {
     pub elastic: Option<f64>,
     pub inelastic: Option<f64>,
+    /// The linear-response tensor's, each branch where computed.
+    pub linear_elastic: Option<f64>,
+    pub linear_sliding: Option<f64>,
+    /// What fed the acoustic tensor (`analysis.tensor`).
     pub used: Option<f64>,
     /// Contacts opened, closed, started and stopped sliding, summed over
     /// the elastic plateau's probes.
@@ -168,6 +253,11 @@ pub struct Report {
     /// The onset read from the sweeps at each probe amplitude in
     /// [2e-5, 2e-4] instead of the used plateaus.
     pub onset_vs_reference_amplitude: Vec<OnsetAtAmplitude>,
+    /// What fed the acoustic tensor (`analysis.tensor`).
+    pub tensor: TensorSource,
+    /// The onset from each tensor the pipeline computed at every state:
+    /// the probes, and the linear response on each branch.
+    pub onset_by_tensor: Vec<OnsetByTensor>,
     pub peak_q_over_p0: Option<f64>,
     pub peak_gamma_over_delta0: Option<f64>,
     pub peak_reached: bool,
@@ -191,6 +281,15 @@ pub struct OnsetAtAmplitude {
     /// States at which a closed-form component had no probe at this
     /// amplitude (left out).
     pub states_left_out: usize,
+}
+
+/// The onset with every state's tensor from one source.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OnsetByTensor {
+    pub tensor: TensorSource,
+    pub onset_gamma_over_delta0: Option<f64>,
+    pub onset_bracket: Option<[f64; 2]>,
+    pub psi_deg: Option<f64>,
 }
 
 /// The probe amplitudes the onset is read at besides the used plateaus:
@@ -268,6 +367,8 @@ fn moduli_of(tensor: &StateTensor, sign: super::probe::Sign) -> BTreeMap<String,
                 ModulusReport {
                     elastic,
                     inelastic,
+                    linear_elastic: None,
+                    linear_sliding: None,
                     used,
                     elastic_changes: s.plateau_changes.elastic,
                     inelastic_changes: s.plateau_changes.inelastic,
@@ -276,6 +377,88 @@ fn moduli_of(tensor: &StateTensor, sign: super::probe::Sign) -> BTreeMap<String,
             )
         })
         .collect()
+}
+
+/// The forward moduli of a state: the probes' plateaus and, where
+/// computed, the linear-response tensors beside them; `used` as `source`
+/// says.
+fn moduli_with_linear(s: &StateInput, source: TensorSource) -> BTreeMap<String, ModulusReport> {
+    let mut moduli = moduli_of(s.tensor, super::probe::Sign::Forward);
+    if let Some(linear) = s.linear {
+        for c in LINEAR_REPORTED {
+            let [i, j, p, q] = component_indices(c).expect("a component name");
+            let m = moduli
+                .entry(c.to_string())
+                .or_insert_with(|| ModulusReport {
+                    elastic: None,
+                    inelastic: None,
+                    linear_elastic: None,
+                    linear_sliding: None,
+                    used: None,
+                    elastic_changes: None,
+                    inelastic_changes: None,
+                    withheld: Vec::new(),
+                });
+            let of = |b: Branch| linear.branch(b).map(|r| r.modulus(i, j, p, q));
+            m.linear_elastic = of(Branch::Elastic);
+            m.linear_sliding = of(Branch::Sliding);
+        }
+    }
+    if let Some(b) = source.branch() {
+        for m in moduli.values_mut() {
+            m.used = match b {
+                Branch::Elastic => m.linear_elastic,
+                Branch::Sliding => m.linear_sliding,
+            };
+        }
+    }
+    moduli
+}
+
+/// The onset from each source every state has (the probes' used
+/// plateaus, each linear-response branch).
+fn onset_by_tensor(
+    input: &EvaluateInput,
+    params: &LocalizationParams,
+) -> Result<Vec<OnsetByTensor>, StageError> {
+    let mut out = Vec::new();
+    for source in [
+        TensorSource::Probes,
+        TensorSource::Elastic,
+        TensorSource::Sliding,
+    ] {
+        let mut tested = Vec::new();
+        for s in &input.states {
+            let Ok(m) = closed_form_moduli(|c| s.modulus(c, source)) else {
+                break;
+            };
+            let l = acoustic::evaluate(&m, params).map_err(|e| StageError::Failed {
+                stage: "evaluate",
+                message: format!(
+                    "state gamma/Delta0 = {} from the {source:?} tensor: {e}",
+                    s.gamma_over_delta0
+                ),
+            })?;
+            tested.push(Tested {
+                gamma: s.gamma_over_delta0,
+                margin: l.margin_over_gs2,
+                band: l.band_possible(),
+                psi_deg: l.psi_deg,
+            });
+        }
+        // a source some state lacks gives no onset over all of them
+        if tested.len() < input.states.len() || tested.is_empty() {
+            continue;
+        }
+        let found = onset_of(&tested);
+        out.push(OnsetByTensor {
+            tensor: source,
+            onset_gamma_over_delta0: found.map(|(g, _, _)| g),
+            onset_bracket: found.map(|(_, b, _)| b),
+            psi_deg: found.and_then(|(_, _, p)| p),
+        });
+    }
+    Ok(out)
 }
 
 /// One tested state on the way to the onset.
@@ -342,7 +525,7 @@ pub fn evaluate(input: &EvaluateInput, params: &LocalizationParams) -> Result<Re
             qn_over_p0: s.qn_over_p0,
             qt_over_p0: s.qt_over_p0,
             snapshot: s.snapshot.clone(),
-            moduli: moduli_of(t, super::probe::Sign::Forward),
+            moduli: moduli_with_linear(s, input.tensor),
             moduli_reverse: moduli_of(t, super::probe::Sign::Reverse),
             axisymmetry: t
                 .axisymmetry
@@ -379,12 +562,23 @@ pub fn evaluate(input: &EvaluateInput, params: &LocalizationParams) -> Result<Re
                 notes.push(format!("{} {:?}: {n}", sweep.component, sweep.sign));
             }
         }
-        match closed_form_moduli(|c| t.used(c)) {
-            Err(missing) => notes.push(format!(
-                "no localization test: no {:?} plateau for {}",
-                t.plateau_used,
-                missing.join(", ")
-            )),
+        let full_tensor = match input.tensor.branch() {
+            None => measured_tensor(t),
+            Some(b) => s.linear.and_then(|l| l.branch(b)).map(linear_full_tensor),
+        };
+        match closed_form_moduli(|c| s.modulus(c, input.tensor)) {
+            Err(missing) => notes.push(match input.tensor.branch() {
+                None => format!(
+                    "no localization test: no {:?} plateau for {}",
+                    t.plateau_used,
+                    missing.join(", ")
+                ),
+                Some(b) => format!(
+                    "no localization test: no {} linear-response tensor for {}",
+                    b.label(),
+                    missing.join(", ")
+                ),
+            }),
             Ok(m) => {
                 let l = acoustic::evaluate(&m, params).map_err(|e| StageError::Failed {
                     stage: "evaluate",
@@ -408,7 +602,7 @@ pub fn evaluate(input: &EvaluateInput, params: &LocalizationParams) -> Result<Re
                         l.verdict
                     ));
                 }
-                if let Some(full) = measured_tensor(t) {
+                if let Some(full) = full_tensor {
                     let scale = full.max_abs();
                     let (psi, min) = scan_min(&full);
                     let agrees = scan_says_band(min, scale)
@@ -537,6 +731,8 @@ pub fn evaluate(input: &EvaluateInput, params: &LocalizationParams) -> Result<Re
         onset_paper_gamma_over_delta0: onset_paper,
         onset_scan_gamma_over_delta0: onset_scan,
         onset_vs_reference_amplitude: onset_vs_amplitude(input, params)?,
+        tensor: input.tensor,
+        onset_by_tensor: onset_by_tensor(input, params)?,
         peak_q_over_p0: input.peak_q_over_p0,
         peak_gamma_over_delta0: input.peak_gamma_over_delta0,
         peak_reached: input.peak_reached,
@@ -673,6 +869,27 @@ impl Report {
             opt(self.peak_gamma_over_delta0, &|v| format!("{v:.3}")),
             if self.peak_reached { "" } else { " (not reached: q still rising)" },
         ));
+        if self.tensor != TensorSource::Probes {
+            s.push_str(&format!(
+                "the acoustic tensor reads the {:?} linear response of the contact network (analysis.tensor)\n",
+                self.tensor
+            ));
+        }
+        if self.onset_by_tensor.len() > 1 {
+            let each: Vec<String> = self
+                .onset_by_tensor
+                .iter()
+                .map(|o| {
+                    format!(
+                        "{:?} {}{}",
+                        o.tensor,
+                        opt(o.onset_gamma_over_delta0, &|v| format!("{v:.3}")),
+                        opt(o.psi_deg, &|v| format!(" (psi {v:.1})"))
+                    )
+                })
+                .collect();
+            s.push_str(&format!("onset by tensor: {}\n", each.join(", ")));
+        }
         for e in &self.errors {
             s.push_str(&format!("ERROR: {e}\n"));
         }

@@ -4,6 +4,7 @@
 
 pub mod assemble;
 pub mod evaluate;
+pub mod linear;
 pub mod prepare;
 pub mod probe;
 pub mod shear;

@@ -10,18 +10,20 @@ use super::{Validate, codec, parse_manifest};
 use crate::stages::PackingState;
 use crate::stages::assemble::{PlateauChoice, StateTensor};
 use crate::stages::evaluate::Report;
+use crate::stages::linear::LinearTensor;
 use crate::stages::prepare::Prepared;
 use crate::stages::probe::{ProbeResult, Reference};
 use crate::stages::shear::ShearSegment;
 
 /// The stored kinds, in the order the first input byte selects them.
-pub const KINDS: [&str; 6] = [
+pub const KINDS: [&str; 7] = [
     "prepare",
     "shear",
     "reference",
     "probe",
     "assemble",
     "evaluate",
+    "linear",
 ];
 
 /// What became of an input.
@@ -38,7 +40,7 @@ pub enum Outcome {
 }
 
 /// Decode `data[1..]` (an object file: header and payload) as the kind
-/// `KINDS[data[0] % 6]`, validate it, and use it if valid.
+/// `KINDS[data[0] % KINDS.len()]`, validate it, and use it if valid.
 pub fn decode_and_use(data: &[u8]) -> Outcome {
     let Some((&kind, bytes)) = data.split_first() else {
         return Outcome::Empty;
@@ -57,6 +59,11 @@ pub fn decode_kind(kind: &str, bytes: &[u8]) -> Outcome {
                 for j in 0..3 {
                     let _ = r.modulus(i, j);
                 }
+            }
+        }),
+        "linear" => check::<LinearTensor>(bytes, |t| {
+            for r in &t.responses {
+                let _ = r.modulus(0, 1, 0, 1);
             }
         }),
         "assemble" => check::<StateTensor>(bytes, |t| {

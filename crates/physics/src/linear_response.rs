@@ -20,7 +20,8 @@
 //!   the new tangent plane, -n (dn.F_t), and turned by the twist
 //!   (theta_i + theta_j).n / 2 about n; with the rescale variant, scaled by
 //!   k_t(new)/k_t(old) where the overlap falls: F_t d delta / (2 delta);
-//! - tangential, sliding (a contact at the Coulomb limit, with unit
+//! - tangential, sliding (a contact at the Coulomb limit, or sliding at
+//!   the end of the loading step the state was frozen after, with unit
 //!   direction t = F_t / |F_t|, that the increment loads further): the
 //!   truncation to mu F_n keeps the sticking increment across t and
 //!   replaces its part along t by mu dF_n;
@@ -53,9 +54,10 @@ use thiserror::Error;
 pub enum Branch {
     /// Every contact sticks: the response to the smallest probes.
     Elastic,
-    /// A contact at the Coulomb limit that the increment loads further
-    /// slides (no tangential stiffness along its slip): the incrementally
-    /// frictionless branch of La Ragione et al.
+    /// A contact at the Coulomb limit, or sliding along the loading path,
+    /// that the increment loads further slides (no tangential stiffness
+    /// along its slip): the incrementally frictionless branch of La
+    /// Ragione et al.
     Sliding,
 }
 
@@ -105,6 +107,18 @@ pub struct NetworkContact {
     pub tangential: Vector3<f64>,
     /// At the Coulomb limit (to rounding: the truncation leaves it there).
     pub at_limit: bool,
+    /// Sliding at the end of the loading step the state was frozen after
+    /// (a relaxation at fixed cell then lets most such contacts fall just
+    /// below the limit): with `at_limit`, what the sliding branch lets slide.
+    pub slid_on_path: bool,
+}
+
+impl NetworkContact {
+    /// Whether the sliding branch lets it slide where the strain loads it
+    /// further: at the limit now, or sliding along the loading path.
+    pub fn may_slide(&self) -> bool {
+        (self.at_limit || self.slid_on_path) && self.tangential != Vector3::zeros()
+    }
 }
 
 /// A relaxed state's contact network: what [`linear_response`] needs.
@@ -172,8 +186,10 @@ pub struct LinearResponse {
     /// Contacts between load-bearing particles, and those dropped with the rattlers.
     pub contacts: usize,
     pub rattler_contacts: usize,
-    /// Contacts of the network at the Coulomb limit.
+    /// Contacts of the network at the Coulomb limit, and those the sliding
+    /// branch may let slide (at the limit, or sliding along the loading path).
     pub at_limit: usize,
+    pub may_slide: usize,
     /// Unknowns of the solve.
     pub unknowns: usize,
     /// The solver, in words.
@@ -491,6 +507,10 @@ pub fn linear_responses(
     let preconditioner = Preconditioner::new(net, &kept, &u).map_err(singular)?;
     let stress0 = net.stress();
     let at_limit = kept.iter().filter(|&&k| net.contacts[k].at_limit).count();
+    let may_slide = kept
+        .iter()
+        .filter(|&&k| net.contacts[k].may_slide())
+        .count();
     let mut out = Vec::with_capacity(branches.len());
     for &branch in branches {
         let mut voigt = [[0.0; 6]; 6];
@@ -539,6 +559,7 @@ pub fn linear_responses(
             contacts: kept.len(),
             rattler_contacts: net.contacts.len() - kept.len(),
             at_limit,
+            may_slide,
             unknowns: u.count,
             solver: SOLVER.to_string(),
             residual,
@@ -792,7 +813,7 @@ fn contact_sets(
             let n = c.branch / c.branch.norm();
             let d_delta = -n.dot(&dl);
             let unloading = net.rescale && d_delta < 0.0;
-            let sliding = branch == Branch::Sliding && net.frictional() && c.at_limit && {
+            let sliding = branch == Branch::Sliding && net.frictional() && c.may_slide() && {
                 let (t_l, t_i, t_j) = sticking(c, unloading, net.rescale);
                 let dft = t_l * dl + t_i * th_i + t_j * th_j;
                 let t = c.tangential / c.tangential.norm();
@@ -847,6 +868,7 @@ mod tests {
             normal_force: hz.force,
             tangential: t * (ft_share * hm.friction * hz.force),
             at_limit: ft_share >= 1.0,
+            slid_on_path: false,
         }
     }
 

@@ -448,6 +448,7 @@ impl System {
                     normal_force: law.elastic_normal_force(r_star, h.delta),
                     tangential: h.tangential,
                     at_limit: law.sliding(r_star, &h),
+                    slid_on_path: false,
                 }
             })
             .collect();
