@@ -300,13 +300,14 @@ fn linear_section(
         )?;
         writeln!(
             w,
-            "    column {} solved for dEps {:+}: residual {:.1e}, {} solves ({} Krylov iterations) until the sets settled ({}), {} contacts unloading, {} sliding",
+            "    column {} solved for dEps {:+}: residual {:.1e}, {} solves ({} Krylov iterations) until the sets settled ({}; {} contacts that cycled held sticking), {} contacts unloading, {} sliding",
             column.component,
             column.sign,
             column.residual,
             column.iterations,
             column.krylov_iterations,
             column.settled,
+            column.undecided,
             column.unloading,
             column.sliding
         )?;

@@ -165,6 +165,8 @@ pub struct ColumnReport {
     pub krylov_iterations: usize,
     /// Whether they settled (within [`MAX_SET_ITERATIONS`]).
     pub settled: bool,
+    /// Contacts that flipped at every solve of a two-cycle, held sticking.
+    pub undecided: usize,
     /// Contacts whose overlap falls (rescaled, with the rescale variant).
     pub unloading: usize,
     /// Contacts at the limit that slide in this column (sliding branch).
@@ -545,6 +547,7 @@ pub fn linear_responses(
                 iterations: solved.iterations,
                 krylov_iterations: solved.krylov_iterations,
                 settled: solved.settled,
+                undecided: solved.undecided,
                 unloading: solved.sets.iter().filter(|s| s.0).count(),
                 sliding: solved.sets.iter().filter(|s| s.1).count(),
             });
@@ -569,13 +572,16 @@ pub fn linear_responses(
 }
 
 /// The solve, in words (for provenance).
-pub const SOLVER: &str = "GMRES(60), right-preconditioned by the sparse Cholesky factor (faer 0.24, sequential) of the contact springs' stiffness; relative residual 1e-12";
+pub const SOLVER: &str = "GMRES(300), right-preconditioned by the sparse Cholesky factor (faer 0.24, sequential) of the contact springs' stiffness; sets found at relative residual 1e-6, the last solve at 1e-12";
 
 /// Relative residual |K x + b|_2 / |b|_2 the Krylov solve stops at.
 pub const TOLERANCE: f64 = 1e-12;
+/// The same for the solves that only find the sets of unloading and
+/// sliding contacts (the last solve, with the settled sets, is tight).
+const SET_TOLERANCE: f64 = 1e-6;
 /// Krylov iterations per solve before giving up.
 pub const MAX_KRYLOV_ITERATIONS: usize = 2000;
-const RESTART: usize = 60;
+const RESTART: usize = 300;
 /// Relative diagonal shift of the preconditioner (see [`Preconditioner::new`]).
 const SHIFT: f64 = 1e-9;
 
@@ -647,6 +653,7 @@ struct Solved {
     iterations: u32,
     krylov_iterations: usize,
     settled: bool,
+    undecided: usize,
 }
 
 fn solve_column(
@@ -657,13 +664,19 @@ fn solve_column(
     branch: Branch,
     pre: &Preconditioner,
 ) -> Result<Solved, String> {
-    // the sets the affine motion implies, then those of each solution
+    // the sets the affine motion implies, then those of each solution,
+    // found with loose solves (SET_TOLERANCE) and finished with a tight one
     let mut x = vec![0.0; u.count];
     let mut sets = contact_sets(net, kept, &x, u, eps, branch);
+    let mut before: Option<Vec<(bool, bool)>> = None;
     let mut iterations = 0;
     let mut krylov_iterations = 0;
+    let mut settled = false;
+    let mut held = vec![false; kept.len()];
+    let mut undecided = 0;
     loop {
         iterations += 1;
+        let last = settled || iterations >= MAX_SET_ITERATIONS;
         let tangents: Vec<Tangent> = kept
             .iter()
             .zip(&sets)
@@ -673,7 +686,8 @@ fn solve_column(
         let k = SparseColMat::<usize, f64>::try_new_from_triplets(u.count, u.count, &triplets)
             .map_err(|e| format!("assembly: {e:?}"))?;
         let minus_b: Vec<f64> = b.iter().map(|v| -v).collect();
-        let (next_x, used) = gmres(&k, pre, &minus_b, &x);
+        let tolerance = if last { TOLERANCE } else { SET_TOLERANCE };
+        let (next_x, used) = gmres(&k, pre, &minus_b, &x, tolerance);
         krylov_iterations += used;
         x = next_x;
         if x.iter().any(|v| !v.is_finite()) {
@@ -683,14 +697,12 @@ fn solve_column(
         let scale = norm(&b);
         let residual = norm(&kx.iter().zip(&b).map(|(a, c)| a + c).collect::<Vec<_>>())
             / scale.max(f64::MIN_POSITIVE);
-        if residual > 1e-8 {
+        if residual > 1e3 * tolerance {
             return Err(format!(
                 "relative residual {residual:.2e} after {krylov_iterations} Krylov iterations"
             ));
         }
-        let next = contact_sets(net, kept, &x, u, eps, branch);
-        let settled = next == sets;
-        if settled || iterations >= MAX_SET_ITERATIONS {
+        if last {
             return Ok(Solved {
                 x,
                 sets,
@@ -699,9 +711,25 @@ fn solve_column(
                 iterations,
                 krylov_iterations,
                 settled,
+                undecided,
             });
         }
-        sets = next;
+        let mut next = contact_sets(net, kept, &x, u, eps, branch);
+        if before.as_ref() == Some(&next) {
+            // a cycle of two: the contacts that flip each time are held
+            // sticking (not sliding, not rescaled) from now on
+            for ((h, n), s) in held.iter_mut().zip(&next).zip(&sets) {
+                *h |= n != s;
+            }
+        }
+        for (n, &h) in next.iter_mut().zip(&held) {
+            if h {
+                *n = (false, false);
+            }
+        }
+        undecided = held.iter().filter(|&&h| h).count();
+        settled = next == sets;
+        before = Some(std::mem::replace(&mut sets, next));
     }
 }
 
@@ -728,8 +756,9 @@ fn gmres(
     pre: &Preconditioner,
     rhs: &[f64],
     x0: &[f64],
+    tolerance: f64,
 ) -> (Vec<f64>, usize) {
-    let target = TOLERANCE * norm(rhs);
+    let target = tolerance * norm(rhs);
     let mut x = x0.to_vec();
     let mut used = 0;
     while used < MAX_KRYLOV_ITERATIONS {

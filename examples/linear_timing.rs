@@ -1,0 +1,65 @@
+//! The linear-response task of one stored state, timed column by column:
+//! `cargo run --release --example linear_timing -- pipelines/paper.toml STORE 0.4`
+use shearband::physics::linear_response::Branch;
+use shearband::pipeline::TaskKind;
+use shearband::pipeline::plan::plan;
+use shearband::pipeline::spec::PipelineSpec;
+use shearband::stages::linear::linear;
+use shearband::stages::probe::Reference;
+use shearband::stages::shear::ShearSegment;
+use shearband::store::{Lookup, Store};
+use std::path::Path;
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let spec = PipelineSpec::load(Path::new(&args[1])).unwrap();
+    let spec = match spec.seeds.first() {
+        Some(&s) => spec.for_seed(s),
+        None => spec,
+    };
+    let store = Store::open(Path::new(&args[2])).unwrap();
+    let target: f64 = args[3].parse().unwrap();
+    let plan = plan(&spec).unwrap();
+    let t = plan
+        .tasks
+        .iter()
+        .find(|t| matches!(t.kind, TaskKind::Linear { state } if (state.target - target).abs() < 1e-9))
+        .expect("a linear task at that state");
+    let Lookup::Found(reference, _) = store.get::<Reference>(t.inputs[0]).unwrap() else {
+        panic!("no reference")
+    };
+    let Lookup::Found(segment, _) = store.get::<ShearSegment>(t.inputs[1]).unwrap() else {
+        panic!("no snapshot")
+    };
+    let branches: Vec<Branch> = if args.len() > 4 {
+        vec![Branch::Sliding]
+    } else {
+        vec![Branch::Elastic, Branch::Sliding]
+    };
+    for b in branches {
+        let t0 = std::time::Instant::now();
+        let l = linear(&reference, &segment.state, &[b]).unwrap();
+        let r = &l.responses[0];
+        println!(
+            "{:?}: {:.2} s, at limit {}, may slide {}, unknowns {}",
+            b,
+            t0.elapsed().as_secs_f64(),
+            r.at_limit,
+            r.may_slide,
+            r.unknowns
+        );
+        for c in &r.columns {
+            println!(
+                "  {} sets {} krylov {} settled {} undecided {} unloading {} sliding {} residual {:.1e}",
+                c.component,
+                c.iterations,
+                c.krylov_iterations,
+                c.settled,
+                c.undecided,
+                c.unloading,
+                c.sliding,
+                c.residual
+            );
+        }
+    }
+}
