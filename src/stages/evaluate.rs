@@ -432,19 +432,8 @@ fn onset_by_tensor(
             let Ok(m) = closed_form_moduli(|c| s.modulus(c, source)) else {
                 break;
             };
-            let l = acoustic::evaluate(&m, params).map_err(|e| StageError::Failed {
-                stage: "evaluate",
-                message: format!(
-                    "state gamma/Delta0 = {} from the {source:?} tensor: {e}",
-                    s.gamma_over_delta0
-                ),
-            })?;
-            tested.push(Tested {
-                gamma: s.gamma_over_delta0,
-                margin: l.margin_over_gs2,
-                band: l.band_possible(),
-                psi_deg: l.psi_deg,
-            });
+            let what = format!("from the {source:?} tensor");
+            tested.push(Tested::of(&m, s.gamma_over_delta0, params, &what)?);
         }
         // a source some state lacks gives no onset over all of them
         if tested.len() < input.states.len() || tested.is_empty() {
@@ -468,6 +457,28 @@ struct Tested {
     margin: f64,
     band: bool,
     psi_deg: Option<f64>,
+}
+
+impl Tested {
+    /// The localization test of the moduli `m` of the state at `gamma`;
+    /// an error names the state and `what` the moduli are.
+    fn of(
+        m: &Moduli,
+        gamma: f64,
+        params: &LocalizationParams,
+        what: &str,
+    ) -> Result<Self, StageError> {
+        let l = acoustic::evaluate(m, params).map_err(|e| StageError::Failed {
+            stage: "evaluate",
+            message: format!("state gamma/Delta0 = {gamma} {what}: {e}"),
+        })?;
+        Ok(Self {
+            gamma,
+            margin: l.margin_over_gs2,
+            band: l.band_possible(),
+            psi_deg: l.psi_deg,
+        })
+    }
 }
 
 /// The onset along tested states in loading order: the first state with a
@@ -790,19 +801,8 @@ fn onset_vs_amplitude(
                     left_out += 1;
                     continue;
                 };
-                let l = acoustic::evaluate(&m, params).map_err(|e| StageError::Failed {
-                    stage: "evaluate",
-                    message: format!(
-                        "state gamma/Delta0 = {} at amplitude {amplitude:e}: {e}",
-                        s.gamma_over_delta0
-                    ),
-                })?;
-                tested.push(Tested {
-                    gamma: s.gamma_over_delta0,
-                    margin: l.margin_over_gs2,
-                    band: l.band_possible(),
-                    psi_deg: l.psi_deg,
-                });
+                let what = format!("at amplitude {amplitude:e}");
+                tested.push(Tested::of(&m, s.gamma_over_delta0, params, &what)?);
             }
             let found = onset_of(&tested);
             Ok(OnsetAtAmplitude {
