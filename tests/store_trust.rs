@@ -1,5 +1,5 @@
 //! Nothing read from the store is trusted: objects of every kind the pipeline
-//! stores (prepare, shear, reference, probe, assemble, evaluate), truncated or
+//! stores (prepare, shear, reference, probe, linear, assemble, evaluate), truncated or
 //! crafted so that their manifest's size and blake3 match, are refused as
 //! `Lookup::Corrupt` with a reason, never returned and never a crash; a
 //! payload declaring a huge length is an error, not an abort; oversized files
@@ -13,6 +13,7 @@ use proptest::prelude::*;
 use serde::de::DeserializeOwned;
 use shearband::stages::assemble::StateTensor;
 use shearband::stages::evaluate::Report;
+use shearband::stages::linear::LinearTensor;
 use shearband::stages::prepare::Prepared;
 use shearband::stages::probe::{ProbeResult, Reference};
 use shearband::stages::shear::ShearSegment;
@@ -77,6 +78,7 @@ fn get_kind(store: &Store, kind: &str, id: ObjectId) -> Result<(), String> {
         "probe" => lookup::<ProbeResult>(store, id),
         "assemble" => lookup::<StateTensor>(store, id),
         "evaluate" => lookup::<Report>(store, id),
+        "linear" => lookup::<LinearTensor>(store, id),
         _ => unreachable!(),
     }
 }

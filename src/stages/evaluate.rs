@@ -884,7 +884,8 @@ impl Report {
                         "{:?} {}{}",
                         o.tensor,
                         opt(o.onset_gamma_over_delta0, &|v| format!("{v:.3}")),
-                        opt(o.psi_deg, &|v| format!(" (psi {v:.1})"))
+                        o.psi_deg
+                            .map_or(String::new(), |v| format!(" (psi {v:.1})"))
                     )
                 })
                 .collect();

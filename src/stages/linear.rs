@@ -18,9 +18,10 @@ use std::collections::BTreeSet;
 /// The linear-response tensors of one state, one per computed branch.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LinearTensor {
+    /// One per branch (first: a stored object opens with its length).
+    pub responses: Vec<LinearResponse>,
     /// The forward signs the columns were solved for.
     pub forward: ForwardSigns,
-    pub responses: Vec<LinearResponse>,
 }
 
 impl LinearTensor {
