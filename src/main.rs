@@ -374,6 +374,9 @@ fn run_cli() -> Result<()> {
                     }
                 }
             }
+            if let Some(band) = &out.band {
+                print!("{}", band.summary());
+            }
         }
         Command::Explain {
             pipeline,

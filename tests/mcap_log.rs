@@ -433,6 +433,7 @@ fn schema_files_are_embedded_valid_and_foxglove_parsable() {
         BTreeSet::from([
             "foxglove.Log",
             "foxglove.SceneUpdate",
+            "shearband.FieldSample",
             "shearband.StageSample"
         ])
     );

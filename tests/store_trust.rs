@@ -1,5 +1,5 @@
 //! Nothing read from the store is trusted: objects of every kind the pipeline
-//! stores (prepare, shear, reference, probe, linear, assemble, evaluate), truncated or
+//! stores (prepare, shear, fields, reference, probe, linear, assemble, evaluate), truncated or
 //! crafted so that their manifest's size and blake3 match, are refused as
 //! `Lookup::Corrupt` with a reason, never returned and never a crash; a
 //! payload declaring a huge length is an error, not an abort; oversized files
@@ -13,6 +13,7 @@ use proptest::prelude::*;
 use serde::de::DeserializeOwned;
 use shearband::stages::assemble::StateTensor;
 use shearband::stages::evaluate::Report;
+use shearband::stages::fields::FieldFrame;
 use shearband::stages::linear::LinearTensor;
 use shearband::stages::prepare::Prepared;
 use shearband::stages::probe::{ProbeResult, Reference};
@@ -79,6 +80,7 @@ fn get_kind(store: &Store, kind: &str, id: ObjectId) -> Result<(), String> {
         "assemble" => lookup::<StateTensor>(store, id),
         "evaluate" => lookup::<Report>(store, id),
         "linear" => lookup::<LinearTensor>(store, id),
+        "fields" => lookup::<FieldFrame>(store, id),
         _ => unreachable!(),
     }
 }

@@ -91,6 +91,59 @@ impl StageSample {
     }
 }
 
+/// The summary of one field frame (`/fields`): where it is along the
+/// loading and how localized its incremental shear strain is
+/// (`data-schema/shearband.FieldSample.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FieldSample {
+    /// gamma/Delta0 of the frame's state, and at the end of its window.
+    pub gamma_over_delta0: f64,
+    pub window_end_gamma_over_delta0: f64,
+    /// Deviatoric stress q over p0 at the frame's state.
+    pub q_over_p0: f64,
+    /// Mean shear invariant and mean D2min (m^2) of the window's strain.
+    pub mean_shear_strain: f64,
+    pub mean_d2min: f64,
+    /// Localization index of the window's shear strain (1: homogeneous).
+    pub localization_index: f64,
+    /// Contrast of its band mode, the mode, its normal and its angle psi
+    /// to the compression axis (degrees).
+    pub band_contrast: f64,
+    pub band_mode: [i32; 3],
+    pub band_normal: [f64; 3],
+    pub band_psi_deg: f64,
+    /// The same three for the next shear step's strain alone.
+    pub step_localization_index: f64,
+    pub step_band_contrast: f64,
+    pub step_band_psi_deg: f64,
+}
+
+impl FieldSample {
+    /// The first number JSON cannot carry, if any.
+    pub fn first_non_finite(&self) -> Option<&'static str> {
+        [
+            ("gamma_over_delta0", self.gamma_over_delta0),
+            (
+                "window_end_gamma_over_delta0",
+                self.window_end_gamma_over_delta0,
+            ),
+            ("q_over_p0", self.q_over_p0),
+            ("mean_shear_strain", self.mean_shear_strain),
+            ("mean_d2min", self.mean_d2min),
+            ("localization_index", self.localization_index),
+            ("band_contrast", self.band_contrast),
+            ("band_normal", self.band_normal.iter().sum()),
+            ("band_psi_deg", self.band_psi_deg),
+            ("step_localization_index", self.step_localization_index),
+            ("step_band_contrast", self.step_band_contrast),
+            ("step_band_psi_deg", self.step_band_psi_deg),
+        ]
+        .into_iter()
+        .find(|(_, v)| !v.is_finite())
+        .map(|(n, _)| n)
+    }
+}
+
 /// Severity of an event, numbered as Foxglove's `foxglove.LogLevel`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 #[repr(u8)]

@@ -30,7 +30,7 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, McapError, WriteOptions, Writer};
 use thiserror::Error;
 
-pub use messages::{Level, SphereMarker, StageSample, color_by};
+pub use messages::{FieldSample, Level, SphereMarker, StageSample, color_by};
 use messages::{WireLog, WireSceneUpdate, WireTime, first_non_finite_sphere};
 pub use schemas::MessageSchema;
 
@@ -38,6 +38,12 @@ pub use schemas::MessageSchema;
 pub const LOG_TOPIC: &str = "/log";
 /// Topic of [`StageLog::scene`] messages.
 pub const SCENE_TOPIC: &str = "/packing";
+/// Topic of the field frames' packings, coloured by incremental shear
+/// strain ([`StageLog::scene_on`]; the colour scale is in the channel's
+/// metadata).
+pub const FIELD_SCENE_TOPIC: &str = "/fields/packing";
+/// Topic of [`StageLog::field_sample`] messages.
+pub const FIELD_TOPIC: &str = "/fields";
 /// Entity id of the packing in every scene update: each update replaces the last.
 pub const SCENE_ENTITY_ID: &str = "packing";
 /// Library string of the MCAP header: constant per crate version, so that it
@@ -207,16 +213,39 @@ impl StageLog {
         frame_id: &str,
         spheres: &[SphereMarker],
     ) -> Result<(), LogError> {
+        self.scene_on(SCENE_TOPIC, time_ns, frame_id, spheres, &BTreeMap::new())
+    }
+
+    /// A packing snapshot as [`Self::scene`] does, on `topic`, whose
+    /// channel carries `channel_metadata` (a colour scale, say) when this
+    /// call creates it.
+    pub fn scene_on(
+        &mut self,
+        topic: &str,
+        time_ns: u64,
+        frame_id: &str,
+        spheres: &[SphereMarker],
+        channel_metadata: &BTreeMap<String, String>,
+    ) -> Result<(), LogError> {
         if let Some(i) = first_non_finite_sphere(spheres) {
-            return Err(self.non_finite(SCENE_TOPIC, format!("sphere {i}")));
+            return Err(self.non_finite(topic, format!("sphere {i}")));
         }
         let update = WireSceneUpdate::spheres(time_ns, frame_id, SCENE_ENTITY_ID, spheres);
-        self.write_json(
-            SCENE_TOPIC,
+        self.write_json_with(
+            topic,
             schemas::FOXGLOVE_SCENE_UPDATE,
             time_ns,
             &update,
+            channel_metadata,
         )
+    }
+
+    /// Appends a field frame's summary on [`FIELD_TOPIC`].
+    pub fn field_sample(&mut self, time_ns: u64, sample: &FieldSample) -> Result<(), LogError> {
+        if let Some(field) = sample.first_non_finite() {
+            return Err(self.non_finite(FIELD_TOPIC, field.to_string()));
+        }
+        self.write_json(FIELD_TOPIC, schemas::FIELD_SAMPLE, time_ns, sample)
     }
 
     /// Writes an MCAP Metadata record `name` (object hashes, parameters): it
@@ -285,13 +314,26 @@ impl StageLog {
         time_ns: u64,
         value: &T,
     ) -> Result<(), LogError> {
+        self.write_json_with(topic, schema, time_ns, value, &BTreeMap::new())
+    }
+
+    /// [`Self::write_json`] with the metadata of the channel, should this
+    /// call create it.
+    fn write_json_with<T: serde::Serialize>(
+        &mut self,
+        topic: &str,
+        schema: MessageSchema,
+        time_ns: u64,
+        value: &T,
+        channel_metadata: &BTreeMap<String, String>,
+    ) -> Result<(), LogError> {
         let data = serde_json::to_vec(value).map_err(|source| LogError::Json {
             path: self.temp_path.clone(),
             topic: topic.to_string(),
             schema: schema.name,
             source,
         })?;
-        let (channel_id, sequence) = self.channel(topic, schema)?;
+        let (channel_id, sequence) = self.channel(topic, schema, channel_metadata)?;
         let header = MessageHeader {
             channel_id,
             sequence,
@@ -307,7 +349,12 @@ impl StageLog {
     }
 
     /// The channel of `topic` and the next sequence number on it.
-    fn channel(&mut self, topic: &str, schema: MessageSchema) -> Result<(u16, u32), LogError> {
+    fn channel(
+        &mut self,
+        topic: &str,
+        schema: MessageSchema,
+        metadata: &BTreeMap<String, String>,
+    ) -> Result<(u16, u32), LogError> {
         if let Some(ch) = self.channels.get_mut(topic) {
             if ch.schema != schema.name {
                 return Err(LogError::TopicConflict {
@@ -342,12 +389,7 @@ impl StageLog {
         };
         let id = self
             .writer
-            .add_channel(
-                schema_id,
-                topic,
-                schemas::MESSAGE_ENCODING,
-                &BTreeMap::new(),
-            )
+            .add_channel(schema_id, topic, schemas::MESSAGE_ENCODING, metadata)
             .map_err(mcap_err(&self.temp_path))?;
         self.channels.insert(
             topic.to_string(),

@@ -51,5 +51,20 @@ pub const FOXGLOVE_SCENE_UPDATE: MessageSchema = MessageSchema {
     )),
 };
 
+/// Field-frame summaries (`/fields`).
+pub const FIELD_SAMPLE: MessageSchema = MessageSchema {
+    name: "shearband.FieldSample",
+    file: "shearband.FieldSample.json",
+    data: include_str!(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/data-schema/shearband.FieldSample.json"
+    )),
+};
+
 /// Every schema a stage log may contain.
-pub const ALL: [MessageSchema; 3] = [STAGE_SAMPLE, FOXGLOVE_LOG, FOXGLOVE_SCENE_UPDATE];
+pub const ALL: [MessageSchema; 4] = [
+    STAGE_SAMPLE,
+    FOXGLOVE_LOG,
+    FOXGLOVE_SCENE_UPDATE,
+    FIELD_SAMPLE,
+];

@@ -55,6 +55,17 @@ pub fn of(spec: &PipelineSpec, task: &Task) -> Estimate {
             let span = (end - start).max(0.0);
             (SHEAR_S * n * span * SHEAR_REFERENCE_STEP / step, 3)
         }
+        // from the chain's stretch end below, one step and the window
+        TaskKind::Fields { at } => {
+            let step = spec.shear.strain_step.abs().max(1e-12);
+            let start = spec
+                .segment_ends()
+                .into_iter()
+                .filter(|&e| e <= at + 1e-9)
+                .fold(0.0, f64::max);
+            let span = (at - start).max(0.0) + spec.fields.window + 0.02;
+            (SHEAR_S * n * span * SHEAR_REFERENCE_STEP / step, 5)
+        }
         TaskKind::Reference { .. } => (REFERENCE_S * n, 3),
         TaskKind::Probe { .. } => (PROBE_S * n, 3),
         // the network's matrix and its Cholesky factor (measured: 31 s

@@ -3,6 +3,7 @@
 //! states in parallel), the results a user reads ([`results`]) and the
 //! provenance of a modulus ([`explain`]).
 
+pub mod band;
 pub mod ensemble;
 pub mod estimate;
 pub mod explain;
@@ -22,6 +23,7 @@ use crate::physics::PHYSICS_VERSION;
 use crate::physics::team;
 use crate::stages::assemble::{LabelledProbe, StateTensor, assemble};
 use crate::stages::evaluate::{EvaluateInput, PreparedSummary, Report, StateInput, evaluate};
+use crate::stages::fields::{FieldFrame, fields};
 use crate::stages::linear::{LinearTensor, linear};
 use crate::stages::prepare::{Prepared, prepare};
 use crate::stages::probe::{ForwardSigns, ProbeResult, Reference, probe, relax_reference};
@@ -120,6 +122,10 @@ pub struct RunOutput {
     /// Assembled tensors by snapshot target (empty without probes).
     pub tensors: Vec<(f64, StateTensor)>,
     pub report: Option<Report>,
+    /// The field frames (`[fields]`), by gamma/Delta0, and the band they
+    /// show against the predicted one.
+    pub frames: Vec<FieldFrame>,
+    pub band: Option<band::BandReport>,
 }
 
 pub struct Runner {
@@ -260,6 +266,13 @@ impl Runner {
             }
         }
         out.record.probe_wall_time_s = probe_wall_time_s;
+        if !out.frames.is_empty() {
+            out.band = Some(band::band_report(
+                &out.frames,
+                out.report.as_ref(),
+                &self.spec.fields,
+            ));
+        }
         out.record.wall_time_s = t0.elapsed().as_secs_f64();
         results::write(self, &out)?;
         Ok(out)
@@ -305,6 +318,20 @@ impl Runner {
                 rows.clone_from(&path);
             }
             ends.insert(t.id, (segment.state, path));
+            records.push(rec);
+        }
+        // the field frames, each sheared again from its stored start
+        let mut frames = Vec::new();
+        for t in tasks {
+            let TaskKind::Fields { at } = t.kind else {
+                continue;
+            };
+            let start = ends.get(&t.inputs[0]).map_or(&prepared.state, |(s, _)| s);
+            let window_start = t.inputs.get(1).map(|id| &ends[id].0);
+            let (frame, rec) =
+                pool.install(|| self.fields_task(t, start, window_start, delta0, at))?;
+            report_task(&rec, show_reused);
+            frames.push(frame);
             records.push(rec);
         }
         // each planned state: the prepared packing, or a stretch's end with
@@ -454,6 +481,8 @@ impl Runner {
                 rows,
                 tensors,
                 report,
+                frames,
+                band: None,
             },
             plan,
         ))
@@ -676,6 +705,52 @@ impl Runner {
                 value: segment,
                 converged: unconverged == 0,
                 notes,
+            })
+        })
+    }
+
+    fn fields_task(
+        &self,
+        task: &Task,
+        start: &PackingState,
+        window_start: Option<&PackingState>,
+        delta0: f64,
+        at: f64,
+    ) -> Result<(FieldFrame, TaskRecord)> {
+        self.run_task(task, false, |monitor| {
+            let frame = fields(
+                start,
+                window_start,
+                &self.spec.shear,
+                self.spec.prepare.pressure,
+                delta0,
+                at,
+                &self.spec.fields,
+                monitor,
+            )?;
+            let b = &frame.window.band;
+            let summary = format!(
+                "gamma/Delta0 {:.4}, window to {:.4} ({} steps): localization index {:.2}, band contrast {:.3} along m = {:?} (psi {:.1} deg)",
+                frame.gamma_over_delta0,
+                frame.window.end_gamma_over_delta0,
+                frame.window.steps,
+                b.index,
+                b.contrast,
+                b.mode,
+                b.psi_deg
+            );
+            monitor.event(Level::Info, &summary);
+            let mut notes = vec![summary];
+            if frame.unconverged_steps > 0 {
+                notes.push(format!(
+                    "{} shear steps hit the relaxation cap",
+                    frame.unconverged_steps
+                ));
+            }
+            Ok(Computed {
+                converged: frame.unconverged_steps == 0,
+                notes,
+                value: frame,
             })
         })
     }

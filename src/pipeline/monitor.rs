@@ -2,10 +2,12 @@
 //! (time series, events, 3D scenes of the packing) and shows progress, a bar
 //! on a terminal and plain lines otherwise. It never changes results.
 
-use crate::log::{self, SphereMarker, StageLog, StageSample, color_by};
+use crate::log::{self, FieldSample, SphereMarker, StageLog, StageSample, color_by};
 use crate::physics::System;
+use crate::stages::fields::FieldFrame;
 use crate::stages::{Level, Monitor, Sample};
 use indicatif::{ProgressBar, ProgressStyle};
+use std::collections::BTreeMap;
 use std::io::IsTerminal;
 
 /// Synthetic log clock: one millisecond per sample step, so that Foxglove's
@@ -98,7 +100,85 @@ impl LogMonitor {
     }
 }
 
+/// Field frames' clock: one second per unit of gamma/Delta0, so that a
+/// viewer's timeline reads as the loading.
+pub fn frame_time_ns(gamma_over_delta0: f64) -> u64 {
+    (gamma_over_delta0.max(0.0) * 1e9).round() as u64
+}
+
+/// Largest colour of the field scenes, in units of the frame's mean shear
+/// strain (the scale is relative, so every frame shows its own contrast).
+pub const FIELD_COLOUR_MAX: f64 = 4.0;
+
+/// A field frame's summary, as `/fields` carries it.
+pub fn field_sample(frame: &FieldFrame) -> FieldSample {
+    let mean = |f: &dyn Fn(&crate::physics::strain_field::LocalStrain) -> f64| {
+        frame.window.strains.iter().map(f).sum::<f64>() / frame.window.strains.len().max(1) as f64
+    };
+    let (w, s) = (&frame.window.band, &frame.step.band);
+    FieldSample {
+        gamma_over_delta0: frame.gamma_over_delta0,
+        window_end_gamma_over_delta0: frame.window.end_gamma_over_delta0,
+        q_over_p0: frame.q_over_p0,
+        mean_shear_strain: mean(&|l| l.shear),
+        mean_d2min: mean(&|l| l.d2min),
+        localization_index: w.index,
+        band_contrast: w.contrast,
+        band_mode: w.mode,
+        band_normal: w.normal,
+        band_psi_deg: w.psi_deg,
+        step_localization_index: s.index,
+        step_band_contrast: s.contrast,
+        step_band_psi_deg: s.psi_deg,
+    }
+}
+
+/// Write a field frame into `log`: its packing on
+/// [`log::FIELD_SCENE_TOPIC`], each sphere coloured by the window's shear
+/// strain over the frame's mean (0 blue .. [`FIELD_COLOUR_MAX`] red, the
+/// scale in the channel's metadata), and its summary on [`log::FIELD_TOPIC`].
+pub fn log_frame(log: &mut StageLog, frame: &FieldFrame) -> Result<(), log::LogError> {
+    let time = frame_time_ns(frame.gamma_over_delta0);
+    let sample = field_sample(frame);
+    let mean = sample.mean_shear_strain;
+    let spheres: Vec<SphereMarker> = frame
+        .positions()
+        .iter()
+        .zip(&frame.particles.radius)
+        .zip(&frame.window.strains)
+        .map(|((x, &r), l)| SphereMarker {
+            x: x.x,
+            y: x.y,
+            z: x.z,
+            diameter: 2.0 * r,
+            color: color_by(
+                if mean > 0.0 { l.shear / mean } else { 0.0 },
+                0.0,
+                FIELD_COLOUR_MAX,
+            ),
+        })
+        .collect();
+    let mut scale: BTreeMap<String, String> = [
+        ("colour_by", "incremental shear strain of the window, sqrt(tr(E_dev^2)/2), over its mean over the frame (/fields mean_shear_strain)"),
+        ("colour_min", "0"),
+        ("colour_map", "blue (0) through purple to red (max), opaque"),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v.to_string()))
+    .collect();
+    scale.insert("colour_max".into(), FIELD_COLOUR_MAX.to_string());
+    log.scene_on(log::FIELD_SCENE_TOPIC, time, "cell", &spheres, &scale)?;
+    log.field_sample(time, &sample)
+}
+
 impl Monitor for LogMonitor {
+    fn field_frame(&mut self, frame: &FieldFrame) {
+        if let Some(log) = self.log.as_mut() {
+            let r = log_frame(log, frame);
+            self.record(r);
+        }
+    }
+
     fn sample(&mut self, s: &Sample, system: &System) {
         let o = &s.observables;
         let frictional = system.frictional();

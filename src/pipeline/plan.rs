@@ -49,6 +49,19 @@ struct LinearKey<'a> {
     pub solver: &'static str,
 }
 
+/// The key of a field frame (its start, the stored state it shears from,
+/// is its input): the shear's protocol, where the frame is, and how its
+/// fields are computed.
+#[derive(Serialize)]
+struct FieldsKey<'a> {
+    pub protocol: &'a ShearParams,
+    pub at: f64,
+    pub window: f64,
+    pub cutoff: f64,
+    pub max_mode: u32,
+    pub fields_version: u32,
+}
+
 /// The key of an assembled tensor (its probes are its inputs).
 #[derive(Serialize)]
 struct AssembleKey<'a> {
@@ -102,6 +115,11 @@ pub enum TaskKind {
     /// the chain for a state the onset's refinement added, and its rows are
     /// not the trajectory's.
     Shear { end: f64, branch: bool },
+    /// The strain fields at gamma/Delta0 `at` (`[fields]`), sheared again
+    /// from the stored state at or below it (the first input) and, for the
+    /// window's end, from the stored state inside the window (a second
+    /// input, when there is one).
+    Fields { at: f64 },
     /// A state relaxed at fixed cell to the tolerance of the sweep's
     /// smallest `amplitude`: the start of its probes.
     Reference { state: StateRef, amplitude: f64 },
@@ -123,6 +141,7 @@ impl TaskKind {
         match self {
             TaskKind::Prepare => "prepare",
             TaskKind::Shear { .. } => "shear",
+            TaskKind::Fields { .. } => "fields",
             TaskKind::Reference { .. } => "reference",
             TaskKind::Probe { .. } => "probe",
             TaskKind::Linear { .. } => "linear",
@@ -146,6 +165,7 @@ impl TaskKind {
     pub fn end(&self) -> Option<f64> {
         match *self {
             TaskKind::Shear { end, .. } => Some(end),
+            TaskKind::Fields { at } => Some(at),
             _ => self.state().map(|s| s.target),
         }
     }
@@ -270,6 +290,7 @@ impl<'de> Deserialize<'de> for Task {
                 job: f.probe.ok_or_else(|| missing("probe"))?,
             },
             "linear" => TaskKind::Linear { state: state()? },
+            "fields" => TaskKind::Fields { at: end? },
             "assemble" => TaskKind::Assemble {
                 state: state()?,
                 restricted: f.restricted,
@@ -494,6 +515,9 @@ pub fn plan_with(spec: &PipelineSpec, added: &Additions) -> Result<Plan> {
         segments.push((end, t.id));
         tasks.push(t);
     }
+    // the chain's stretches: the field frames start from these alone, so
+    // that the onset's refinement never changes a frame's key
+    let chain = segments.len();
     // in the order they were added: a state branches off the highest state
     // below it among the chain and the states added before it, so adding a
     // state never changes the key of one added earlier
@@ -529,6 +553,40 @@ pub fn plan_with(spec: &PipelineSpec, added: &Additions) -> Result<Plan> {
             },
         })
         .collect();
+    // the field frames: each shears from the chain's stored state at or
+    // below it, and its window from the stored state at or below the
+    // window's end where that lies inside the window (no shear at all when
+    // both are stretch ends)
+    for at in spec.field_points() {
+        let f = &spec.fields;
+        let stored_below = |g: f64| {
+            segments[..chain]
+                .iter()
+                .filter(|(end, _)| *end <= g + 1e-9)
+                .max_by(|a, b| a.0.total_cmp(&b.0))
+                .copied()
+        };
+        let start = stored_below(at).map_or(prepare_id, |(_, id)| id);
+        let mut inputs = vec![start];
+        if let Some((end, id)) = stored_below(at + f.window)
+            && end > at + 1e-9
+        {
+            inputs.push(id);
+        }
+        tasks.push(Task::new(
+            format!("fields@{}", state_label(at)),
+            TaskKind::Fields { at },
+            &FieldsKey {
+                protocol: &spec.shear,
+                at,
+                window: f.window,
+                cutoff: f.cutoff,
+                max_mode: f.max_mode,
+                fields_version: crate::stages::fields::FIELDS_VERSION,
+            },
+            inputs,
+        )?);
+    }
     let probe = &spec.probe;
     let branches = spec.analysis.linear_branches();
     if probe.directions.is_empty() && branches.is_empty() {

@@ -110,8 +110,22 @@ pub fn write(runner: &Runner, out: &RunOutput) -> Result<()> {
         }
     }
     figure2(&out.rows, &dir.join("figure2"))?;
+    if let Some(band) = &out.band {
+        super::band::write(
+            dir,
+            &out.frames,
+            band,
+            &runner.spec.fields,
+            &runner.spec.states.snapshots,
+        )?;
+    }
     if let Some(report) = &out.report {
-        write_file(dir, "report.json", &serde_json::to_vec_pretty(report)?)?;
+        // the band observed in the strain fields beside the prediction
+        let mut json = serde_json::to_value(report)?;
+        if let (Some(band), Some(map)) = (&out.band, json.as_object_mut()) {
+            map.insert("band".into(), serde_json::to_value(band)?);
+        }
+        write_file(dir, "report.json", &serde_json::to_vec_pretty(&json)?)?;
         write_file(dir, "moduli.csv", moduli_csv(report).as_bytes())?;
         write_file(dir, "sweeps.csv", sweeps_csv(&out.tensors).as_bytes())?;
         // the snapshot nearest analysis.figure3_state: the state whose sweep

@@ -148,7 +148,10 @@ fn submit(
         let minutes = spec.time_minutes.get(kind).copied().unwrap_or(minutes);
         let mib = spec.memory_mib.get(kind).copied().unwrap_or(mib);
         let cpus = spec.cpus.get(kind).copied().unwrap_or(match first.kind {
-            TaskKind::Prepare | TaskKind::Shear { .. } | TaskKind::Reference { .. } => 2,
+            TaskKind::Prepare
+            | TaskKind::Shear { .. }
+            | TaskKind::Fields { .. }
+            | TaskKind::Reference { .. } => 2,
             _ => 1,
         });
         let stem = format!("w{wave}-{g:05}-{kind}");

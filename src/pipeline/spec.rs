@@ -5,6 +5,7 @@ use crate::analysis::plateau::PlateauParams;
 use crate::physics::linear_response::Branch;
 use crate::stages::assemble::PlateauChoice;
 use crate::stages::evaluate::TensorSource;
+use crate::stages::fields::FieldsParams;
 use crate::stages::prepare::PrepareParams;
 use crate::stages::probe::{Direction, ProbeParams, Sign};
 use crate::stages::shear::ShearParams;
@@ -34,6 +35,9 @@ pub struct PipelineSpec {
     pub analysis: AnalysisSpec,
     #[serde(default)]
     pub log: LogSpec,
+    /// Per-particle strain fields along the shear (`fields` stage).
+    #[serde(default)]
+    pub fields: FieldsParams,
     /// How `run --executor slurm` asks for its jobs; not part of any key.
     #[serde(default)]
     pub slurm: SlurmSpec,
@@ -406,9 +410,10 @@ pub struct SlurmSpec {
 }
 
 /// The task kinds, as the `[slurm]` tables name them.
-pub const TASK_KINDS: [&str; 7] = [
+pub const TASK_KINDS: [&str; 8] = [
     "prepare",
     "shear",
+    "fields",
     "reference",
     "probe",
     "linear",
@@ -674,6 +679,7 @@ impl PipelineSpec {
         self.prepare.validate().map_err(|e| at("prepare", e))?;
         self.slurm.validate().map_err(|e| at("slurm", e))?;
         self.shear.validate().map_err(|e| at("shear", e))?;
+        self.fields.validate().map_err(|e| at("fields", e))?;
         self.probe
             .relax
             .validate()
@@ -857,6 +863,30 @@ impl PipelineSpec {
         ends.sort_by(f64::total_cmp);
         ends.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
         ends
+    }
+}
+
+impl PipelineSpec {
+    /// gamma/Delta0 of the field frames (`[fields]`): every frozen state
+    /// of the file and every multiple of `fields.every` up to
+    /// `states.until`, sorted and distinct; empty unless `fields.enabled`.
+    pub fn field_points(&self) -> Vec<f64> {
+        let f = &self.fields;
+        if !f.enabled {
+            return Vec::new();
+        }
+        let mut points = self.states.snapshots.clone();
+        if f.every > 0.0 {
+            let mut k = 0.0;
+            while k * f.every <= self.states.until + 1e-9 {
+                // to 1e-6, so that a point reads as written (0.3, not 0.30000000000000004)
+                points.push((k * f.every * 1e6).round() / 1e6);
+                k += 1.0;
+            }
+        }
+        points.sort_by(f64::total_cmp);
+        points.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
+        points
     }
 }
 

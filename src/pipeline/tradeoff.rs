@@ -465,7 +465,11 @@ fn task_iterations(store: &Store, task: &super::Task) -> Result<u64> {
             .sum(),
         TaskKind::Reference { .. } => get::<Reference>(store, task)?.report.iterations,
         TaskKind::Probe { .. } => get::<ProbeResult>(store, task)?.probed.iterations,
-        TaskKind::Linear { .. } | TaskKind::Assemble { .. } | TaskKind::Evaluate => 0,
+        // a frame's shear repeats the chain's steps: not counted again
+        TaskKind::Fields { .. }
+        | TaskKind::Linear { .. }
+        | TaskKind::Assemble { .. }
+        | TaskKind::Evaluate => 0,
     })
 }
 

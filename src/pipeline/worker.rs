@@ -50,7 +50,7 @@ pub fn find_task<'a>(plan: &'a Plan, which: &str) -> Option<&'a Task> {
 pub fn reads(plan: &Plan, task: &Task) -> Vec<ObjectId> {
     let mut ids = task.inputs.clone();
     match task.kind {
-        TaskKind::Shear { .. } => ids.insert(0, plan.tasks[0].id),
+        TaskKind::Shear { .. } | TaskKind::Fields { .. } => ids.insert(0, plan.tasks[0].id),
         TaskKind::Reference { .. } => {
             ids = chain_to(plan, task.inputs[0]);
             ids.insert(0, plan.tasks[0].id);
@@ -137,6 +137,22 @@ impl Runner {
                         .state
                 };
                 self.shear_task(&task, &start, delta0, end)?.1
+            }
+            TaskKind::Fields { at } => {
+                let prepared = prepared()?;
+                let delta0 = self.spec.shear.delta0.of(&prepared.report.delta0);
+                let start = if task.inputs[0] == plan.tasks[0].id {
+                    prepared.state
+                } else {
+                    self.stored::<ShearSegment>(plan, &task, task.inputs[0])?
+                        .state
+                };
+                let window_start = match task.inputs.get(1) {
+                    Some(&id) => Some(self.stored::<ShearSegment>(plan, &task, id)?.state),
+                    None => None,
+                };
+                self.fields_task(&task, &start, window_start.as_ref(), delta0, at)?
+                    .1
             }
             TaskKind::Reference { amplitude, .. } => {
                 let (state, path) = self.stored_state(plan, &task, task.inputs[0])?;

@@ -1,6 +1,9 @@
 //! Figures and tables for users: SVG and PNG line plots (plotters; the PNG
 //! text uses an embedded DejaVu Sans, so no system font library is needed).
 
+pub mod strain_map;
+pub mod vtk;
+
 use plotters::prelude::*;
 use std::path::Path;
 use std::sync::Once;

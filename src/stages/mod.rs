@@ -4,6 +4,7 @@
 
 pub mod assemble;
 pub mod evaluate;
+pub mod fields;
 pub mod linear;
 pub mod prepare;
 pub mod probe;
@@ -173,6 +174,8 @@ pub trait Monitor {
     fn event(&mut self, _level: Level, _message: &str) {}
     /// Fraction of the stage done, in [0, 1], when it can be told.
     fn progress(&mut self, _fraction: f64) {}
+    /// A field frame, once computed (its log draws it).
+    fn field_frame(&mut self, _frame: &fields::FieldFrame) {}
 }
 
 /// A monitor that ignores everything.

@@ -10,13 +10,14 @@ use super::{Validate, codec, parse_manifest};
 use crate::stages::PackingState;
 use crate::stages::assemble::{PlateauChoice, StateTensor};
 use crate::stages::evaluate::Report;
+use crate::stages::fields::FieldFrame;
 use crate::stages::linear::LinearTensor;
 use crate::stages::prepare::Prepared;
 use crate::stages::probe::{ProbeResult, Reference};
 use crate::stages::shear::ShearSegment;
 
 /// The stored kinds, in the order the first input byte selects them.
-pub const KINDS: [&str; 7] = [
+pub const KINDS: [&str; 8] = [
     "prepare",
     "shear",
     "reference",
@@ -24,6 +25,7 @@ pub const KINDS: [&str; 7] = [
     "assemble",
     "evaluate",
     "linear",
+    "fields",
 ];
 
 /// What became of an input.
@@ -79,6 +81,12 @@ pub fn decode_kind(kind: &str, bytes: &[u8]) -> Outcome {
             }
         }),
         "evaluate" => check::<Report>(bytes, |_| {}),
+        // what the results writer does with a frame: its files
+        "fields" => check::<FieldFrame>(bytes, |f| {
+            let _ = crate::report::vtk::particles_vtu(&f);
+            let _ = crate::report::vtk::contacts_vtp(&f);
+            let _ = crate::pipeline::monitor::field_sample(&f);
+        }),
         other => panic!("unknown kind {other:?}"),
     }
 }

@@ -11,6 +11,7 @@
 pub const ANALYSIS_VERSION: u32 = 4;
 
 pub mod acoustic;
+pub mod band;
 pub mod plateau;
 
 use thiserror::Error;

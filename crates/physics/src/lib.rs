@@ -23,6 +23,7 @@ pub mod rng;
 pub mod simd;
 pub(crate) mod soa;
 pub mod stability;
+pub mod strain_field;
 pub mod stress;
 pub mod system;
 pub mod team;
