@@ -239,6 +239,7 @@ fn the_fields_stage_writes_frames_that_independent_readers_read() {
     for f in [
         "figure_band.png",
         "figure_band.svg",
+        "figure_band_psi.png",
         "strain_map_0.200.png",
         "strain_map_0.200.svg",
         "vtk/particles.pvd",

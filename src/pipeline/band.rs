@@ -231,7 +231,56 @@ pub fn write(
         )?;
     }
     figure_band(band, &dir.join("figure_band"))?;
+    figure_band_psi(band, &dir.join("figure_band_psi"))?;
     Ok(())
+}
+
+/// The band mode's angle psi at every frame (of the window's strain, and
+/// of the next step's alone), with the predicted psi at onset as a line.
+fn figure_band_psi(band: &BandReport, stem: &Path) -> Result<()> {
+    let g = |s: &FieldSample| s.gamma_over_delta0;
+    let mut series = vec![
+        Series {
+            name: "psi of the band mode (window)",
+            color: BLUE,
+            points: band.frames.iter().map(|s| (g(s), s.band_psi_deg)).collect(),
+            markers: true,
+        },
+        Series {
+            name: "psi of the band mode (next step)",
+            color: GREY,
+            points: band
+                .frames
+                .iter()
+                .map(|s| (g(s), s.step_band_psi_deg))
+                .collect(),
+            markers: true,
+        },
+    ];
+    let (g0, g1) = band
+        .frames
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), s| {
+            (a.min(g(s)), b.max(g(s)))
+        });
+    if let (Some(psi), true) = (band.predicted_psi_deg, g0.is_finite()) {
+        series.push(Series {
+            name: "predicted psi at onset (acoustic tensor)",
+            color: RED,
+            points: vec![(g0, psi), (g1, psi)],
+            markers: false,
+        });
+    }
+    LineFigure {
+        title: "Angle between the band normal and the compression axis",
+        x_label: "gamma / Delta0",
+        y_label: "psi (degrees)",
+        series,
+        bands: vec![],
+        areas: vec![],
+        legend: SeriesLabelPosition::LowerRight,
+    }
+    .write(stem)
 }
 
 const BLUE: RGBColor = RGBColor(0, 0, 220);

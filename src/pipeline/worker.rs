@@ -128,25 +128,11 @@ impl Runner {
         let rec = match task.kind {
             TaskKind::Prepare => self.prepare_task(&task)?.1,
             TaskKind::Shear { end, .. } => {
-                let prepared = prepared()?;
-                let delta0 = self.spec.shear.delta0.of(&prepared.report.delta0);
-                let start = if task.inputs[0] == plan.tasks[0].id {
-                    prepared.state
-                } else {
-                    self.stored::<ShearSegment>(plan, &task, task.inputs[0])?
-                        .state
-                };
+                let (start, delta0) = self.stored_start(plan, &task, prepared()?)?;
                 self.shear_task(&task, &start, delta0, end)?.1
             }
             TaskKind::Fields { at } => {
-                let prepared = prepared()?;
-                let delta0 = self.spec.shear.delta0.of(&prepared.report.delta0);
-                let start = if task.inputs[0] == plan.tasks[0].id {
-                    prepared.state
-                } else {
-                    self.stored::<ShearSegment>(plan, &task, task.inputs[0])?
-                        .state
-                };
+                let (start, delta0) = self.stored_start(plan, &task, prepared()?)?;
                 let window_start = match task.inputs.get(1) {
                     Some(&id) => Some(self.stored::<ShearSegment>(plan, &task, id)?.state),
                     None => None,
@@ -242,6 +228,24 @@ impl Runner {
                 task.name
             ),
         }
+    }
+
+    /// Where a stretch or a frame shears from (its first input: the
+    /// preparation or a stretch), and the Delta0 of `prepared`.
+    fn stored_start(
+        &self,
+        plan: &Plan,
+        task: &Task,
+        prepared: Prepared,
+    ) -> Result<(PackingState, f64)> {
+        let delta0 = self.spec.shear.delta0.of(&prepared.report.delta0);
+        let start = if task.inputs[0] == plan.tasks[0].id {
+            prepared.state
+        } else {
+            self.stored::<ShearSegment>(plan, task, task.inputs[0])?
+                .state
+        };
+        Ok((start, delta0))
     }
 
     /// The frozen state `snapshot` and the trajectory rows that led to it.
