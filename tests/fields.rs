@@ -319,19 +319,27 @@ fn the_fields_stage_writes_frames_that_independent_readers_read() {
 
 /// A frame is the same bit for bit whether the shear was cut at 0.5 (the
 /// frames at 0.1 and 0.3 shear again from 0.0 and 0.2) or at 0.1 (every
-/// frame a stored state, each window's end sheared from one).
+/// frame a stored state, each window's end sheared from one), and on one
+/// thread or two.
 #[test]
-fn frames_do_not_depend_on_how_the_shear_is_cut() {
-    let frames = |segment: f64| {
+fn frames_do_not_depend_on_how_the_shear_is_cut_or_the_threads() {
+    let frames = |segment: f64, jobs: &str| {
         let dir = tempfile::tempdir().unwrap();
-        std::fs::write(dir.path().join("p.toml"), pipeline(segment)).unwrap();
-        run_ok(dir.path(), &["run", "p.toml", "--jobs", "2"]);
+        // the frames alone: no probes
+        let p = pipeline(segment).replace("[probe]\n", "[probe]\ndirections = []\n");
+        std::fs::write(dir.path().join("p.toml"), p).unwrap();
+        run_ok(dir.path(), &["run", "p.toml", "--jobs", jobs]);
         stored_frames(dir.path())
     };
-    let coarse = frames(0.5);
-    let fine = frames(0.1);
+    let coarse = frames(0.5, "2");
     assert_eq!(coarse.len(), 4);
-    for ((name, a), (_, b)) in coarse.iter().zip(&fine) {
-        assert!(a == b, "{name} differs between the cuts");
+    for (what, other) in [
+        ("the cut at 0.1", frames(0.1, "2")),
+        ("one thread", frames(0.5, "1")),
+    ] {
+        assert_eq!(other.len(), 4);
+        for ((name, a), (_, b)) in coarse.iter().zip(&other) {
+            assert!(a == b, "{name} differs with {what}");
+        }
     }
 }
