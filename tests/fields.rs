@@ -315,6 +315,25 @@ fn the_fields_stage_writes_frames_that_independent_readers_read() {
     // a second run reuses every frame
     let again = run_ok(d, &["run", "p.toml", "--jobs", "2"]);
     assert!(!again.contains("computed fields@"), "{again}");
+    // with the fields turned off, none of their files stays behind to be
+    // read as this run's
+    let off = pipeline(0.5).replace("enabled = true", "enabled = false");
+    std::fs::write(d.join("p.toml"), off).unwrap();
+    let quiet = run_ok(d, &["run", "p.toml", "--jobs", "2"]);
+    assert!(!quiet.contains("in the strain fields"), "{quiet}");
+    for f in [
+        "fields.mcap",
+        "fields.csv",
+        "vtk",
+        "figure_band.png",
+        "strain_map_0.200.png",
+    ] {
+        assert!(!r.join(f).exists(), "{f} left behind");
+    }
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(r.join("report.json")).unwrap()).unwrap();
+    assert!(report.get("band").is_none());
+    assert_eq!(report["states"].as_array().unwrap().len(), 2);
 }
 
 /// A frame is the same bit for bit whether the shear was cut at 0.5 (the

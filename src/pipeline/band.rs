@@ -133,6 +133,28 @@ impl BandReport {
     }
 }
 
+/// Remove what [`write`] leaves under `dir`, where present.
+pub fn remove_outputs(dir: &Path) -> Result<()> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(());
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let ours = name == "fields.mcap"
+            || name == "fields.csv"
+            || name.starts_with("strain_map_")
+            || name.starts_with("figure_band");
+        let path = entry.path();
+        if name == "vtk" && path.is_dir() {
+            std::fs::remove_dir_all(&path)
+                .with_context(|| format!("removing {}", path.display()))?;
+        } else if ours {
+            std::fs::remove_file(&path).with_context(|| format!("removing {}", path.display()))?;
+        }
+    }
+    Ok(())
+}
+
 /// The stem of frame files: `<what>_<gamma/Delta0 to 3 decimals>`.
 fn stem(what: &str, g: f64) -> String {
     format!("{what}_{}", super::plan::state_label(g))

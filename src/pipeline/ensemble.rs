@@ -351,6 +351,8 @@ pub fn run_ensemble(
     let dir = results_root.join(&spec.name);
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     super::results::remove_stale(&dir, &super::results::SINGLE_RUN_ONLY)?;
+    // a single run's strain fields (each seed's are in its own folder)
+    super::band::remove_outputs(&dir)?;
     let json = serde_json::to_vec_pretty(&report)?;
     super::results::write_file(&dir, "ensemble.json", &json)?;
     figure2(&outputs, &dir.join("figure2"))?;

@@ -110,6 +110,9 @@ pub fn write(runner: &Runner, out: &RunOutput) -> Result<()> {
         }
     }
     figure2(&out.rows, &dir.join("figure2"))?;
+    // the fields' files of an earlier run go first: a frame no longer
+    // planned, or fields turned off, must not leave files read as this run's
+    super::band::remove_outputs(dir)?;
     if let Some(band) = &out.band {
         super::band::write(
             dir,
@@ -120,12 +123,20 @@ pub fn write(runner: &Runner, out: &RunOutput) -> Result<()> {
         )?;
     }
     if let Some(report) = &out.report {
-        // the band observed in the strain fields beside the prediction
-        let mut json = serde_json::to_value(report)?;
-        if let (Some(band), Some(map)) = (&out.band, json.as_object_mut()) {
-            map.insert("band".into(), serde_json::to_value(band)?);
+        // the band observed in the strain fields beside the prediction,
+        // after the report's own keys in their order
+        #[derive(serde::Serialize)]
+        struct ReportFile<'a> {
+            #[serde(flatten)]
+            report: &'a Report,
+            #[serde(skip_serializing_if = "Option::is_none")]
+            band: Option<&'a super::band::BandReport>,
         }
-        write_file(dir, "report.json", &serde_json::to_vec_pretty(&json)?)?;
+        let file = ReportFile {
+            report,
+            band: out.band.as_ref(),
+        };
+        write_file(dir, "report.json", &serde_json::to_vec_pretty(&file)?)?;
         write_file(dir, "moduli.csv", moduli_csv(report).as_bytes())?;
         write_file(dir, "sweeps.csv", sweeps_csv(&out.tensors).as_bytes())?;
         // the snapshot nearest analysis.figure3_state: the state whose sweep
