@@ -143,6 +143,15 @@ fn a_run_larger_than_the_memory_is_refused() {
         println!("{file} on {threads} threads: {} bytes ({e})", e.bytes);
         assert!(e.bytes < most, "{file}: {e:?}");
     }
+    // the band pipeline holds 101 field frames besides its 100 stretch
+    // ends (measured: a rerun from its full store peaks at 2.9 GB of
+    // resident memory, docs/fields.md)
+    let band = PipelineSpec::load(&root.join("pipelines/band.toml")).unwrap();
+    let e = band.memory_estimate(2);
+    println!("band.toml on 2 threads: {} bytes ({e})", e.bytes);
+    assert_eq!(e.frames, 101);
+    let frames = 101 * 20_000 * shearband::pipeline::spec::FRAME_BYTES_PER_PARTICLE;
+    assert!(e.bytes > frames && e.bytes < 8 << 30, "{e:?}");
     if shearband::pipeline::spec::available_memory().is_none() {
         println!("no /proc/meminfo: the memory check is skipped on this system");
         return;

@@ -510,6 +510,12 @@ pub enum SpecError {
 /// resident memory of runs: docs/reliability.md).
 pub const STATE_BYTES_PER_PARTICLE: u64 = 1024;
 
+/// Memory of one field frame per sphere: its particles and two strain
+/// fields (~150 bytes) and its contacts (~3 per sphere at ~72 bytes),
+/// rounded up to cover the vectors' slack and the one frame's VTK text
+/// being written.
+pub const FRAME_BYTES_PER_PARTICLE: u64 = 512;
+
 /// What a run holds in memory besides the states: the binary, the thread
 /// stacks, the logs' buffers.
 pub const BASE_BYTES: u64 = 64 << 20;
@@ -534,6 +540,8 @@ pub struct MemoryEstimate {
     /// The random gas's insertion grid (24 bytes per bin, pi / (6 phi) bins
     /// per sphere), while it lasts.
     pub grid_bytes: u64,
+    /// Field frames (`[fields]`), all held until the results are written.
+    pub frames: usize,
     pub bytes: u64,
 }
 
@@ -541,8 +549,13 @@ impl std::fmt::Display for MemoryEstimate {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "{} copies of the state x {} particles x {STATE_BYTES_PER_PARTICLE} bytes: the prepared state, {} stretch ends, {} references, {} probes in parallel, 2 in flight",
-            self.copies, self.particles, self.stretches, self.states, self.parallel_probes
+            "{} copies of the state x {} particles x {STATE_BYTES_PER_PARTICLE} bytes: the prepared state, {} stretch ends, {} references, {} probes in parallel, 2 in flight; {} field frames x {FRAME_BYTES_PER_PARTICLE} bytes per particle",
+            self.copies,
+            self.particles,
+            self.stretches,
+            self.states,
+            self.parallel_probes,
+            self.frames
         )
     }
 }
@@ -818,8 +831,10 @@ impl PipelineSpec {
         let bins_per_particle =
             std::f64::consts::PI / (6.0 * self.prepare.initial_solid_fraction.max(1e-3));
         let grid_bytes = (bins_per_particle * 24.0 * n as f64) as u64;
+        let frames = self.field_points().len();
         let bytes = BASE_BYTES
             .saturating_add((copies as u64).saturating_mul(n * STATE_BYTES_PER_PARTICLE))
+            .saturating_add((frames as u64).saturating_mul(n * FRAME_BYTES_PER_PARTICLE))
             .saturating_add(grid_bytes);
         MemoryEstimate {
             particles: self.prepare.particles,
@@ -828,6 +843,7 @@ impl PipelineSpec {
             parallel_probes,
             copies,
             grid_bytes,
+            frames,
             bytes,
         }
     }
