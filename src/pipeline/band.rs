@@ -244,11 +244,9 @@ pub fn write(
             continue;
         }
         drawn.push(f.target);
-        let diameter =
-            2.0 * f.particles.radius.iter().sum::<f64>() / f.particles.radius.len().max(1) as f64;
         strain_map::write(
             f,
-            params.slice * diameter,
+            params.slice * f.mean_diameter(),
             &dir.join(stem("strain_map", f.target)),
         )?;
     }

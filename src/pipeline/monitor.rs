@@ -112,16 +112,13 @@ pub const FIELD_COLOUR_MAX: f64 = 4.0;
 
 /// A field frame's summary, as `/fields` carries it.
 pub fn field_sample(frame: &FieldFrame) -> FieldSample {
-    let mean = |f: &dyn Fn(&crate::physics::strain_field::LocalStrain) -> f64| {
-        frame.window.strains.iter().map(f).sum::<f64>() / frame.window.strains.len().max(1) as f64
-    };
     let (w, s) = (&frame.window.band, &frame.step.band);
     FieldSample {
         gamma_over_delta0: frame.gamma_over_delta0,
         window_end_gamma_over_delta0: frame.window.end_gamma_over_delta0,
         q_over_p0: frame.q_over_p0,
-        mean_shear_strain: mean(&|l| l.shear),
-        mean_d2min: mean(&|l| l.d2min),
+        mean_shear_strain: frame.window.mean(|l| l.shear),
+        mean_d2min: frame.window.mean(|l| l.d2min),
         localization_index: w.index,
         band_contrast: w.contrast,
         band_mode: w.mode,

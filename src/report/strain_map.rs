@@ -49,8 +49,7 @@ fn draw<DB: DrawingBackend>(
     let h = frame.cell;
     // the triaxial cell is orthogonal: axis k spans [0, H_kk]
     let (l1, l2, l3) = (h[(0, 0)] * 1e3, h[(1, 1)] * 1e3, h[(2, 2)] * 1e3);
-    let n = frame.window.strains.len().max(1);
-    let mean = frame.window.strains.iter().map(|l| l.shear).sum::<f64>() / n as f64;
+    let mean = frame.window.mean(|l| l.shear);
     let (title, body) = root.split_vertically(40);
     title.draw(&Text::new(
         format!(

@@ -124,7 +124,7 @@ pub fn particles_vtu(frame: &FieldFrame) -> String {
     let n = p.scaled.len();
     let w = &frame.window.strains;
     let s = &frame.step.strains;
-    let mean = w.iter().map(|l| l.shear).sum::<f64>() / n.max(1) as f64;
+    let mean = frame.window.mean(|l| l.shear);
     let f = |name, values: Vec<f64>| Array::F64 {
         name,
         components: 1,

@@ -179,7 +179,24 @@ pub struct FieldFrame {
     pub unconverged_steps: u32,
 }
 
+/// Mean particle diameter (m) of radii `radius`.
+fn mean_diameter(radius: &[f64]) -> f64 {
+    2.0 * radius.iter().sum::<f64>() / radius.len().max(1) as f64
+}
+
+impl StrainField {
+    /// The mean over the particles of `of` one's local strain.
+    pub fn mean(&self, of: impl Fn(&LocalStrain) -> f64) -> f64 {
+        self.strains.iter().map(of).sum::<f64>() / self.strains.len().max(1) as f64
+    }
+}
+
 impl FieldFrame {
+    /// Mean particle diameter (m).
+    pub fn mean_diameter(&self) -> f64 {
+        mean_diameter(&self.particles.radius)
+    }
+
     /// Real positions (m) of the particles, wrapped into the cell.
     pub fn positions(&self) -> Vec<Vector3<f64>> {
         self.particles
@@ -226,9 +243,7 @@ pub fn fields(
         &mut Silent,
     )?;
     progress(at + params.window);
-    let mean_diameter =
-        2.0 * a.system.particles().radius.iter().sum::<f64>() / a.system.len().max(1) as f64;
-    let cutoff = params.cutoff * mean_diameter;
+    let cutoff = params.cutoff * mean_diameter(&a.system.particles().radius);
     let field = |b: &PackingState, steps: u64| -> Result<StrainField, StageError> {
         let before = Configuration {
             cell: a.system.cell(),
