@@ -35,9 +35,11 @@
 //! sign), and its set of unloading and sliding contacts is found by
 //! iteration: solve with the sets the last solution implied, until they no
 //! longer change. The matrix is not symmetric (the turning tangential
-//! forces, the rescale and the sliding rule), so the solve is faer's sparse
-//! LU with partial pivoting; a frictionless packing has no rotations and no
-//! tangential terms.
+//! forces, the rescale and the sliding rule), so each solve is GMRES,
+//! preconditioned by the sparse Cholesky factor of the springs' own
+//! symmetric stiffness, and a branch's six columns run in lockstep so
+//! that each application of the factor serves all of them at once; a
+//! frictionless packing has no rotations and no tangential terms.
 
 use faer::Mat;
 use faer::Side;
@@ -287,31 +289,77 @@ fn tangent(c: &NetworkContact, unloading: bool, sliding: bool, net: &Network) ->
     let p = Matrix3::identity() - n * n.transpose();
     let normal = n * n.transpose() * c.k_n - p * (c.normal_force / len);
     if !net.frictional() {
-        let z = Matrix3::zeros();
-        return Tangent {
-            f_l: normal,
-
-            t_i: z,
-            t_j: z,
-            ti_l: z,
-            ti_i: z,
-            ti_j: z,
-            tj_l: z,
-            tj_i: z,
-            tj_j: z,
-        };
+        return frictionless(normal);
     }
     let (mut t_l, mut t_i, mut t_j) = sticking(c, unloading, net.rescale);
     if sliding {
         let t = c.tangential / c.tangential.norm();
-        let across = Matrix3::identity() - t * t.transpose();
         // the rescale is along t: the truncation replaces it anyway
-        t_l = across * t_l - t * n.transpose() * (net.friction * c.k_n);
-        t_i = across * t_i;
-        t_j = across * t_j;
+        (t_l, t_i, t_j) = across(&t, t_l, t_i, t_j);
+        t_l -= t * n.transpose() * (net.friction * c.k_n);
     }
+    with_torques(c, &n, normal, t_l, t_i, t_j)
+}
+
+/// The springs alone (k_n n n and the Mindlin slip k_t, no stored forces
+/// and no one-sided rules): the symmetric tangent of the preconditioner.
+fn spring_tangent(c: &NetworkContact, net: &Network) -> Tangent {
+    let bare = NetworkContact {
+        normal_force: 0.0,
+        tangential: Vector3::zeros(),
+        ..*c
+    };
+    let n = c.branch / c.branch.norm();
+    let normal = n * n.transpose() * c.k_n;
+    if !net.frictional() {
+        return frictionless(normal);
+    }
+    let (t_l, t_i, t_j) = sticking(&bare, false, net.rescale);
+    with_torques(&bare, &n, normal, t_l, t_i, t_j)
+}
+
+/// A frictionless contact: the normal force's tangent alone.
+fn frictionless(normal: Matrix3<f64>) -> Tangent {
+    let z = Matrix3::zeros();
+    Tangent {
+        f_l: normal,
+        t_i: z,
+        t_j: z,
+        ti_l: z,
+        ti_i: z,
+        ti_j: z,
+        tj_l: z,
+        tj_i: z,
+        tj_j: z,
+    }
+}
+
+/// A tangential increment's part across the slip direction t.
+fn across(
+    t: &Vector3<f64>,
+    t_l: Matrix3<f64>,
+    t_i: Matrix3<f64>,
+    t_j: Matrix3<f64>,
+) -> (Matrix3<f64>, Matrix3<f64>, Matrix3<f64>) {
+    let q = Matrix3::identity() - t * t.transpose();
+    (q * t_l, q * t_i, q * t_j)
+}
+
+/// The contact's tangent from its normal and tangential force increments:
+/// the torques a n x F_t, with the lever arms' change and the stored
+/// force turning with the branch.
+fn with_torques(
+    c: &NetworkContact,
+    n: &Vector3<f64>,
+    normal: Matrix3<f64>,
+    t_l: Matrix3<f64>,
+    t_i: Matrix3<f64>,
+    t_j: Matrix3<f64>,
+) -> Tangent {
+    let len = c.branch.norm();
+    let p = Matrix3::identity() - n * n.transpose();
     let ft = c.tangential;
-    let nx = cross_matrix(&n);
+    let nx = cross_matrix(n);
     let arm_change = n.cross(&ft) * n.transpose() * 0.5;
     let turning = cross_matrix(&ft) * p / len;
     Tangent {
@@ -506,23 +554,44 @@ pub fn linear_responses(
         weak,
         needed,
     };
-    let preconditioner = Preconditioner::new(net, &kept, &u).map_err(singular)?;
+    let problem = Problem {
+        net,
+        kept: &kept,
+        u: &u,
+        slip: None,
+    };
+    let pre = Preconditioner::new(&problem).map_err(&singular)?;
     let stress0 = net.stress();
     let at_limit = kept.iter().filter(|&&k| net.contacts[k].at_limit).count();
     let may_slide = kept
         .iter()
         .filter(|&&k| net.contacts[k].may_slide())
         .count();
+    let slip = (branches.contains(&Branch::Sliding) && frictional && may_slide > 0)
+        .then(|| SlipCorrection::new(&problem, &pre));
+    let problem = Problem { slip, ..problem };
     let mut out = Vec::with_capacity(branches.len());
     for &branch in branches {
+        let mut solves: Vec<ColumnSolve> = COMPONENTS
+            .iter()
+            .enumerate()
+            .map(|(col, &(p, q))| {
+                let sign = if signs[col] < 0.0 { -1.0 } else { 1.0 };
+                let mut eps = Matrix3::zeros();
+                eps[(p, q)] = sign;
+                eps[(q, p)] = sign;
+                ColumnSolve::new(&problem, eps, branch)
+            })
+            .collect();
+        solve_in_lockstep(&problem, &mut solves, &pre);
         let mut voigt = [[0.0; 6]; 6];
         let mut columns = Vec::with_capacity(6);
-        for (col, &(p, q)) in COMPONENTS.iter().enumerate() {
-            let sign = if signs[col] < 0.0 { -1.0 } else { 1.0 };
-            let mut eps = Matrix3::zeros();
-            eps[(p, q)] = sign;
-            eps[(q, p)] = sign;
-            let solved = solve_column(net, &kept, &u, &eps, branch, &preconditioner)
+        for (col, (&(p, q), solve)) in COMPONENTS.iter().zip(solves).enumerate() {
+            let eps = solve.eps;
+            let sign = eps[(p, q)];
+            let solved = solve
+                .outcome
+                .expect("a column is solved once nothing is pending")
                 .map_err(|cause| singular(format!("column {}: {cause}", COMPONENT_LABELS[col])))?;
             // the stress change of the solution
             let mut dsigma = Matrix3::zeros();
@@ -572,7 +641,7 @@ pub fn linear_responses(
 }
 
 /// The solve, in words (for provenance).
-pub const SOLVER: &str = "GMRES(300), right-preconditioned by the sparse Cholesky factor (faer 0.24, sequential) of the contact springs' stiffness; sets found at relative residual 1e-6, the last solve at 1e-12";
+pub const SOLVER: &str = "GMRES(300), right-preconditioned by the sparse Cholesky factor (faer 0.24, sequential) of the contact springs' stiffness, on the sliding branch with each sliding set's rank-one terms by the Woodbury identity; a branch's six columns in lockstep, sharing each application; sets found at relative residual 1e-6, the last solve at 1e-12";
 
 /// Relative residual |K x + b|_2 / |b|_2 the Krylov solve stops at.
 pub const TOLERANCE: f64 = 1e-12;
@@ -585,27 +654,32 @@ const RESTART: usize = 300;
 /// Relative diagonal shift of the preconditioner (see [`Preconditioner::new`]).
 const SHIFT: f64 = 1e-9;
 
+/// What every solve of one network reads: the network, its kept contacts,
+/// where the unknowns sit, and on the sliding branch the sliding rule's
+/// correction to the preconditioner.
+struct Problem<'a> {
+    net: &'a Network,
+    kept: &'a [usize],
+    u: &'a Unknowns,
+    slip: Option<SlipCorrection>,
+}
+
 /// The Cholesky factor of the contact springs' stiffness (k_n n n and k_t
 /// P with their lever arms, no pre-stress and no one-sided rules): a
 /// symmetric positive definite matrix once rattlers and the rigid
 /// translation are removed, close enough to the full tangent that a few
-/// Krylov iterations finish the solve.
+/// Krylov iterations finish the solve (on the sliding branch with
+/// [`SlipCorrection`]).
 struct Preconditioner {
     llt: Llt<usize, f64>,
 }
 
 impl Preconditioner {
-    fn new(net: &Network, kept: &[usize], u: &Unknowns) -> Result<Self, String> {
+    fn new(problem: &Problem) -> Result<Self, String> {
+        let Problem { net, kept, u, .. } = *problem;
         let springs: Vec<Tangent> = kept
             .iter()
-            .map(|&k| {
-                let bare = NetworkContact {
-                    normal_force: 0.0,
-                    tangential: Vector3::zeros(),
-                    ..net.contacts[k]
-                };
-                tangent(&bare, false, false, net)
-            })
+            .map(|&k| spring_tangent(&net.contacts[k], net))
             .collect();
         let (triplets, _) = assemble(net, kept, &springs, u, &Matrix3::zeros());
         // K is d(net force)/dx, negative definite: factor -K, its diagonal
@@ -630,17 +704,161 @@ impl Preconditioner {
         );
         let s = SparseColMat::<usize, f64>::try_new_from_triplets(u.count, u.count, &negated)
             .map_err(|e| format!("assembly: {e:?}"))?;
-        let llt = s
-            .sp_cholesky(Side::Lower)
-            .map_err(|e| format!("the springs' stiffness is not positive definite ({e:?})"))?;
+        let not_definite = |e| format!("the springs' stiffness is not positive definite ({e:?})");
+        let llt = s.sp_cholesky(Side::Lower).map_err(not_definite)?;
         Ok(Self { llt })
     }
 
-    /// z = (-K_springs)^-1 r: a step towards the solution of K x = -r.
-    fn apply(&self, r: &[f64]) -> Vec<f64> {
-        let m = Mat::<f64>::from_fn(r.len(), 1, |k, _| r[k]);
+    /// z = (-K_springs)^-1 r for every r at once (one triangular solve
+    /// with a right-hand side per vector): steps towards K x = -r.
+    fn apply(&self, rs: &[&[f64]]) -> Vec<Vec<f64>> {
+        let n = rs.first().map_or(0, |r| r.len());
+        let m = Mat::<f64>::from_fn(n, rs.len(), |k, c| rs[c][k]);
         let z = self.llt.solve(&m);
-        (0..r.len()).map(|k| -z[(k, 0)]).collect()
+        (0..rs.len())
+            .map(|c| (0..n).map(|k| -z[(k, c)]).collect())
+            .collect()
+    }
+}
+
+/// The sliding rule's change to the springs' stiffness K_s, folded into
+/// the preconditioner by the Sherman-Morrison-Woodbury identity. A sliding
+/// contact keeps its sticking increment across its slip direction t and
+/// replaces the part along t by mu dF_n: the change is t s on the force
+/// (and a n x t s on each torque), s = -(t.dF_t(sticking) + mu k_n n.dl),
+/// one rank-one term g h^T per contact. With G and H the terms of a
+/// column's sliding set S and Y = K_s^-1 G (every contact that may slide,
+/// computed once),
+///   (K_s + G H^T)^-1 r = z - Y (I + H^T Y)^-1 H^T z,  z = K_s^-1 r,
+/// so the sliding branch's solves see the springs with their sliding
+/// contacts freed, not the elastic springs (which took them six times the
+/// Krylov iterations).
+struct SlipCorrection {
+    /// Term of each kept contact (by position in `kept`), if it may slide.
+    term: Vec<Option<usize>>,
+    /// Each term's h: unknown index and coefficient.
+    h: Vec<Vec<(usize, f64)>>,
+    /// Y = K_s^-1 G, a column per term.
+    y: Vec<Vec<f64>>,
+}
+
+/// A sliding set's small system I + H^T Y, factored, and its terms.
+struct SlipFactor {
+    terms: Vec<usize>,
+    lu: nalgebra::LU<f64, nalgebra::Dyn, nalgebra::Dyn>,
+}
+
+impl SlipCorrection {
+    fn new(problem: &Problem, pre: &Preconditioner) -> Self {
+        let Problem { net, kept, u, .. } = *problem;
+        let mut term = vec![None; kept.len()];
+        let (mut g, mut h) = (Vec::new(), Vec::new());
+        for (pos, &k) in kept.iter().enumerate() {
+            let c = &net.contacts[k];
+            if !c.may_slide() {
+                continue;
+            }
+            let n = c.branch / c.branch.norm();
+            let t = c.tangential / c.tangential.norm();
+            let bare = NetworkContact {
+                normal_force: 0.0,
+                tangential: Vector3::zeros(),
+                ..*c
+            };
+            let (t_l, t_i, t_j) = sticking(&bare, false, net.rescale);
+            // s = h_l.dl + h_i.theta_i + h_j.theta_j, dl = u_j - u_i
+            let h_l = -(t_l.transpose() * t + n * (net.friction * c.k_n));
+            let h_i = -(t_i.transpose() * t);
+            let h_j = -(t_j.transpose() * t);
+            let nt = n.cross(&t);
+            let mut gc = vec![0.0; u.count];
+            let mut hc = Vec::with_capacity(12);
+            let (i, j) = (c.i as usize, c.j as usize);
+            for (offset, gv, hv) in [
+                (u.translation[i], t, -h_l),
+                (u.rotation[i], nt * c.arm_i, h_i),
+                (u.translation[j], -t, h_l),
+                (u.rotation[j], nt * c.arm_j, h_j),
+            ] {
+                if let Some(o) = offset {
+                    for a in 0..3 {
+                        gc[o + a] = gv[a];
+                        hc.push((o + a, hv[a]));
+                    }
+                }
+            }
+            term[pos] = Some(g.len());
+            g.push(gc);
+            h.push(hc);
+        }
+        let columns: Vec<&[f64]> = g.iter().map(Vec::as_slice).collect();
+        let y = pre.apply(&columns);
+        Self { term, h, y }
+    }
+
+    /// The factored small system of the contacts `sets` lets slide; None
+    /// where none slides or it is singular (the solve then goes on with the
+    /// springs alone: only the preconditioner changes, not the answer).
+    fn factor(&self, sets: &[(bool, bool)]) -> Option<SlipFactor> {
+        let terms: Vec<usize> = sets
+            .iter()
+            .zip(&self.term)
+            .filter_map(|(s, t)| if s.1 { *t } else { None })
+            .collect();
+        if terms.is_empty() {
+            return None;
+        }
+        let m = terms.len();
+        let small = nalgebra::DMatrix::from_fn(m, m, |a, b| {
+            let hy: f64 = self.h[terms[a]]
+                .iter()
+                .map(|&(r, v)| v * self.y[terms[b]][r])
+                .sum();
+            if a == b { 1.0 + hy } else { hy }
+        });
+        let lu = small.lu();
+        lu.is_invertible().then_some(SlipFactor { terms, lu })
+    }
+
+    /// z <- z - Y (I + H^T Y)^-1 H^T z over the factor's terms.
+    fn correct(&self, f: &SlipFactor, z: &mut [f64]) {
+        let w = nalgebra::DVector::from_iterator(
+            f.terms.len(),
+            f.terms
+                .iter()
+                .map(|&t| self.h[t].iter().map(|&(r, v)| v * z[r]).sum::<f64>()),
+        );
+        let Some(coef) = f.lu.solve(&w) else {
+            return;
+        };
+        for (&t, &c) in f.terms.iter().zip(coef.iter()) {
+            for (a, y) in z.iter_mut().zip(&self.y[t]) {
+                *a -= c * y;
+            }
+        }
+    }
+}
+
+/// Run the columns' solves until every one is done, each application of
+/// the preconditioner shared by the solves waiting for one. Which solves
+/// share an application depends only on the solves themselves, so the
+/// bits do too.
+fn solve_in_lockstep(problem: &Problem, solves: &mut [ColumnSolve], pre: &Preconditioner) {
+    loop {
+        let waiting: Vec<usize> = (0..solves.len())
+            .filter(|&c| solves[c].pending().is_some())
+            .collect();
+        if waiting.is_empty() {
+            return;
+        }
+        let rs: Vec<&[f64]> = waiting
+            .iter()
+            .map(|&c| solves[c].pending().expect("waiting"))
+            .collect();
+        let zs = pre.apply(&rs);
+        for (c, z) in waiting.into_iter().zip(zs) {
+            solves[c].resume(problem, z);
+        }
     }
 }
 
@@ -656,80 +874,172 @@ struct Solved {
     undecided: usize,
 }
 
-fn solve_column(
-    net: &Network,
-    kept: &[usize],
-    u: &Unknowns,
-    eps: &Matrix3<f64>,
+/// One strain column's solve as a state that waits wherever its Krylov
+/// solve needs the preconditioner. It starts from the sets the affine
+/// motion implies, then takes those of each solution, found with loose
+/// solves (SET_TOLERANCE) and finished with a tight one.
+struct ColumnSolve {
+    eps: Matrix3<f64>,
     branch: Branch,
-    pre: &Preconditioner,
-) -> Result<Solved, String> {
-    // the sets the affine motion implies, then those of each solution,
-    // found with loose solves (SET_TOLERANCE) and finished with a tight one
-    let mut x = vec![0.0; u.count];
-    let mut sets = contact_sets(net, kept, &x, u, eps, branch);
-    let mut before: Option<Vec<(bool, bool)>> = None;
-    let mut iterations = 0;
-    let mut krylov_iterations = 0;
-    let mut settled = false;
-    let mut held = vec![false; kept.len()];
-    let mut undecided = 0;
-    loop {
-        iterations += 1;
-        let last = settled || iterations >= MAX_SET_ITERATIONS;
-        let tangents: Vec<Tangent> = kept
+    sets: Vec<(bool, bool)>,
+    before: Option<Vec<(bool, bool)>>,
+    held: Vec<bool>,
+    iterations: u32,
+    krylov_iterations: usize,
+    settled: bool,
+    undecided: usize,
+    /// Whether the solve under way is the tight, last one.
+    last: bool,
+    tangents: Vec<Tangent>,
+    k: SparseColMat<usize, f64>,
+    b: Vec<f64>,
+    /// The sliding set's correction to the preconditioner (sliding branch).
+    slip: Option<SlipFactor>,
+    gmres: Gmres,
+    /// Set once the column is done.
+    outcome: Option<Result<Solved, String>>,
+}
+
+impl ColumnSolve {
+    fn new(problem: &Problem, eps: Matrix3<f64>, branch: Branch) -> Self {
+        let Problem { net, kept, u, .. } = *problem;
+        let x = vec![0.0; u.count];
+        let sets = contact_sets(net, kept, &x, u, &eps, branch);
+        let mut s = Self {
+            eps,
+            branch,
+            sets,
+            before: None,
+            held: vec![false; kept.len()],
+            iterations: 0,
+            krylov_iterations: 0,
+            settled: false,
+            undecided: 0,
+            last: false,
+            tangents: Vec::new(),
+            k: SparseColMat::try_new_from_triplets(0, 0, &[]).expect("empty"),
+            b: Vec::new(),
+            slip: None,
+            gmres: Gmres::done(x),
+            outcome: None,
+        };
+        s.begin_solve(problem);
+        s.advance(problem);
+        s
+    }
+
+    /// The vector waiting for the preconditioner, if any.
+    fn pending(&self) -> Option<&[f64]> {
+        if self.outcome.is_some() {
+            None
+        } else {
+            self.gmres.pending()
+        }
+    }
+
+    /// Go on with the preconditioned vector `z`, until the next wait or the end.
+    fn resume(&mut self, problem: &Problem, mut z: Vec<f64>) {
+        if let (Some(slip), Some(f)) = (&problem.slip, &self.slip) {
+            slip.correct(f, &mut z);
+        }
+        self.gmres.resume(&self.k, z);
+        self.advance(problem);
+    }
+
+    /// Finish every Krylov solve that needs no more applications (one
+    /// whose start is already within tolerance needs none).
+    fn advance(&mut self, problem: &Problem) {
+        while self.outcome.is_none() && self.gmres.pending().is_none() {
+            self.finish_solve(problem);
+        }
+    }
+
+    /// A solve with the current sets: their tangents, K and b, and a Krylov
+    /// solve of K x = -b from the last solution.
+    fn begin_solve(&mut self, problem: &Problem) {
+        let Problem { net, kept, u, .. } = *problem;
+        self.iterations += 1;
+        self.last = self.settled || self.iterations >= MAX_SET_ITERATIONS;
+        self.tangents = kept
             .iter()
-            .zip(&sets)
+            .zip(&self.sets)
             .map(|(&k, s)| tangent(&net.contacts[k], s.0, s.1, net))
             .collect();
-        let (triplets, b) = assemble(net, kept, &tangents, u, eps);
-        let k = SparseColMat::<usize, f64>::try_new_from_triplets(u.count, u.count, &triplets)
-            .map_err(|e| format!("assembly: {e:?}"))?;
+        let (triplets, b) = assemble(net, kept, &self.tangents, u, &self.eps);
+        match SparseColMat::<usize, f64>::try_new_from_triplets(u.count, u.count, &triplets) {
+            Ok(k) => self.k = k,
+            Err(e) => {
+                self.outcome = Some(Err(format!("assembly: {e:?}")));
+                return;
+            }
+        }
         let minus_b: Vec<f64> = b.iter().map(|v| -v).collect();
-        let tolerance = if last { TOLERANCE } else { SET_TOLERANCE };
-        let (next_x, used) = gmres(&k, pre, &minus_b, &x, tolerance);
-        krylov_iterations += used;
-        x = next_x;
+        self.b = b;
+        self.slip = match (&problem.slip, self.branch) {
+            (Some(slip), Branch::Sliding) => slip.factor(&self.sets),
+            _ => None,
+        };
+        let tolerance = if self.last { TOLERANCE } else { SET_TOLERANCE };
+        let x0 = std::mem::take(&mut self.gmres.x);
+        self.gmres = Gmres::new(&self.k, minus_b, x0, tolerance);
+    }
+
+    /// The Krylov solve is done: check it, then finish the column or find
+    /// the sets of its solution and begin the next solve.
+    fn finish_solve(&mut self, problem: &Problem) {
+        let Problem { net, kept, u, .. } = *problem;
+        self.krylov_iterations += self.gmres.used;
+        let x = &self.gmres.x;
         if x.iter().any(|v| !v.is_finite()) {
-            return Err("the solution is not finite (a zero mode?)".into());
+            self.outcome = Some(Err("the solution is not finite (a zero mode?)".into()));
+            return;
         }
-        let kx = multiply(&k, &x);
-        let scale = norm(&b);
-        let residual = norm(&kx.iter().zip(&b).map(|(a, c)| a + c).collect::<Vec<_>>())
-            / scale.max(f64::MIN_POSITIVE);
+        let kx = multiply(&self.k, x);
+        let scale = norm(&self.b);
+        let residual = norm(
+            &kx.iter()
+                .zip(&self.b)
+                .map(|(a, c)| a + c)
+                .collect::<Vec<_>>(),
+        ) / scale.max(f64::MIN_POSITIVE);
+        let tolerance = if self.last { TOLERANCE } else { SET_TOLERANCE };
         if residual > 1e3 * tolerance {
-            return Err(format!(
-                "relative residual {residual:.2e} after {krylov_iterations} Krylov iterations"
-            ));
+            self.outcome = Some(Err(format!(
+                "relative residual {residual:.2e} after {} Krylov iterations",
+                self.krylov_iterations
+            )));
+            return;
         }
-        if last {
-            return Ok(Solved {
-                x,
-                sets,
-                tangents,
+        if self.last {
+            self.outcome = Some(Ok(Solved {
+                x: std::mem::take(&mut self.gmres.x),
+                sets: std::mem::take(&mut self.sets),
+                tangents: std::mem::take(&mut self.tangents),
                 residual,
-                iterations,
-                krylov_iterations,
-                settled,
-                undecided,
-            });
+                iterations: self.iterations,
+                krylov_iterations: self.krylov_iterations,
+                settled: self.settled,
+                undecided: self.undecided,
+            }));
+            return;
         }
-        let mut next = contact_sets(net, kept, &x, u, eps, branch);
-        if before.as_ref() == Some(&next) {
+        let mut next = contact_sets(net, kept, x, u, &self.eps, self.branch);
+        if self.before.as_ref() == Some(&next) {
             // a cycle of two: the contacts that flip each time are held
             // sticking (not sliding, not rescaled) from now on
-            for ((h, n), s) in held.iter_mut().zip(&next).zip(&sets) {
+            for ((h, n), s) in self.held.iter_mut().zip(&next).zip(&self.sets) {
                 *h |= n != s;
             }
         }
-        for (n, &h) in next.iter_mut().zip(&held) {
+        for (n, &h) in next.iter_mut().zip(&self.held) {
             if h {
                 *n = (false, false);
             }
         }
-        undecided = held.iter().filter(|&&h| h).count();
-        settled = next == sets;
-        before = Some(std::mem::replace(&mut sets, next));
+        self.undecided = self.held.iter().filter(|&&h| h).count();
+        self.settled = next == self.sets;
+        self.before = Some(std::mem::replace(&mut self.sets, next));
+        self.begin_solve(problem);
     }
 }
 
@@ -747,80 +1057,145 @@ fn multiply(k: &SparseColMat<usize, f64>, x: &[f64]) -> Vec<f64> {
     (0..x.len()).map(|r| y[(r, 0)]).collect()
 }
 
-/// Restarted GMRES for K x = rhs from `x0`, right-preconditioned (Saad,
-/// Iterative Methods for Sparse Linear Systems, 9.3.2), modified
-/// Gram-Schmidt and Givens rotations; sequential, so the same bits every
-/// time. Returns x and the iterations used.
-fn gmres(
-    k: &SparseColMat<usize, f64>,
-    pre: &Preconditioner,
-    rhs: &[f64],
-    x0: &[f64],
-    tolerance: f64,
-) -> (Vec<f64>, usize) {
-    let target = tolerance * norm(rhs);
-    let mut x = x0.to_vec();
-    let mut used = 0;
-    while used < MAX_KRYLOV_ITERATIONS {
-        let kx = multiply(k, &x);
-        let r: Vec<f64> = rhs.iter().zip(&kx).map(|(a, b)| a - b).collect();
-        let beta = norm(&r);
-        if beta <= target {
-            break;
+/// Restarted GMRES for K x = rhs, right-preconditioned (Saad, Iterative
+/// Methods for Sparse Linear Systems, 9.3.2), modified Gram-Schmidt and
+/// Givens rotations; sequential, so the same bits every time. Written as
+/// a state that stops wherever it needs the preconditioner
+/// ([`Gmres::pending`], [`Gmres::resume`]), so that several solves can
+/// share an application.
+struct Gmres {
+    rhs: Vec<f64>,
+    /// |r| to stop at.
+    target: f64,
+    x: Vec<f64>,
+    /// Iterations so far.
+    used: usize,
+    /// The cycle's Arnoldi basis: the last vector waits for the
+    /// preconditioner while the solve is not done.
+    v: Vec<Vec<f64>>,
+    /// The preconditioned basis vectors.
+    z: Vec<Vec<f64>>,
+    /// Hessenberg matrix, Givens rotations and the rotated residual.
+    h: Vec<Vec<f64>>,
+    cs: Vec<f64>,
+    sn: Vec<f64>,
+    g: Vec<f64>,
+    done: bool,
+}
+
+impl Gmres {
+    /// A finished solve at `x` (a placeholder before the first).
+    fn done(x: Vec<f64>) -> Self {
+        Self {
+            rhs: Vec::new(),
+            target: 0.0,
+            x,
+            used: 0,
+            v: Vec::new(),
+            z: Vec::new(),
+            h: Vec::new(),
+            cs: Vec::new(),
+            sn: Vec::new(),
+            g: Vec::new(),
+            done: true,
         }
-        let mut v: Vec<Vec<f64>> = vec![r.iter().map(|a| a / beta).collect()];
-        let mut z: Vec<Vec<f64>> = Vec::new();
-        let mut h = vec![vec![0.0; RESTART]; RESTART + 1];
-        let (mut cs, mut sn) = (vec![0.0; RESTART], vec![0.0; RESTART]);
-        let mut g = vec![0.0; RESTART + 1];
-        g[0] = beta;
-        let mut steps = 0;
-        for j in 0..RESTART {
-            z.push(pre.apply(&v[j]));
-            let mut w = multiply(k, &z[j]);
-            for (i, vi) in v.iter().enumerate() {
-                h[i][j] = dot(&w, vi);
-                for (a, b) in w.iter_mut().zip(vi) {
-                    *a -= h[i][j] * b;
-                }
+    }
+
+    fn new(k: &SparseColMat<usize, f64>, rhs: Vec<f64>, x0: Vec<f64>, tolerance: f64) -> Self {
+        let mut s = Self {
+            target: tolerance * norm(&rhs),
+            rhs,
+            done: false,
+            ..Self::done(x0)
+        };
+        s.restart(k);
+        s
+    }
+
+    /// A new cycle from the current x, unless its residual is small enough
+    /// or the iterations are spent.
+    fn restart(&mut self, k: &SparseColMat<usize, f64>) {
+        if self.used >= MAX_KRYLOV_ITERATIONS {
+            self.done = true;
+            return;
+        }
+        let kx = multiply(k, &self.x);
+        let r: Vec<f64> = self.rhs.iter().zip(&kx).map(|(a, b)| a - b).collect();
+        let beta = norm(&r);
+        if beta <= self.target {
+            self.done = true;
+            return;
+        }
+        self.v = vec![r.iter().map(|a| a / beta).collect()];
+        self.z.clear();
+        self.h = vec![vec![0.0; RESTART]; RESTART + 1];
+        (self.cs, self.sn) = (vec![0.0; RESTART], vec![0.0; RESTART]);
+        self.g = vec![0.0; RESTART + 1];
+        self.g[0] = beta;
+    }
+
+    fn pending(&self) -> Option<&[f64]> {
+        if self.done {
+            None
+        } else {
+            self.v.last().map(Vec::as_slice)
+        }
+    }
+
+    /// One Arnoldi step with z, the preconditioned last basis vector;
+    /// at the cycle's end, x moves by the least-squares combination.
+    fn resume(&mut self, k: &SparseColMat<usize, f64>, z: Vec<f64>) {
+        let j = self.z.len();
+        let mut w = multiply(k, &z);
+        self.z.push(z);
+        let h = &mut self.h;
+        for (i, vi) in self.v.iter().enumerate() {
+            h[i][j] = dot(&w, vi);
+            for (a, b) in w.iter_mut().zip(vi) {
+                *a -= h[i][j] * b;
             }
-            h[j + 1][j] = norm(&w);
-            for i in 0..j {
-                let t = cs[i] * h[i][j] + sn[i] * h[i + 1][j];
-                h[i + 1][j] = -sn[i] * h[i][j] + cs[i] * h[i + 1][j];
-                h[i][j] = t;
-            }
-            let d = h[j][j].hypot(h[j + 1][j]);
-            (cs[j], sn[j]) = if d > 0.0 {
-                (h[j][j] / d, h[j + 1][j] / d)
-            } else {
-                (1.0, 0.0)
-            };
-            h[j][j] = d;
-            h[j + 1][j] = 0.0;
-            g[j + 1] = -sn[j] * g[j];
-            g[j] *= cs[j];
-            steps = j + 1;
-            used += 1;
-            let next_norm = norm(&w);
-            if g[j + 1].abs() <= target || next_norm == 0.0 || used >= MAX_KRYLOV_ITERATIONS {
-                break;
-            }
-            v.push(w.iter().map(|a| a / next_norm).collect());
+        }
+        h[j + 1][j] = norm(&w);
+        let (cs, sn, g) = (&mut self.cs, &mut self.sn, &mut self.g);
+        for i in 0..j {
+            let t = cs[i] * h[i][j] + sn[i] * h[i + 1][j];
+            h[i + 1][j] = -sn[i] * h[i][j] + cs[i] * h[i + 1][j];
+            h[i][j] = t;
+        }
+        let d = h[j][j].hypot(h[j + 1][j]);
+        (cs[j], sn[j]) = if d > 0.0 {
+            (h[j][j] / d, h[j + 1][j] / d)
+        } else {
+            (1.0, 0.0)
+        };
+        h[j][j] = d;
+        h[j + 1][j] = 0.0;
+        g[j + 1] = -sn[j] * g[j];
+        g[j] *= cs[j];
+        self.used += 1;
+        let next_norm = norm(&w);
+        let cycle_over = g[j + 1].abs() <= self.target
+            || next_norm == 0.0
+            || self.used >= MAX_KRYLOV_ITERATIONS
+            || j + 1 == RESTART;
+        if !cycle_over {
+            self.v.push(w.iter().map(|a| a / next_norm).collect());
+            return;
         }
         // back substitution for the least-squares coefficients
+        let steps = j + 1;
         let mut y = vec![0.0; steps];
         for i in (0..steps).rev() {
             let s: f64 = (i + 1..steps).map(|l| h[i][l] * y[l]).sum();
             y[i] = (g[i] - s) / h[i][i];
         }
-        for (yi, zi) in y.iter().zip(&z) {
-            for (a, b) in x.iter_mut().zip(zi) {
+        for (yi, zi) in y.iter().zip(&self.z) {
+            for (a, b) in self.x.iter_mut().zip(zi) {
                 *a += yi * b;
             }
         }
+        self.restart(k);
     }
-    (x, used)
 }
 
 /// Each kept contact's (unloading, sliding) for the motion `x`: unloading
@@ -1141,6 +1516,101 @@ mod tests {
             assert_eq!(r.rattlers, 0);
             assert!(r.residual < 1e-10, "{:?}", r.columns);
         }
+    }
+
+    /// The sliding branch's preconditioner is the exact inverse of the
+    /// springs with the sliding set's terms: (K_s + sum_S dK) z = r, with
+    /// dK each sliding contact's tangent less its sticking one as the
+    /// solve assembles them, on a jittered frictional lattice with every
+    /// contact at the limit and every other one sliding.
+    #[test]
+    fn the_sliding_correction_inverts_the_springs_with_their_sliding_contacts() {
+        let (m, delta) = (3usize, 2e-7);
+        let spacing = 2.0 * R - delta;
+        let side = spacing * m as f64;
+        let mut rng = crate::rng::SplitMix64::new(7);
+        let mut positions = Vec::new();
+        for a in 0..m {
+            for b in 0..m {
+                for c in 0..m {
+                    let jitter = Vector3::new(rng.uniform(), rng.uniform(), rng.uniform());
+                    let p = Vector3::new(a as f64, b as f64, c as f64) / m as f64;
+                    positions.push(p + (jitter * 2.0 - Vector3::repeat(1.0)) * 1e-4);
+                }
+            }
+        }
+        let g = Material::GLASS;
+        let particles = Particles::new(positions.clone(), vec![R; positions.len()], &g).unwrap();
+        let sys = System::new(
+            Cell::cubic(side).unwrap(),
+            particles,
+            g,
+            0.5,
+            EngineParams::default(),
+        )
+        .unwrap();
+        let mut net = sys.network();
+        assert_eq!(net.contacts.len(), 3 * m * m * m);
+        for (k, c) in net.contacts.iter_mut().enumerate() {
+            let n = c.branch.normalize();
+            let t = n.cross(&Vector3::new(0.3, -0.5, 0.8)).normalize();
+            c.tangential = t * (net.friction * c.normal_force);
+            c.at_limit = k % 3 != 0;
+        }
+        let keep = load_bearing(&net, contacts_needed(true));
+        let kept: Vec<usize> = (0..net.contacts.len()).collect();
+        assert!(keep.iter().all(|&k| k));
+        let u = Unknowns::new(&keep, true);
+        let problem = Problem {
+            net: &net,
+            kept: &kept,
+            u: &u,
+            slip: None,
+        };
+        let pre = Preconditioner::new(&problem).unwrap();
+        let slip = SlipCorrection::new(&problem, &pre);
+        let sets: Vec<(bool, bool)> = (0..kept.len())
+            .map(|k| (false, net.contacts[k].may_slide() && k % 2 == 0))
+            .collect();
+        let sliding = sets.iter().filter(|s| s.1).count();
+        assert!(sliding > 20, "{sliding}");
+        let factor = slip.factor(&sets).expect("a regular small system");
+        let dense = |tangents: &[Tangent]| {
+            let (triplets, _) = assemble(&net, &kept, tangents, &u, &Matrix3::zeros());
+            let mut k = nalgebra::DMatrix::<f64>::zeros(u.count, u.count);
+            for t in triplets {
+                k[(t.row, t.col)] += t.val;
+            }
+            k
+        };
+        let of = |f: &dyn Fn(&NetworkContact, bool) -> Tangent| -> Vec<Tangent> {
+            kept.iter()
+                .zip(&sets)
+                .map(|(&k, s)| f(&net.contacts[k], s.1))
+                .collect()
+        };
+        let springs = dense(&of(&|c, _| spring_tangent(c, &net)));
+        let change = dense(&of(&|c, s| tangent(c, false, s, &net)))
+            - dense(&of(&|c, _| tangent(c, false, false, &net)));
+        // the preconditioner factors -K_s with its diagonal raised by SHIFT
+        let mut shifted = springs.clone();
+        for r in 0..u.count {
+            shifted[(r, r)] += SHIFT * springs[(r, r)];
+        }
+        let target = shifted + change;
+        let r: Vec<f64> = (0..u.count).map(|_| rng.uniform() - 0.5).collect();
+        let mut z = pre.apply(&[&r]).remove(0);
+        let before = (&target * nalgebra::DVector::from_column_slice(&z)
+            - nalgebra::DVector::from_column_slice(&r))
+        .norm();
+        slip.correct(&factor, &mut z);
+        let after = (&target * nalgebra::DVector::from_column_slice(&z)
+            - nalgebra::DVector::from_column_slice(&r))
+        .norm();
+        let rn = norm(&r);
+        assert!(after < 1e-8 * rn, "residual {after:e} of {rn:e}");
+        // and the correction mattered: the springs alone are far from it
+        assert!(before > 1e-3 * rn, "springs alone: {before:e} of {rn:e}");
     }
 
     /// Spheres that touch no one carry no load: a clear error, not a NaN.
