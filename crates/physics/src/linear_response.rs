@@ -45,7 +45,7 @@ use faer::Mat;
 use faer::Side;
 use faer::prelude::Solve;
 use faer::sparse::linalg::solvers::Llt;
-use faer::sparse::{SparseColMat, Triplet};
+use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat, Triplet};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -558,6 +558,7 @@ pub fn linear_responses(
         net,
         kept: &kept,
         u: &u,
+        pattern: Pattern::new(net, &kept, &u).map_err(&singular)?,
         slip: None,
     };
     let pre = Preconditioner::new(&problem).map_err(&singular)?;
@@ -641,7 +642,7 @@ pub fn linear_responses(
 }
 
 /// The solve, in words (for provenance).
-pub const SOLVER: &str = "GMRES(300), right-preconditioned by the sparse Cholesky factor (faer 0.24, sequential) of the contact springs' stiffness, on the sliding branch with each sliding set's rank-one terms by the Woodbury identity; a branch's six columns in lockstep, sharing each application; sets found at relative residual 1e-6, the last solve at 1e-12";
+pub const SOLVER: &str = "GMRES(300), right-preconditioned by the sparse Cholesky factor (faer 0.24, sequential) of the contact springs' stiffness, on the sliding branch with each sliding set's rank-one terms by the Woodbury identity; a branch's six columns in lockstep, sharing each application; every solve's matrix summed on one sparsity pattern; sets found at relative residual 1e-6, the last solve at 1e-12";
 
 /// Relative residual |K x + b|_2 / |b|_2 the Krylov solve stops at.
 pub const TOLERANCE: f64 = 1e-12;
@@ -661,7 +662,42 @@ struct Problem<'a> {
     net: &'a Network,
     kept: &'a [usize],
     u: &'a Unknowns,
+    pattern: Pattern,
     slip: Option<SlipCorrection>,
+}
+
+/// Where [`assemble`]'s entries go in the sparse matrix: the same for
+/// every set of tangents (a contact's blocks are pushed whatever their
+/// values), so that each solve's matrix is its values summed in this
+/// order rather than its triplets sorted again.
+struct Pattern {
+    symbolic: SymbolicSparseColMat<usize>,
+    order: Argsort<usize>,
+}
+
+impl Pattern {
+    fn new(net: &Network, kept: &[usize], u: &Unknowns) -> Result<Self, String> {
+        let springs: Vec<Tangent> = kept
+            .iter()
+            .map(|&k| spring_tangent(&net.contacts[k], net))
+            .collect();
+        let (triplets, _) = assemble(net, kept, &springs, u, &Matrix3::zeros());
+        let pairs: Vec<Pair<usize, usize>> =
+            triplets.iter().map(|t| Pair::new(t.row, t.col)).collect();
+        let (symbolic, order) =
+            SymbolicSparseColMat::try_new_from_indices(u.count, u.count, &pairs)
+                .map_err(|e| format!("assembly: {e:?}"))?;
+        Ok(Self { symbolic, order })
+    }
+
+    fn matrix(
+        &self,
+        triplets: &[Triplet<usize, usize, f64>],
+    ) -> Result<SparseColMat<usize, f64>, String> {
+        let values: Vec<f64> = triplets.iter().map(|t| t.val).collect();
+        SparseColMat::new_from_argsort(self.symbolic.clone(), &self.order, &values)
+            .map_err(|e| format!("assembly: {e:?}"))
+    }
 }
 
 /// The Cholesky factor of the contact springs' stiffness (k_n n n and k_t
@@ -966,10 +1002,10 @@ impl ColumnSolve {
             .map(|(&k, s)| tangent(&net.contacts[k], s.0, s.1, net))
             .collect();
         let (triplets, b) = assemble(net, kept, &self.tangents, u, &self.eps);
-        match SparseColMat::<usize, f64>::try_new_from_triplets(u.count, u.count, &triplets) {
+        match problem.pattern.matrix(&triplets) {
             Ok(k) => self.k = k,
             Err(e) => {
-                self.outcome = Some(Err(format!("assembly: {e:?}")));
+                self.outcome = Some(Err(e));
                 return;
             }
         }
@@ -1565,6 +1601,7 @@ mod tests {
             net: &net,
             kept: &kept,
             u: &u,
+            pattern: Pattern::new(&net, &kept, &u).unwrap(),
             slip: None,
         };
         let pre = Preconditioner::new(&problem).unwrap();
