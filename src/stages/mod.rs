@@ -83,38 +83,19 @@ impl Observables {
 
 /// Mean contacts per particle of the force-bearing network: particles with
 /// fewer than `min_contacts` contacts are removed, repeatedly (removing one
-/// lowers its neighbours' counts), and Z is counted over the rest.
-/// Returns (Z, number of rattlers).
+/// lowers its neighbours' counts; `physics::packing::load_bearing`), and Z
+/// is counted over the rest. Returns (Z, number of rattlers).
 pub fn coordination_without_rattlers(system: &System, min_contacts: u32) -> (f64, usize) {
     let n = system.len();
-    let pairs: Vec<(usize, usize)> = system
-        .contacts()
-        .map(|(i, j, _)| (i as usize, j as usize))
-        .collect();
-    let mut count = system.contacts_per_particle();
-    let mut rattler = vec![false; n];
-    loop {
-        let mut changed = false;
-        for i in 0..n {
-            if !rattler[i] && count[i] < min_contacts {
-                rattler[i] = true;
-                changed = true;
-            }
-        }
-        if !changed {
-            break;
-        }
-        count.iter_mut().for_each(|c| *c = 0);
-        for &(i, j) in &pairs {
-            if !rattler[i] && !rattler[j] {
-                count[i] += 1;
-                count[j] += 1;
-            }
-        }
-    }
-    let kept = rattler.iter().filter(|r| !**r).count();
+    let pairs: Vec<(u32, u32)> = system.contacts().map(|(i, j, _)| (i, j)).collect();
+    let keep = crate::physics::packing::load_bearing(n, &pairs, min_contacts as usize);
+    let kept = keep.iter().filter(|&&k| k).count();
+    let contacts = pairs
+        .iter()
+        .filter(|&&(i, j)| keep[i as usize] && keep[j as usize])
+        .count();
     let z = if kept > 0 {
-        count.iter().map(|&c| c as f64).sum::<f64>() / kept as f64
+        2.0 * contacts as f64 / kept as f64
     } else {
         0.0
     };

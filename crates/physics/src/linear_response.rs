@@ -414,30 +414,10 @@ impl Unknowns {
     }
 }
 
-/// Iteratively drop particles with fewer than `needed` contacts among
-/// those kept; returns which particles carry load.
+/// Which particles carry load ([`crate::packing::load_bearing`]).
 fn load_bearing(net: &Network, needed: usize) -> Vec<bool> {
-    let mut keep = vec![true; net.particles];
-    loop {
-        let mut count = vec![0usize; net.particles];
-        for c in &net.contacts {
-            let (i, j) = (c.i as usize, c.j as usize);
-            if keep[i] && keep[j] {
-                count[i] += 1;
-                count[j] += 1;
-            }
-        }
-        let mut changed = false;
-        for p in 0..net.particles {
-            if keep[p] && count[p] < needed {
-                keep[p] = false;
-                changed = true;
-            }
-        }
-        if !changed {
-            return keep;
-        }
-    }
+    let pairs: Vec<(u32, u32)> = net.contacts.iter().map(|c| (c.i, c.j)).collect();
+    crate::packing::load_bearing(net.particles, &pairs, needed)
 }
 
 /// The increments of one contact given the unknowns: (dl, theta_i, theta_j).

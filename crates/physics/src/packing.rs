@@ -12,6 +12,35 @@ use nalgebra::Vector3;
 use shearband_params::ParamError;
 use std::f64::consts::PI;
 
+/// The load-bearing particles of a contact network (pairs i, j): every
+/// particle with fewer than `needed` contacts among those kept is removed,
+/// again and again (removing one lowers its neighbours' counts), until none
+/// is left. What stays is the network's `needed`-core, whatever the order
+/// of removal; the others are rattlers.
+pub fn load_bearing(particles: usize, pairs: &[(u32, u32)], needed: usize) -> Vec<bool> {
+    let mut keep = vec![true; particles];
+    loop {
+        let mut count = vec![0usize; particles];
+        for &(i, j) in pairs {
+            let (i, j) = (i as usize, j as usize);
+            if keep[i] && keep[j] {
+                count[i] += 1;
+                count[j] += 1;
+            }
+        }
+        let mut changed = false;
+        for p in 0..particles {
+            if keep[p] && count[p] < needed {
+                keep[p] = false;
+                changed = true;
+            }
+        }
+        if !changed {
+            return keep;
+        }
+    }
+}
+
 /// `n` spheres of radius `radius` at random, non-overlapping positions in a
 /// cube sized for solid fraction `phi` (<= 0.3: random insertion jams above
 /// that). Deterministic for a seed.
@@ -107,4 +136,29 @@ pub fn compressed_packing(
         Some(&mut servo),
     )?;
     Ok((system, report))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::load_bearing;
+
+    /// A removal lowers its neighbours' counts: a path falls apart whole,
+    /// a triangle keeps its three and drops its pendant, whatever the
+    /// order the pairs come in.
+    #[test]
+    fn rattlers_are_removed_until_none_is_left() {
+        // 0-1-2 path; 3-4-5 triangle with 6 hanging from 3
+        let mut pairs = vec![(0, 1), (1, 2), (3, 4), (4, 5), (5, 3), (3, 6)];
+        let expected = vec![false, false, false, true, true, true, false];
+        assert_eq!(load_bearing(7, &pairs, 2), expected);
+        pairs.reverse();
+        assert_eq!(load_bearing(7, &pairs, 2), expected);
+        // with 3 needed, the triangle goes too; with 1, only the lone 7th
+        assert_eq!(load_bearing(7, &pairs, 3), vec![false; 7]);
+        assert_eq!(load_bearing(8, &pairs, 1), {
+            let mut all = vec![true; 8];
+            all[7] = false;
+            all
+        });
+    }
 }
