@@ -754,8 +754,9 @@ struct SlipCorrection {
     term: Vec<Option<usize>>,
     /// Each term's h: unknown index and coefficient.
     h: Vec<Vec<(usize, f64)>>,
-    /// Y = K_s^-1 G, a column per term.
-    y: Vec<Vec<f64>>,
+    /// Y = K_s^-1 G, a column per term (n x terms doubles: 61 MB at
+    /// N = 4000 with 317 terms).
+    y: Mat<f64>,
 }
 
 /// A sliding set's small system I + H^T Y, factored, and its terms.
@@ -769,6 +770,7 @@ impl SlipCorrection {
         let Problem { net, kept, u, .. } = *problem;
         let mut term = vec![None; kept.len()];
         let (mut g, mut h) = (Vec::new(), Vec::new());
+        // G's few entries per term, then Y in one dense solve in place
         for (pos, &k) in kept.iter().enumerate() {
             let c = &net.contacts[k];
             if !c.may_slide() {
@@ -787,7 +789,7 @@ impl SlipCorrection {
             let h_i = -(t_i.transpose() * t);
             let h_j = -(t_j.transpose() * t);
             let nt = n.cross(&t);
-            let mut gc = vec![0.0; u.count];
+            let mut gc = Vec::with_capacity(12);
             let mut hc = Vec::with_capacity(12);
             let (i, j) = (c.i as usize, c.j as usize);
             for (offset, gv, hv) in [
@@ -798,7 +800,7 @@ impl SlipCorrection {
             ] {
                 if let Some(o) = offset {
                     for a in 0..3 {
-                        gc[o + a] = gv[a];
+                        gc.push((o + a, gv[a]));
                         hc.push((o + a, hv[a]));
                     }
                 }
@@ -807,9 +809,29 @@ impl SlipCorrection {
             g.push(gc);
             h.push(hc);
         }
-        let columns: Vec<&[f64]> = g.iter().map(Vec::as_slice).collect();
-        let y = pre.apply(&columns);
+        let mut y = Mat::<f64>::zeros(u.count, g.len());
+        for (c, entries) in g.iter().enumerate() {
+            for &(r, v) in entries {
+                y[(r, c)] = v;
+            }
+        }
+        // as Preconditioner::apply: z = -(-K_s)^-1 g
+        pre.llt.solve_in_place(y.as_mut());
+        for c in 0..y.ncols() {
+            for r in 0..y.nrows() {
+                y[(r, c)] = -y[(r, c)];
+            }
+        }
         Self { term, h, y }
+    }
+
+    /// Y's column of term `t`.
+    fn column(&self, t: usize) -> &[f64] {
+        self.y
+            .col(t)
+            .try_as_col_major()
+            .expect("a matrix's columns are contiguous")
+            .as_slice()
     }
 
     /// The factored small system of the contacts `sets` lets slide; None
@@ -828,7 +850,7 @@ impl SlipCorrection {
         let small = nalgebra::DMatrix::from_fn(m, m, |a, b| {
             let hy: f64 = self.h[terms[a]]
                 .iter()
-                .map(|&(r, v)| v * self.y[terms[b]][r])
+                .map(|&(r, v)| v * self.y[(r, terms[b])])
                 .sum();
             if a == b { 1.0 + hy } else { hy }
         });
@@ -848,7 +870,7 @@ impl SlipCorrection {
             return;
         };
         for (&t, &c) in f.terms.iter().zip(coef.iter()) {
-            for (a, y) in z.iter_mut().zip(&self.y[t]) {
+            for (a, y) in z.iter_mut().zip(self.column(t)) {
                 *a -= c * y;
             }
         }
