@@ -304,11 +304,7 @@ fn tangent(c: &NetworkContact, unloading: bool, sliding: bool, net: &Network) ->
 /// The springs alone (k_n n n and the Mindlin slip k_t, no stored forces
 /// and no one-sided rules): the symmetric tangent of the preconditioner.
 fn spring_tangent(c: &NetworkContact, net: &Network) -> Tangent {
-    let bare = NetworkContact {
-        normal_force: 0.0,
-        tangential: Vector3::zeros(),
-        ..*c
-    };
+    let bare = bare(c);
     let n = c.branch / c.branch.norm();
     let normal = n * n.transpose() * c.k_n;
     if !net.frictional() {
@@ -316,6 +312,26 @@ fn spring_tangent(c: &NetworkContact, net: &Network) -> Tangent {
     }
     let (t_l, t_i, t_j) = sticking(&bare, false, net.rescale);
     with_torques(&bare, &n, normal, t_l, t_i, t_j)
+}
+
+/// The contact's springs without its forces: no pre-stress, no stored
+/// tangential force.
+fn bare(c: &NetworkContact) -> NetworkContact {
+    NetworkContact {
+        normal_force: 0.0,
+        tangential: Vector3::zeros(),
+        ..*c
+    }
+}
+
+/// The springs' tangents assembled (the preconditioner's matrix, and the
+/// pattern every solve's matrix shares).
+fn spring_triplets(net: &Network, kept: &[usize], u: &Unknowns) -> Vec<Triplet<usize, usize, f64>> {
+    let springs: Vec<Tangent> = kept
+        .iter()
+        .map(|&k| spring_tangent(&net.contacts[k], net))
+        .collect();
+    assemble(net, kept, &springs, u, &Matrix3::zeros()).0
 }
 
 /// A frictionless contact: the normal force's tangent alone.
@@ -534,14 +550,15 @@ pub fn linear_responses(
         weak,
         needed,
     };
+    let springs = spring_triplets(net, &kept, &u);
     let problem = Problem {
         net,
         kept: &kept,
         u: &u,
-        pattern: Pattern::new(net, &kept, &u).map_err(&singular)?,
+        pattern: Pattern::new(u.count, &springs).map_err(&singular)?,
         slip: None,
     };
-    let pre = Preconditioner::new(&problem).map_err(&singular)?;
+    let pre = Preconditioner::new(u.count, &springs).map_err(&singular)?;
     let stress0 = net.stress();
     let at_limit = kept.iter().filter(|&&k| net.contacts[k].at_limit).count();
     let may_slide = kept
@@ -656,17 +673,11 @@ struct Pattern {
 }
 
 impl Pattern {
-    fn new(net: &Network, kept: &[usize], u: &Unknowns) -> Result<Self, String> {
-        let springs: Vec<Tangent> = kept
-            .iter()
-            .map(|&k| spring_tangent(&net.contacts[k], net))
-            .collect();
-        let (triplets, _) = assemble(net, kept, &springs, u, &Matrix3::zeros());
+    fn new(count: usize, triplets: &[Triplet<usize, usize, f64>]) -> Result<Self, String> {
         let pairs: Vec<Pair<usize, usize>> =
             triplets.iter().map(|t| Pair::new(t.row, t.col)).collect();
-        let (symbolic, order) =
-            SymbolicSparseColMat::try_new_from_indices(u.count, u.count, &pairs)
-                .map_err(|e| format!("assembly: {e:?}"))?;
+        let (symbolic, order) = SymbolicSparseColMat::try_new_from_indices(count, count, &pairs)
+            .map_err(|e| format!("assembly: {e:?}"))?;
         Ok(Self { symbolic, order })
     }
 
@@ -691,13 +702,8 @@ struct Preconditioner {
 }
 
 impl Preconditioner {
-    fn new(problem: &Problem) -> Result<Self, String> {
-        let Problem { net, kept, u, .. } = *problem;
-        let springs: Vec<Tangent> = kept
-            .iter()
-            .map(|&k| spring_tangent(&net.contacts[k], net))
-            .collect();
-        let (triplets, _) = assemble(net, kept, &springs, u, &Matrix3::zeros());
+    /// From the springs' triplets ([`spring_triplets`]).
+    fn new(count: usize, triplets: &[Triplet<usize, usize, f64>]) -> Result<Self, String> {
         // K is d(net force)/dx, negative definite: factor -K, its diagonal
         // raised by 1e-9 of itself so that the springs' own zero modes (a
         // particle with two contacts rolls between them) do not stop the
@@ -706,7 +712,7 @@ impl Preconditioner {
             .iter()
             .map(|t| Triplet::new(t.row, t.col, -t.val))
             .collect();
-        let mut diagonal = vec![0.0; u.count];
+        let mut diagonal = vec![0.0; count];
         for t in &negated {
             if t.row == t.col {
                 diagonal[t.row] += t.val;
@@ -718,7 +724,7 @@ impl Preconditioner {
                 .enumerate()
                 .map(|(r, d)| Triplet::new(r, r, SHIFT * d)),
         );
-        let s = SparseColMat::<usize, f64>::try_new_from_triplets(u.count, u.count, &negated)
+        let s = SparseColMat::<usize, f64>::try_new_from_triplets(count, count, &negated)
             .map_err(|e| format!("assembly: {e:?}"))?;
         let not_definite = |e| format!("the springs' stiffness is not positive definite ({e:?})");
         let llt = s.sp_cholesky(Side::Lower).map_err(not_definite)?;
@@ -778,12 +784,7 @@ impl SlipCorrection {
             }
             let n = c.branch / c.branch.norm();
             let t = c.tangential / c.tangential.norm();
-            let bare = NetworkContact {
-                normal_force: 0.0,
-                tangential: Vector3::zeros(),
-                ..*c
-            };
-            let (t_l, t_i, t_j) = sticking(&bare, false, net.rescale);
+            let (t_l, t_i, t_j) = sticking(&bare(c), false, net.rescale);
             // s = h_l.dl + h_i.theta_i + h_j.theta_j, dl = u_j - u_i
             let h_l = -(t_l.transpose() * t + n * (net.friction * c.k_n));
             let h_i = -(t_i.transpose() * t);
@@ -809,19 +810,14 @@ impl SlipCorrection {
             g.push(gc);
             h.push(hc);
         }
+        // Y = K_s^-1 G = (-K_s)^-1 (-G), the factor being of -K_s
         let mut y = Mat::<f64>::zeros(u.count, g.len());
-        for (c, entries) in g.iter().enumerate() {
+        for (col, entries) in g.iter().enumerate() {
             for &(r, v) in entries {
-                y[(r, c)] = v;
+                y[(r, col)] = -v;
             }
         }
-        // as Preconditioner::apply: z = -(-K_s)^-1 g
         pre.llt.solve_in_place(y.as_mut());
-        for c in 0..y.ncols() {
-            for r in 0..y.nrows() {
-                y[(r, c)] = -y[(r, c)];
-            }
-        }
         Self { term, h, y }
     }
 
@@ -1603,10 +1599,10 @@ mod tests {
             net: &net,
             kept: &kept,
             u: &u,
-            pattern: Pattern::new(&net, &kept, &u).unwrap(),
+            pattern: Pattern::new(u.count, &spring_triplets(&net, &kept, &u)).unwrap(),
             slip: None,
         };
-        let pre = Preconditioner::new(&problem).unwrap();
+        let pre = Preconditioner::new(u.count, &spring_triplets(&net, &kept, &u)).unwrap();
         let slip = SlipCorrection::new(&problem, &pre);
         let sets: Vec<(bool, bool)> = (0..kept.len())
             .map(|k| (false, net.contacts[k].may_slide() && k % 2 == 0))
