@@ -1,5 +1,5 @@
 //! The linear-response task of one stored state, timed column by column:
-//! `cargo run --release --example linear_timing -- pipelines/paper.toml STORE 0.4`
+//! `cargo run --release --example linear_timing -- pipelines/paper.toml STORE 0.4 [elastic|sliding|both]`
 use shearband::physics::linear_response::Branch;
 use shearband::pipeline::TaskKind;
 use shearband::pipeline::plan::plan;
@@ -31,35 +31,37 @@ fn main() {
     let Lookup::Found(segment, _) = store.get::<ShearSegment>(t.inputs[1]).unwrap() else {
         panic!("no snapshot")
     };
-    let branches: Vec<Branch> = if args.len() > 4 {
-        vec![Branch::Sliding]
-    } else {
-        vec![Branch::Elastic, Branch::Sliding]
+    // each branch alone (each pays its own factorization), or one of them,
+    // or both in one call as the pipeline's task computes them
+    let runs: Vec<Vec<Branch>> = match args.get(4).map(String::as_str) {
+        None => vec![vec![Branch::Elastic], vec![Branch::Sliding]],
+        Some("elastic") => vec![vec![Branch::Elastic]],
+        Some("sliding") => vec![vec![Branch::Sliding]],
+        Some("both") => vec![vec![Branch::Elastic, Branch::Sliding]],
+        Some(other) => panic!("{other}: elastic, sliding or both"),
     };
-    for b in branches {
+    for branches in runs {
         let t0 = std::time::Instant::now();
-        let l = linear(&reference, &segment.state, &[b]).unwrap();
-        let r = &l.responses[0];
-        println!(
-            "{:?}: {:.2} s, at limit {}, may slide {}, unknowns {}",
-            b,
-            t0.elapsed().as_secs_f64(),
-            r.at_limit,
-            r.may_slide,
-            r.unknowns
-        );
-        for c in &r.columns {
+        let l = linear(&reference, &segment.state, &branches).unwrap();
+        let seconds = t0.elapsed().as_secs_f64();
+        for r in &l.responses {
             println!(
-                "  {} sets {} krylov {} settled {} undecided {} unloading {} sliding {} residual {:.1e}",
-                c.component,
-                c.iterations,
-                c.krylov_iterations,
-                c.settled,
-                c.undecided,
-                c.unloading,
-                c.sliding,
-                c.residual
+                "{:?} (of {:?}): {:.2} s, at limit {}, may slide {}, unknowns {}",
+                r.branch, branches, seconds, r.at_limit, r.may_slide, r.unknowns
             );
+            for c in &r.columns {
+                println!(
+                    "  {} sets {} krylov {} settled {} undecided {} unloading {} sliding {} residual {:.1e}",
+                    c.component,
+                    c.iterations,
+                    c.krylov_iterations,
+                    c.settled,
+                    c.undecided,
+                    c.unloading,
+                    c.sliding,
+                    c.residual
+                );
+            }
         }
     }
 }

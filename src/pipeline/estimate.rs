@@ -22,9 +22,9 @@ const SHEAR_S: f64 = 0.03;
 const SHEAR_REFERENCE_STEP: f64 = 4e-6;
 const REFERENCE_S: f64 = 5e-4;
 const PROBE_S: f64 = 3e-4;
-/// Both branches of the linear response (16 s at N = 4000 on the AMD
+/// Both branches of the linear response (5.3-6.0 s at N = 4000 on the AMD
 /// machine, 2026-12-21; the cost grows faster than N: the factor's fill).
-const LINEAR_S: f64 = 4e-3;
+const LINEAR_S: f64 = 1.5e-3;
 /// Assembly and evaluation read results, no packing: about a millisecond.
 const ANALYSIS_S: f64 = 0.01;
 
@@ -69,7 +69,7 @@ pub fn of(spec: &PipelineSpec, task: &Task) -> Estimate {
         }
         TaskKind::Reference { .. } => (REFERENCE_S * n, 3),
         TaskKind::Probe { .. } => (PROBE_S * n, 3),
-        // the network's matrix and its Cholesky factor (measured: 16 s
+        // the network's matrix and its LDL^T factor (measured: 5.3-6.0 s
         // for both branches at N = 4000, docs/linear-response.md)
         TaskKind::Linear { .. } => (LINEAR_S * n, 3),
         // the probes' results (a few kB each), not states

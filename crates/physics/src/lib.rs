@@ -14,6 +14,7 @@ pub(crate) mod kernel;
 pub mod linear_response;
 pub mod material;
 pub mod neighbor;
+pub mod ordering;
 pub mod packing;
 pub(crate) mod pair_passes;
 pub(crate) mod par;

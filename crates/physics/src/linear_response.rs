@@ -36,16 +36,21 @@
 //! iteration: solve with the sets the last solution implied, until they no
 //! longer change. The matrix is not symmetric (the turning tangential
 //! forces, the rescale and the sliding rule), so each solve is GMRES,
-//! preconditioned by the sparse Cholesky factor of the springs' own
-//! symmetric stiffness, and a branch's six columns run in lockstep so
-//! that each application of the factor serves all of them at once; a
-//! frictionless packing has no rotations and no tangential terms.
+//! preconditioned by the sparse LDL^T factor of the symmetric part of the
+//! elastic tangent (every contact sticking, none unloading; eliminated in
+//! a nested-dissection order, [`crate::ordering`]), and a
+//! branch's six columns run in lockstep so that each application of the
+//! factor serves all of them at once; a frictionless packing has no
+//! rotations and no tangential terms.
 
-use faer::Mat;
-use faer::Side;
-use faer::prelude::Solve;
-use faer::sparse::linalg::solvers::Llt;
-use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat, Triplet};
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::ldlt::factor::LdltRegularization;
+use faer::perm::PermRef;
+use faer::sparse::linalg::cholesky::{
+    LdltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
+};
+use faer::sparse::{Pair, SparseColMat, SymbolicSparseColMat};
+use faer::{Conj, Mat, MatMut, Par, Side};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -134,6 +139,9 @@ pub struct Network {
     /// Whether the tangential force is rescaled with k_t on unloading.
     pub rescale: bool,
     pub contacts: Vec<NetworkContact>,
+    /// Each particle's scaled position: only for the factorization's
+    /// fill-reducing order ([`crate::ordering`]).
+    pub positions: Vec<Vector3<f64>>,
 }
 
 impl Network {
@@ -301,19 +309,6 @@ fn tangent(c: &NetworkContact, unloading: bool, sliding: bool, net: &Network) ->
     with_torques(c, &n, normal, t_l, t_i, t_j)
 }
 
-/// The springs alone (k_n n n and the Mindlin slip k_t, no stored forces
-/// and no one-sided rules): the symmetric tangent of the preconditioner.
-fn spring_tangent(c: &NetworkContact, net: &Network) -> Tangent {
-    let bare = bare(c);
-    let n = c.branch / c.branch.norm();
-    let normal = n * n.transpose() * c.k_n;
-    if !net.frictional() {
-        return frictionless(normal);
-    }
-    let (t_l, t_i, t_j) = sticking(&bare, false, net.rescale);
-    with_torques(&bare, &n, normal, t_l, t_i, t_j)
-}
-
 /// The contact's springs without its forces: no pre-stress, no stored
 /// tangential force.
 fn bare(c: &NetworkContact) -> NetworkContact {
@@ -322,16 +317,6 @@ fn bare(c: &NetworkContact) -> NetworkContact {
         tangential: Vector3::zeros(),
         ..*c
     }
-}
-
-/// The springs' tangents assembled (the preconditioner's matrix, and the
-/// pattern every solve's matrix shares).
-fn spring_triplets(net: &Network, kept: &[usize], u: &Unknowns) -> Vec<Triplet<usize, usize, f64>> {
-    let springs: Vec<Tangent> = kept
-        .iter()
-        .map(|&k| spring_tangent(&net.contacts[k], net))
-        .collect();
-    assemble(net, kept, &springs, u, &Matrix3::zeros()).0
 }
 
 /// A frictionless contact: the normal force's tangent alone.
@@ -430,6 +415,28 @@ impl Unknowns {
     }
 }
 
+/// The unknowns' elimination order (new position -> unknown) by nested
+/// dissection of the load-bearing particles ([`crate::ordering`]).
+fn elimination_order(net: &Network, kept: &[usize], keep: &[bool], u: &Unknowns) -> Vec<usize> {
+    let pairs: Vec<(u32, u32)> = kept
+        .iter()
+        .map(|&k| (net.contacts[k].i, net.contacts[k].j))
+        .collect();
+    let particles: Vec<u32> = (0..net.particles as u32)
+        .filter(|&p| keep[p as usize])
+        .collect();
+    let mut order = Vec::with_capacity(u.count);
+    for p in crate::ordering::nested_dissection(&net.positions, &pairs, &particles) {
+        for o in [u.translation[p as usize], u.rotation[p as usize]]
+            .into_iter()
+            .flatten()
+        {
+            order.extend(o..o + 3);
+        }
+    }
+    order
+}
+
 /// Which particles carry load ([`crate::packing::load_bearing`]).
 fn load_bearing(net: &Network, needed: usize) -> Vec<bool> {
     let pairs: Vec<(u32, u32)> = net.contacts.iter().map(|c| (c.i, c.j)).collect();
@@ -450,22 +457,24 @@ fn contact_motion(
     (dl, read(u.rotation[i]), read(u.rotation[j]))
 }
 
-/// One column's matrix and right-hand side for the given sets: K (triplets)
-/// and b with K x + b = 0 the linearised balance of forces and torques.
+/// One column's matrix and right-hand side for the given sets: K, as
+/// entries (row, column, value) handed to `entry` (duplicates summed; the
+/// same places in the same order whatever the tangents' values), and b,
+/// returned, with K x + b = 0 the linearised balance of forces and torques.
 fn assemble(
     net: &Network,
     kept: &[usize],
     tangents: &[Tangent],
     u: &Unknowns,
     eps: &Matrix3<f64>,
-) -> (Vec<Triplet<usize, usize, f64>>, Vec<f64>) {
-    let mut triplets = Vec::with_capacity(kept.len() * 144);
+    mut entry: impl FnMut(usize, usize, f64),
+) -> Vec<f64> {
     let mut b = vec![0.0; u.count];
     let mut block = |rows: Option<usize>, cols: Option<usize>, m: &Matrix3<f64>| {
         if let (Some(r), Some(c)) = (rows, cols) {
             for a in 0..3 {
                 for k in 0..3 {
-                    triplets.push(Triplet::new(r + a, c + k, m[(a, k)]));
+                    entry(r + a, c + k, m[(a, k)]);
                 }
             }
         }
@@ -495,7 +504,7 @@ fn assemble(
             }
         }
     }
-    (triplets, b)
+    b
 }
 
 /// The linear response of `net` on `branch`, each column solved for the
@@ -550,15 +559,16 @@ pub fn linear_responses(
         weak,
         needed,
     };
-    let springs = spring_triplets(net, &kept, &u);
+    let (pattern, sticking) = Pattern::new(net, &kept, &u).map_err(&singular)?;
+    let order = elimination_order(net, &kept, &keep, &u);
+    let pre = Preconditioner::new(&pattern, &sticking, &order).map_err(&singular)?;
     let problem = Problem {
         net,
         kept: &kept,
         u: &u,
-        pattern: Pattern::new(u.count, &springs).map_err(&singular)?,
+        pattern,
         slip: None,
     };
-    let pre = Preconditioner::new(u.count, &springs).map_err(&singular)?;
     let stress0 = net.stress();
     let at_limit = kept.iter().filter(|&&k| net.contacts[k].at_limit).count();
     let may_slide = kept
@@ -639,7 +649,7 @@ pub fn linear_responses(
 }
 
 /// The solve, in words (for provenance).
-pub const SOLVER: &str = "GMRES(300), right-preconditioned by the sparse Cholesky factor (faer 0.24, sequential) of the contact springs' stiffness, on the sliding branch with each sliding set's rank-one terms by the Woodbury identity; a branch's six columns in lockstep, sharing each application; every solve's matrix summed on one sparsity pattern; sets found at relative residual 1e-6, the last solve at 1e-12";
+pub const SOLVER: &str = "GMRES(300), right-preconditioned by the sparse LDL^T factor (faer 0.24, sequential, nested-dissection order from the particles' positions) of the symmetric part of the elastic tangent with every contact sticking and none unloading, on the sliding branch with each sliding set's rank-one terms by the Woodbury identity; a branch's six columns in lockstep, sharing each application; every solve's matrix summed in place on one sparsity pattern; sets found at relative residual 1e-6, the last solve at 1e-12";
 
 /// Relative residual |K x + b|_2 / |b|_2 the Krylov solve stops at.
 pub const TOLERANCE: f64 = 1e-12;
@@ -651,6 +661,13 @@ pub const MAX_KRYLOV_ITERATIONS: usize = 2000;
 const RESTART: usize = 300;
 /// Relative diagonal shift of the preconditioner (see [`Preconditioner::new`]).
 const SHIFT: f64 = 1e-9;
+/// A pivot of the preconditioner's factor within this fraction of the
+/// largest diagonal entry of zero is a zero to rounding (a mode the shift
+/// did not lift) and is set to SHIFT times that entry, with its sign: on
+/// the paper's N = 4000 state (in faer's AMD order), floors from 1e-14 to
+/// 1e-12 all gave the fewest Krylov iterations (2e-16: a third more;
+/// 1e-10: 40% more).
+const PIVOT_FLOOR: f64 = 1e-12;
 
 /// What every solve of one network reads: the network, its kept contacts,
 /// where the unknowns sit, and on the sliding branch the sliding rule's
@@ -665,102 +682,210 @@ struct Problem<'a> {
 
 /// Where [`assemble`]'s entries go in the sparse matrix: the same for
 /// every set of tangents (a contact's blocks are pushed whatever their
-/// values), so that each solve's matrix is its values summed in this
-/// order rather than its triplets sorted again.
+/// values), so that each solve sums its entries straight into the values
+/// of one matrix of this shape, with no triplets sorted again.
 struct Pattern {
-    symbolic: SymbolicSparseColMat<usize>,
-    order: Argsort<usize>,
+    /// Every solve's matrix, its values zero.
+    template: SparseColMat<usize, f64>,
+    /// Each assembled entry's place among the values, in [`assemble`]'s order.
+    slot: Vec<usize>,
+    /// Each value's transposed partner (K_rc -> K_cr; the pattern is
+    /// symmetric, a contact coupling its two particles both ways); a
+    /// diagonal entry is its own.
+    mirror: Vec<usize>,
 }
 
 impl Pattern {
-    fn new(count: usize, triplets: &[Triplet<usize, usize, f64>]) -> Result<Self, String> {
-        let pairs: Vec<Pair<usize, usize>> =
-            triplets.iter().map(|t| Pair::new(t.row, t.col)).collect();
-        let (symbolic, order) = SymbolicSparseColMat::try_new_from_indices(count, count, &pairs)
+    /// The pattern of `net`'s kept contacts, with the matrix of the elastic
+    /// tangent at which every contact sticks and none unloads.
+    fn new(
+        net: &Network,
+        kept: &[usize],
+        u: &Unknowns,
+    ) -> Result<(Self, SparseColMat<usize, f64>), String> {
+        let sticking: Vec<Tangent> = kept
+            .iter()
+            .map(|&k| tangent(&net.contacts[k], false, false, net))
+            .collect();
+        let mut places = Vec::with_capacity(kept.len() * 144);
+        assemble(net, kept, &sticking, u, &Matrix3::zeros(), |r, c, _| {
+            places.push(Pair::new(r, c))
+        });
+        let (symbolic, _) = SymbolicSparseColMat::try_new_from_indices(u.count, u.count, &places)
             .map_err(|e| format!("assembly: {e:?}"))?;
-        Ok(Self { symbolic, order })
+        let (col_ptr, row_idx) = (symbolic.col_ptr(), symbolic.row_idx());
+        let place = |r: usize, c: usize| {
+            let start = col_ptr[c];
+            row_idx[start..col_ptr[c + 1]]
+                .binary_search(&r)
+                .map(|k| start + k)
+                .map_err(|_| format!("assembly: no entry ({r}, {c}) in the pattern"))
+        };
+        let slot = places
+            .iter()
+            .map(|p| place(p.row, p.col))
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut mirror = Vec::with_capacity(row_idx.len());
+        for c in 0..u.count {
+            for &r in &row_idx[col_ptr[c]..col_ptr[c + 1]] {
+                mirror.push(place(c, r)?);
+            }
+        }
+        let entries = row_idx.len();
+        let template = SparseColMat::new(symbolic, vec![0.0; entries]);
+        let mut pattern = Self {
+            template,
+            slot,
+            mirror,
+        };
+        let mut k = pattern.template.clone();
+        pattern.fill(&mut k, net, kept, &sticking, u, &Matrix3::zeros());
+        pattern.template.val_mut().fill(0.0);
+        Ok((pattern, k))
     }
 
-    fn matrix(
+    /// K of `tangents` summed into `k` (a matrix of this pattern), and b.
+    fn fill(
         &self,
-        triplets: &[Triplet<usize, usize, f64>],
-    ) -> Result<SparseColMat<usize, f64>, String> {
-        let values: Vec<f64> = triplets.iter().map(|t| t.val).collect();
-        SparseColMat::new_from_argsort(self.symbolic.clone(), &self.order, &values)
-            .map_err(|e| format!("assembly: {e:?}"))
+        k: &mut SparseColMat<usize, f64>,
+        net: &Network,
+        kept: &[usize],
+        tangents: &[Tangent],
+        u: &Unknowns,
+        eps: &Matrix3<f64>,
+    ) -> Vec<f64> {
+        let values = k.val_mut();
+        values.fill(0.0);
+        let mut slots = self.slot.iter();
+        assemble(net, kept, tangents, u, eps, |_, _, v| {
+            values[*slots.next().expect("the pattern's entries")] += v
+        })
     }
 }
 
-/// The Cholesky factor of the contact springs' stiffness (k_n n n and k_t
-/// P with their lever arms, no pre-stress and no one-sided rules): a
-/// symmetric positive definite matrix once rattlers and the rigid
-/// translation are removed, close enough to the full tangent that a few
-/// Krylov iterations finish the solve (on the sliding branch with
-/// [`SlipCorrection`]).
+/// The LDL^T factor of the symmetric part of the elastic tangent with
+/// every contact sticking and none unloading, pre-stress included:
+/// -(K + K^T) / 2, eliminated in the order of [`elimination_order`].
+/// Close enough to each column's tangent that a few Krylov iterations
+/// finish its solve (on the sliding branch with [`SlipCorrection`]). The
+/// springs alone (k_n n n and k_t P, no stored forces), factored before,
+/// leave the rolling modes of the particles with few contacts, which only
+/// the pre-stress resists, to the Krylov solve: three to four times the
+/// iterations on the paper's state. The pre-stress can make the matrix
+/// indefinite (a frictionless cubic lattice, whose planes slide under
+/// their load), so the pivots may have either sign; on the paper's state
+/// forcing them positive changed nothing.
 struct Preconditioner {
-    llt: Llt<usize, f64>,
+    symbolic: SymbolicCholesky<usize>,
+    values: Vec<f64>,
 }
 
 impl Preconditioner {
-    /// From the springs' triplets ([`spring_triplets`]).
-    fn new(count: usize, triplets: &[Triplet<usize, usize, f64>]) -> Result<Self, String> {
-        // K is d(net force)/dx, negative definite: factor -K, its diagonal
-        // raised by 1e-9 of itself so that the springs' own zero modes (a
-        // particle with two contacts rolls between them) do not stop the
-        // factorization; only the preconditioner changes, not the answer
-        let mut negated: Vec<Triplet<usize, usize, f64>> = triplets
-            .iter()
-            .map(|t| Triplet::new(t.row, t.col, -t.val))
-            .collect();
-        let mut diagonal = vec![0.0; count];
-        for t in &negated {
-            if t.row == t.col {
-                diagonal[t.row] += t.val;
+    /// From the pattern, the sticking tangent K and the elimination order
+    /// (new position -> unknown, [`elimination_order`]).
+    fn new(
+        pattern: &Pattern,
+        k: &SparseColMat<usize, f64>,
+        order: &[usize],
+    ) -> Result<Self, String> {
+        // K is d(net force)/dx: factor -(K + K^T)/2, its diagonal raised by
+        // SHIFT of itself so that a zero mode the pre-stress leaves (a
+        // particle with two contacts rolling between them) does not stop
+        // the factorization, and a pivot still within PIVOT_FLOOR of zero
+        // set to SHIFT (relative to the largest diagonal entry, with its
+        // sign). Only the preconditioner changes, not the answer.
+        let mut a = pattern.template.clone();
+        let kv = k.val();
+        let mut largest = 0.0f64;
+        for (idx, (v, &m)) in a.val_mut().iter_mut().zip(&pattern.mirror).enumerate() {
+            *v = -0.5 * (kv[idx] + kv[m]);
+            if m == idx {
+                *v *= 1.0 + SHIFT;
+                largest = largest.max(*v);
             }
         }
-        negated.extend(
-            diagonal
-                .iter()
-                .enumerate()
-                .map(|(r, d)| Triplet::new(r, r, SHIFT * d)),
-        );
-        let s = SparseColMat::<usize, f64>::try_new_from_triplets(count, count, &negated)
-            .map_err(|e| format!("assembly: {e:?}"))?;
-        let not_definite = |e| format!("the springs' stiffness is not positive definite ({e:?})");
-        let llt = s.sp_cholesky(Side::Lower).map_err(not_definite)?;
-        Ok(Self { llt })
+        let mut inverse = vec![0; order.len()];
+        for (new, &old) in order.iter().enumerate() {
+            inverse[old] = new;
+        }
+        let symbolic = factorize_symbolic_cholesky(
+            a.symbolic(),
+            Side::Lower,
+            SymmetricOrdering::Custom(PermRef::new_checked(order, &inverse, order.len())),
+            Default::default(),
+        )
+        .map_err(|e| format!("ordering: {e:?}"))?;
+        let mut values = vec![0.0; symbolic.len_val()];
+        let regularization = LdltRegularization {
+            dynamic_regularization_signs: None,
+            dynamic_regularization_delta: SHIFT * largest,
+            dynamic_regularization_epsilon: PIVOT_FLOOR * largest,
+        };
+        let mut scratch = MemBuffer::try_new(
+            symbolic.factorize_numeric_ldlt_scratch::<f64>(Par::Seq, Default::default()),
+        )
+        .map_err(|e| format!("factorization: {e:?}"))?;
+        symbolic
+            .factorize_numeric_ldlt(
+                &mut values,
+                a.as_ref(),
+                Side::Lower,
+                regularization,
+                Par::Seq,
+                MemStack::new(&mut scratch),
+                Default::default(),
+            )
+            .map_err(|e| format!("the sticking tangent cannot be factored ({e:?})"))?;
+        Ok(Self { symbolic, values })
     }
 
-    /// z = (-K_springs)^-1 r for every r at once (one triangular solve
-    /// with a right-hand side per vector): steps towards K x = -r.
+    /// rhs <- (-(K + K^T)/2)^-1 rhs, every column at once.
+    fn solve_in_place(&self, rhs: MatMut<'_, f64>) {
+        let mut scratch = MemBuffer::new(
+            self.symbolic
+                .solve_in_place_scratch::<f64>(rhs.ncols(), Par::Seq),
+        );
+        LdltRef::new(&self.symbolic, &self.values).solve_in_place_with_conj(
+            Conj::No,
+            rhs,
+            Par::Seq,
+            MemStack::new(&mut scratch),
+        );
+    }
+
+    /// z = K_0^-1 r, K_0 = (K + K^T)/2 with its shifted diagonal, for
+    /// every r at once (one triangular solve with a right-hand side per
+    /// vector).
     fn apply(&self, rs: &[&[f64]]) -> Vec<Vec<f64>> {
         let n = rs.first().map_or(0, |r| r.len());
-        let m = Mat::<f64>::from_fn(n, rs.len(), |k, c| rs[c][k]);
-        let z = self.llt.solve(&m);
+        let mut z = Mat::<f64>::from_fn(n, rs.len(), |k, c| rs[c][k]);
+        self.solve_in_place(z.as_mut());
         (0..rs.len())
             .map(|c| (0..n).map(|k| -z[(k, c)]).collect())
             .collect()
     }
 }
 
-/// The sliding rule's change to the springs' stiffness K_s, folded into
-/// the preconditioner by the Sherman-Morrison-Woodbury identity. A sliding
+/// The sliding rule's change to the tangent, folded into the
+/// preconditioner's K_0 (the sticking tangent's symmetric part,
+/// [`Preconditioner`]) by the Sherman-Morrison-Woodbury identity. A sliding
 /// contact keeps its sticking increment across its slip direction t and
 /// replaces the part along t by mu dF_n: the change is t s on the force
 /// (and a n x t s on each torque), s = -(t.dF_t(sticking) + mu k_n n.dl),
-/// one rank-one term g h^T per contact. With G and H the terms of a
-/// column's sliding set S and Y = K_s^-1 G (every contact that may slide,
-/// computed once),
-///   (K_s + G H^T)^-1 r = z - Y (I + H^T Y)^-1 H^T z,  z = K_s^-1 r,
-/// so the sliding branch's solves see the springs with their sliding
-/// contacts freed, not the elastic springs (which took them six times the
+/// one rank-one term g h^T per contact (t.dF_t is that of the bare spring:
+/// the stored force's terms have no part along t). With G and H the terms
+/// of a column's sliding set S and Y = K_0^-1 G (every contact that may
+/// slide, computed once),
+///   (K_0 + G H^T)^-1 r = z - Y (I + H^T Y)^-1 H^T z,  z = K_0^-1 r,
+/// so the sliding branch's solves see the tangent with their sliding
+/// contacts freed, not the sticking one (which took them six times the
 /// Krylov iterations).
 struct SlipCorrection {
     /// Term of each kept contact (by position in `kept`), if it may slide.
     term: Vec<Option<usize>>,
     /// Each term's h: unknown index and coefficient.
     h: Vec<Vec<(usize, f64)>>,
-    /// Y = K_s^-1 G, a column per term (n x terms doubles: 61 MB at
+    /// Y = K_0^-1 G, a column per term (n x terms doubles: 61 MB at
     /// N = 4000 with 317 terms).
     y: Mat<f64>,
 }
@@ -810,14 +935,14 @@ impl SlipCorrection {
             g.push(gc);
             h.push(hc);
         }
-        // Y = K_s^-1 G = (-K_s)^-1 (-G), the factor being of -K_s
+        // Y = K_0^-1 G = (-K_0)^-1 (-G), the factor being of -K_0
         let mut y = Mat::<f64>::zeros(u.count, g.len());
         for (col, entries) in g.iter().enumerate() {
             for &(r, v) in entries {
                 y[(r, col)] = -v;
             }
         }
-        pre.llt.solve_in_place(y.as_mut());
+        pre.solve_in_place(y.as_mut());
         Self { term, h, y }
     }
 
@@ -831,8 +956,8 @@ impl SlipCorrection {
     }
 
     /// The factored small system of the contacts `sets` lets slide; None
-    /// where none slides or it is singular (the solve then goes on with the
-    /// springs alone: only the preconditioner changes, not the answer).
+    /// where none slides or it is singular (the solve then goes on with
+    /// K_0 alone: only the preconditioner changes, not the answer).
     fn factor(&self, sets: &[(bool, bool)]) -> Option<SlipFactor> {
         let terms: Vec<usize> = sets
             .iter()
@@ -951,7 +1076,7 @@ impl ColumnSolve {
             undecided: 0,
             last: false,
             tangents: Vec::new(),
-            k: SparseColMat::try_new_from_triplets(0, 0, &[]).expect("empty"),
+            k: problem.pattern.template.clone(),
             b: Vec::new(),
             slip: None,
             gmres: Gmres::done(x),
@@ -999,14 +1124,9 @@ impl ColumnSolve {
             .zip(&self.sets)
             .map(|(&k, s)| tangent(&net.contacts[k], s.0, s.1, net))
             .collect();
-        let (triplets, b) = assemble(net, kept, &self.tangents, u, &self.eps);
-        match problem.pattern.matrix(&triplets) {
-            Ok(k) => self.k = k,
-            Err(e) => {
-                self.outcome = Some(Err(e));
-                return;
-            }
-        }
+        let b = problem
+            .pattern
+            .fill(&mut self.k, net, kept, &self.tangents, u, &self.eps);
         let minus_b: Vec<f64> = b.iter().map(|v| -v).collect();
         self.b = b;
         self.slip = match (&problem.slip, self.branch) {
@@ -1358,6 +1478,7 @@ mod tests {
             friction: hm.friction,
             rescale: hm.variant == TangentialVariant::Rescale,
             contacts: vec![*c],
+            positions: vec![Vector3::zeros(), c.branch],
         };
         let [ui, thi, uj, thj] = *motion;
         let dl = uj - ui;
@@ -1553,12 +1674,13 @@ mod tests {
     }
 
     /// The sliding branch's preconditioner is the exact inverse of the
-    /// springs with the sliding set's terms: (K_s + sum_S dK) z = r, with
-    /// dK each sliding contact's tangent less its sticking one as the
-    /// solve assembles them, on a jittered frictional lattice with every
-    /// contact at the limit and every other one sliding.
+    /// sticking tangent's symmetric part with the sliding set's terms:
+    /// (K_0 + sum_S dK) z = r, with dK each sliding contact's tangent less
+    /// its sticking one as the solve assembles them, on a jittered
+    /// frictional lattice with every contact at the limit and every other
+    /// one sliding.
     #[test]
-    fn the_sliding_correction_inverts_the_springs_with_their_sliding_contacts() {
+    fn the_sliding_correction_inverts_the_sticking_tangent_with_its_sliding_contacts() {
         let (m, delta) = (3usize, 2e-7);
         let spacing = 2.0 * R - delta;
         let side = spacing * m as f64;
@@ -1595,14 +1717,16 @@ mod tests {
         let kept: Vec<usize> = (0..net.contacts.len()).collect();
         assert!(keep.iter().all(|&k| k));
         let u = Unknowns::new(&keep, true);
+        let (pattern, sticking) = Pattern::new(&net, &kept, &u).unwrap();
+        let order = elimination_order(&net, &kept, &keep, &u);
+        let pre = Preconditioner::new(&pattern, &sticking, &order).unwrap();
         let problem = Problem {
             net: &net,
             kept: &kept,
             u: &u,
-            pattern: Pattern::new(u.count, &spring_triplets(&net, &kept, &u)).unwrap(),
+            pattern,
             slip: None,
         };
-        let pre = Preconditioner::new(u.count, &spring_triplets(&net, &kept, &u)).unwrap();
         let slip = SlipCorrection::new(&problem, &pre);
         let sets: Vec<(bool, bool)> = (0..kept.len())
             .map(|k| (false, net.contacts[k].may_slide() && k % 2 == 0))
@@ -1611,11 +1735,10 @@ mod tests {
         assert!(sliding > 20, "{sliding}");
         let factor = slip.factor(&sets).expect("a regular small system");
         let dense = |tangents: &[Tangent]| {
-            let (triplets, _) = assemble(&net, &kept, tangents, &u, &Matrix3::zeros());
             let mut k = nalgebra::DMatrix::<f64>::zeros(u.count, u.count);
-            for t in triplets {
-                k[(t.row, t.col)] += t.val;
-            }
+            assemble(&net, &kept, tangents, &u, &Matrix3::zeros(), |r, c, v| {
+                k[(r, c)] += v
+            });
             k
         };
         let of = |f: &dyn Fn(&NetworkContact, bool) -> Tangent| -> Vec<Tangent> {
@@ -1624,15 +1747,19 @@ mod tests {
                 .map(|(&k, s)| f(&net.contacts[k], s.1))
                 .collect()
         };
-        let springs = dense(&of(&|c, _| spring_tangent(c, &net)));
-        let change = dense(&of(&|c, s| tangent(c, false, s, &net)))
-            - dense(&of(&|c, _| tangent(c, false, false, &net)));
-        // the preconditioner factors -K_s with its diagonal raised by SHIFT
-        let mut shifted = springs.clone();
+        let sticking = dense(&of(&|c, _| tangent(c, false, false, &net)));
+        let change = dense(&of(&|c, s| tangent(c, false, s, &net))) - &sticking;
+        // the preconditioner factors -K_0, K_0 = (K + K^T)/2 with its
+        // diagonal raised by SHIFT
+        let mut k0 = (&sticking + sticking.transpose()) * 0.5;
         for r in 0..u.count {
-            shifted[(r, r)] += SHIFT * springs[(r, r)];
+            k0[(r, r)] *= 1.0 + SHIFT;
         }
-        let target = shifted + change;
+        assert!(
+            (&k0 - &sticking).norm() > 1e-6 * sticking.norm(),
+            "the stored forces' turning should make K unsymmetric here"
+        );
+        let target = k0 + change;
         let r: Vec<f64> = (0..u.count).map(|_| rng.uniform() - 0.5).collect();
         let mut z = pre.apply(&[&r]).remove(0);
         let before = (&target * nalgebra::DVector::from_column_slice(&z)
@@ -1644,8 +1771,8 @@ mod tests {
         .norm();
         let rn = norm(&r);
         assert!(after < 1e-8 * rn, "residual {after:e} of {rn:e}");
-        // and the correction mattered: the springs alone are far from it
-        assert!(before > 1e-3 * rn, "springs alone: {before:e} of {rn:e}");
+        // and the correction mattered: K_0 alone is far from it
+        assert!(before > 1e-3 * rn, "sticking alone: {before:e} of {rn:e}");
     }
 
     /// Spheres that touch no one carry no load: a clear error, not a NaN.

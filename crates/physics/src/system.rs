@@ -458,6 +458,7 @@ impl System {
             friction: if L::FRICTIONAL { self.friction } else { 0.0 },
             rescale: self.params.contact.tangential == TangentialVariant::Rescale,
             contacts,
+            positions: p.position.clone(),
         }
     }
 
