@@ -49,6 +49,15 @@ fn main() {
                 "{:?} (of {:?}): {:.2} s, at limit {}, may slide {}, unknowns {}",
                 r.branch, branches, seconds, r.at_limit, r.may_slide, r.unknowns
             );
+            // the tensor's bits, to compare builds: FNV-1a over the 36 moduli
+            let bits = r
+                .voigt
+                .iter()
+                .flatten()
+                .fold(0xcbf29ce484222325u64, |h, v| {
+                    (h ^ v.to_bits()).wrapping_mul(0x100000001b3)
+                });
+            println!("  tensor bits {bits:016x}");
             for c in &r.columns {
                 println!(
                     "  {} sets {} krylov {} settled {} undecided {} unloading {} sliding {} residual {:.1e}",

@@ -649,7 +649,7 @@ pub fn linear_responses(
 }
 
 /// The solve, in words (for provenance).
-pub const SOLVER: &str = "GMRES(300), right-preconditioned by the sparse LDL^T factor (faer 0.24, sequential, nested-dissection order from the particles' positions) of the symmetric part of the elastic tangent with every contact sticking and none unloading, on the sliding branch with each sliding set's rank-one terms by the Woodbury identity; a branch's six columns in lockstep, sharing each application; every solve's matrix summed in place on one sparsity pattern; sets found at relative residual 1e-6, the last solve at 1e-12";
+pub const SOLVER: &str = "GMRES(300), right-preconditioned by the sparse LDL^T factor (faer 0.24, sequential, nested-dissection order from the particles' positions) of the symmetric part of the elastic tangent with every contact sticking and none unloading, on the sliding branch with each sliding set's rank-one terms by the Woodbury identity; a branch's six columns in lockstep, sharing each application; every solve's matrix summed in place on one sparsity pattern; sets found at relative residual 1e-6 (a cycle of sets of any length holding its changing contacts sticking), the last solve at 1e-12";
 
 /// Relative residual |K x + b|_2 / |b|_2 the Krylov solve stops at.
 pub const TOLERANCE: f64 = 1e-12;
@@ -1041,7 +1041,8 @@ struct ColumnSolve {
     eps: Matrix3<f64>,
     branch: Branch,
     sets: Vec<(bool, bool)>,
-    before: Option<Vec<(bool, bool)>>,
+    /// The sets of every solve so far (the current one last).
+    history: Vec<Vec<(bool, bool)>>,
     held: Vec<bool>,
     iterations: u32,
     krylov_iterations: usize,
@@ -1067,8 +1068,8 @@ impl ColumnSolve {
         let mut s = Self {
             eps,
             branch,
+            history: vec![sets.clone()],
             sets,
-            before: None,
             held: vec![false; kept.len()],
             iterations: 0,
             krylov_iterations: 0,
@@ -1119,20 +1120,23 @@ impl ColumnSolve {
         let Problem { net, kept, u, .. } = *problem;
         self.iterations += 1;
         self.last = self.settled || self.iterations >= MAX_SET_ITERATIONS;
-        self.tangents = kept
-            .iter()
-            .zip(&self.sets)
-            .map(|(&k, s)| tangent(&net.contacts[k], s.0, s.1, net))
-            .collect();
-        let b = problem
-            .pattern
-            .fill(&mut self.k, net, kept, &self.tangents, u, &self.eps);
-        let minus_b: Vec<f64> = b.iter().map(|v| -v).collect();
-        self.b = b;
-        self.slip = match (&problem.slip, self.branch) {
-            (Some(slip), Branch::Sliding) => slip.factor(&self.sets),
-            _ => None,
-        };
+        // settled: the sets are the last solve's, and so are its tangents,
+        // K, b and sliding factor; only the tolerance tightens
+        if !self.settled {
+            self.tangents = kept
+                .iter()
+                .zip(&self.sets)
+                .map(|(&k, s)| tangent(&net.contacts[k], s.0, s.1, net))
+                .collect();
+            self.b = problem
+                .pattern
+                .fill(&mut self.k, net, kept, &self.tangents, u, &self.eps);
+            self.slip = match (&problem.slip, self.branch) {
+                (Some(slip), Branch::Sliding) => slip.factor(&self.sets),
+                _ => None,
+            };
+        }
+        let minus_b: Vec<f64> = self.b.iter().map(|v| -v).collect();
         let tolerance = if self.last { TOLERANCE } else { SET_TOLERANCE };
         let x0 = std::mem::take(&mut self.gmres.x);
         self.gmres = Gmres::new(&self.k, minus_b, x0, tolerance);
@@ -1178,13 +1182,7 @@ impl ColumnSolve {
             return;
         }
         let mut next = contact_sets(net, kept, x, u, &self.eps, self.branch);
-        if self.before.as_ref() == Some(&next) {
-            // a cycle of two: the contacts that flip each time are held
-            // sticking (not sliding, not rescaled) from now on
-            for ((h, n), s) in self.held.iter_mut().zip(&next).zip(&self.sets) {
-                *h |= n != s;
-            }
-        }
+        hold_cycle(&self.history, &next, &mut self.held);
         for (n, &h) in next.iter_mut().zip(&self.held) {
             if h {
                 *n = (false, false);
@@ -1192,8 +1190,24 @@ impl ColumnSolve {
         }
         self.undecided = self.held.iter().filter(|&&h| h).count();
         self.settled = next == self.sets;
-        self.before = Some(std::mem::replace(&mut self.sets, next));
+        self.history.push(next.clone());
+        self.sets = next;
         self.begin_solve(problem);
+    }
+}
+
+/// A cycle of the set iteration: the solution's sets `next` are those of
+/// an earlier solve in `history` (not the last one's: that is settling).
+/// The contacts that change around the cycle are `held` sticking (not
+/// sliding, not rescaled) from then on. Before 2026-12-21 only cycles of
+/// two were caught; at gamma/Delta0 = 0.6 of the paper's scene two sliding
+/// columns cycled longer and stopped at the cap of solves.
+fn hold_cycle(history: &[Vec<(bool, bool)>], next: &[(bool, bool)], held: &mut [bool]) {
+    let earlier = &history[..history.len().saturating_sub(1)];
+    if let Some(start) = earlier.iter().rposition(|h| h == next) {
+        for (c, h) in held.iter_mut().enumerate() {
+            *h |= history[start..].iter().any(|s| s[c] != next[c]);
+        }
     }
 }
 
@@ -1773,6 +1787,29 @@ mod tests {
         assert!(after < 1e-8 * rn, "residual {after:e} of {rn:e}");
         // and the correction mattered: K_0 alone is far from it
         assert!(before > 1e-3 * rn, "sticking alone: {before:e} of {rn:e}");
+    }
+
+    /// The set iteration's cycles: back to the sets of two solves ago
+    /// holds what flips between the two; back to three solves ago holds
+    /// what changes around all three; the last solve's sets again (settling)
+    /// hold nothing.
+    #[test]
+    fn a_cycle_of_sets_holds_the_contacts_that_change_around_it() {
+        let (f, s, u) = ((false, false), (false, true), (true, false));
+        let a = vec![f, f, f, f];
+        let b = vec![s, f, f, f];
+        let c = vec![s, u, f, f];
+        let held = |history: &[Vec<(bool, bool)>], next: &[(bool, bool)]| {
+            let mut h = vec![false; 4];
+            hold_cycle(history, next, &mut h);
+            h
+        };
+        let history = vec![a.clone(), b.clone(), c.clone()];
+        assert_eq!(held(&history, &c), vec![false; 4]);
+        assert_eq!(held(&history, &b), vec![false, true, false, false]);
+        assert_eq!(held(&history, &a), vec![true, true, false, false]);
+        let other = vec![f, f, u, f];
+        assert_eq!(held(&history, &other), vec![false; 4]);
     }
 
     /// Spheres that touch no one carry no load: a clear error, not a NaN.
