@@ -878,8 +878,8 @@ impl Preconditioner {
 /// slide, computed once),
 ///   (K_0 + G H^T)^-1 r = z - Y (I + H^T Y)^-1 H^T z,  z = K_0^-1 r,
 /// so the sliding branch's solves see the tangent with their sliding
-/// contacts freed, not the sticking one (which took them six times the
-/// Krylov iterations).
+/// contacts freed, not the sticking one (with the springs' factor of
+/// before 2026-12-21, that took them six times the Krylov iterations).
 struct SlipCorrection {
     /// Term of each kept contact (by position in `kept`), if it may slide.
     term: Vec<Option<usize>>,
