@@ -707,9 +707,13 @@ impl Pattern {
             .iter()
             .map(|&k| tangent(&net.contacts[k], false, false, net))
             .collect();
+        // one assembly gives both the places and the sticking tangent's
+        // values (summed below in the order every later fill sums them)
         let mut places = Vec::with_capacity(kept.len() * 144);
-        assemble(net, kept, &sticking, u, &Matrix3::zeros(), |r, c, _| {
-            places.push(Pair::new(r, c))
+        let mut values = Vec::with_capacity(kept.len() * 144);
+        assemble(net, kept, &sticking, u, &Matrix3::zeros(), |r, c, v| {
+            places.push(Pair::new(r, c));
+            values.push(v);
         });
         let (symbolic, _) = SymbolicSparseColMat::try_new_from_indices(u.count, u.count, &places)
             .map_err(|e| format!("assembly: {e:?}"))?;
@@ -733,14 +737,16 @@ impl Pattern {
         }
         let entries = row_idx.len();
         let template = SparseColMat::new(symbolic, vec![0.0; entries]);
-        let mut pattern = Self {
+        let mut k = template.clone();
+        let kv = k.val_mut();
+        for (&at, v) in slot.iter().zip(values) {
+            kv[at] += v;
+        }
+        let pattern = Self {
             template,
             slot,
             mirror,
         };
-        let mut k = pattern.template.clone();
-        pattern.fill(&mut k, net, kept, &sticking, u, &Matrix3::zeros());
-        pattern.template.val_mut().fill(0.0);
         Ok((pattern, k))
     }
 
