@@ -197,7 +197,7 @@ pub fn gather_and_kick<const FRICTIONAL: bool>(
         },
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => unsafe {
-            gather_and_kick_avx2::<FRICTIONAL>(Avx2::new().unwrap(), pairs, kick, first, p)
+            gather_and_kick_triples::<FRICTIONAL>(Avx2::new().unwrap(), pairs, kick, first, p)
         },
         _ => {
             sums_scalar::<FRICTIONAL>(pairs, first, p.force, p.torque);
@@ -479,17 +479,160 @@ unsafe fn gather_and_kick_avx512<const FRICTIONAL: bool>(
     unsafe { gather_and_kick_lanes::<_, FRICTIONAL>(lanes, pairs, kick, first, p) }
 }
 
+/// AVX2: one particle at a time, as [`sums_scalar`] and [`kick_scalar`]
+/// take them, each 3-vector (a sum, a pair's force or lever, a velocity) in
+/// one register of four doubles whose fourth lane is spare. The same adds in
+/// the same order, so the same bits. Measured faster here than the lockstep
+/// of [`gather_and_kick_lanes`]: without AVX-512's gather instruction, a
+/// lane of a group costs four loads and a masked lane costs as much as a
+/// used one (on an AMD EPYC, Zen 3, N = 8000: the lockstep's sums took
+/// 0.058 us a particle, the scalar loop's 0.031, this one's see
+/// docs/performance.md).
+///
+/// # Safety
+/// As [`gather_and_kick_lanes`] (checked by [`gather_and_kick`]).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn gather_and_kick_avx2<const FRICTIONAL: bool>(
-    lanes: Avx2,
+unsafe fn gather_and_kick_triples<const FRICTIONAL: bool>(
+    _lanes: Avx2,
     pairs: &Pairs,
     kick: &Kick,
     first: usize,
     p: ParticlesMut,
 ) -> Option<usize> {
-    // SAFETY: the caller's promise
-    unsafe { gather_and_kick_lanes::<_, FRICTIONAL>(lanes, pairs, kick, first, p) }
+    use std::arch::x86_64::*;
+    let Pairs {
+        neighbors: nl,
+        output,
+        delta,
+        radius,
+        ..
+    } = *pairs;
+    // PairOutput is 6 doubles: force, then lever
+    const _: () = assert!(std::mem::size_of::<PairOutput>() == 48);
+    let out = output.as_ptr() as *const f64;
+    let len = p.force.len();
+    let mut bad = None;
+    for k in 0..len {
+        let i = first + k;
+        // SAFETY: the pairs are the list's (each < the pair count, whose
+        // records `out` holds); the 3-vectors are this task's particles'
+        unsafe {
+            let r = radius[i];
+            let mut f = _mm256_setzero_pd();
+            let mut t = _mm256_setzero_pd();
+            let firsts = nl.first[i] as usize..nl.first[i + 1] as usize;
+            for q in firsts {
+                f = _mm256_add_pd(f, force_of(out, q));
+                if FRICTIONAL {
+                    // R - 0.5 delta, as the scalar loop computes it
+                    let arm = _mm256_set1_pd(r - 0.5 * delta[q]);
+                    t = _mm256_add_pd(t, _mm256_mul_pd(lever_of(out, q), arm));
+                }
+            }
+            for &q in &nl.second_pairs[nl.second[i] as usize..nl.second[i + 1] as usize] {
+                let q = q as usize;
+                f = _mm256_sub_pd(f, force_of(out, q));
+                if FRICTIONAL {
+                    let arm = _mm256_set1_pd(r - 0.5 * delta[q]);
+                    t = _mm256_add_pd(t, _mm256_mul_pd(lever_of(out, q), arm));
+                }
+            }
+            // the kick v + F (inv_mass dt/2), as kick_scalar computes it
+            let v = p.velocity[k].as_mut_ptr();
+            let by = _mm256_set1_pd(kick.inv_mass[i] * kick.half_dt);
+            let v_new = _mm256_add_pd(load3(v), _mm256_mul_pd(f, by));
+            store3(p.force[k].as_mut_ptr(), f);
+            store3(v, v_new);
+            let mut ok = finite_xyz(f) & finite_xyz(v_new);
+            if FRICTIONAL {
+                let w = p.spin[k].as_mut_ptr();
+                let by = _mm256_set1_pd(kick.inv_inertia[i] * kick.half_dt);
+                let w_new = _mm256_add_pd(load3(w), _mm256_mul_pd(t, by));
+                store3(p.torque[k].as_mut_ptr(), t);
+                store3(w, w_new);
+                ok &= finite_xyz(w_new);
+            }
+            // every element within 1e300: the particle is finite; else ask it
+            // as the one-at-a-time loop does
+            if !ok && bad.is_none() && !finite::<FRICTIONAL>(&p, k) {
+                bad = Some(i);
+            }
+        }
+    }
+    bad
+}
+
+// One 3-vector per AVX2 register (lanes x, y, z and a spare), for
+// `gather_and_kick_triples`; `#[inline(always)]` functions rather than
+// closures, so that they inline into its AVX2 body with the intrinsics.
+
+/// Pair q's force, then its lever's x.
+///
+/// # Safety
+/// `out` is the pair records' first double (6 per pair) and pair q exists.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn force_of(out: *const f64, q: usize) -> std::arch::x86_64::__m256d {
+    // SAFETY: doubles 6 q..6 q + 4 lie in pair q's record
+    unsafe { std::arch::x86_64::_mm256_loadu_pd(out.add(6 * q)) }
+}
+
+/// Pair q's lever, then its force's z.
+///
+/// # Safety
+/// As [`force_of`].
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn lever_of(out: *const f64, q: usize) -> std::arch::x86_64::__m256d {
+    use std::arch::x86_64::*;
+    // SAFETY: doubles 6 q + 2..6 q + 6 lie in pair q's record; the
+    // permutation takes lanes 1 2 3 0
+    unsafe { _mm256_permute4x64_pd::<0b00_11_10_01>(_mm256_loadu_pd(out.add(6 * q + 2))) }
+}
+
+/// The three doubles from `v` (the spare lane 0).
+///
+/// # Safety
+/// `v..v + 3` are readable.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn load3(v: *const f64) -> std::arch::x86_64::__m256d {
+    use std::arch::x86_64::*;
+    // SAFETY: two doubles from v, one from v + 2
+    unsafe {
+        _mm256_insertf128_pd::<1>(
+            _mm256_castpd128_pd256(_mm_loadu_pd(v)),
+            _mm_load_sd(v.add(2)),
+        )
+    }
+}
+
+/// Lanes x, y, z of `x` to `v..v + 3`.
+///
+/// # Safety
+/// `v..v + 3` are writable.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn store3(v: *mut f64, x: std::arch::x86_64::__m256d) {
+    use std::arch::x86_64::*;
+    // SAFETY: two doubles to v, one to v + 2
+    unsafe {
+        _mm_storeu_pd(v, _mm256_castpd256_pd128(x));
+        _mm_store_sd(v.add(2), _mm256_extractf128_pd::<1>(x));
+    }
+}
+
+/// Whether lanes x, y, z are within 1e300 (NaN fails).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn finite_xyz(x: std::arch::x86_64::__m256d) -> bool {
+    use std::arch::x86_64::*;
+    // SAFETY: only called from AVX2 code (`gather_and_kick_triples`)
+    unsafe {
+        let abs = _mm256_andnot_pd(_mm256_set1_pd(-0.0), x);
+        _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LE_OQ>(abs, _mm256_set1_pd(1e300))) & 0b111 == 0b111
+    }
 }
 
 #[cfg(test)]

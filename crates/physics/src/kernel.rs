@@ -49,6 +49,8 @@ const _: () = assert!(STRESS_CHUNK.is_multiple_of(LANES));
 /// gather. Kept small (the force loop streams it every step); the normal force
 /// magnitude is -force . n and the torques are lever arms times `lever`.
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+// C layout: the gathers read a record as six doubles, force then lever
+#[repr(C)]
 pub struct PairOutput {
     /// Force on i from j (N).
     pub force: Vector3<f64>,
