@@ -130,8 +130,8 @@ impl GatherPlan {
 /// What a gather reads.
 pub struct Pairs<'a> {
     pub neighbors: &'a NeighborList,
-    /// The plan of `neighbors` (see [`GatherPlan::is_for`]); only the lane
-    /// copies read it.
+    /// The plan of `neighbors` (see [`GatherPlan::is_for`]) where the
+    /// AVX-512 copy runs; only it reads the plan.
     pub plan: &'a GatherPlan,
     pub output: &'a [PairOutput],
     /// Overlap of each pair (m): the torque's lever arm is R - delta/2.
@@ -184,7 +184,7 @@ pub fn gather_and_kick<const FRICTIONAL: bool>(
         "gather inputs disagree with the neighbour list"
     );
     let isa = simd::active();
-    if isa > Isa::Baseline {
+    if isa == Isa::Avx512 {
         assert!(pairs.plan.is_for(nl), "a gather plan for another list");
     }
     // SAFETY (both lane copies): the lanes exist, so the CPU has their

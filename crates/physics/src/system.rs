@@ -24,6 +24,7 @@ use super::par::{chunked_sum, sum_of_chunks, sum_of_partials};
 use super::particles::Particles;
 use super::stability::{ModeContact, max_omega2, omega2_upper_bound};
 use super::stress::{STRESS_CHUNK, Stress, StressSums};
+use super::simd::{self, Isa};
 use super::team;
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
@@ -116,10 +117,16 @@ pub struct System {
     /// moves the particles or the cell, or tracking is switched off.
     #[serde(skip)]
     contact_stress: Option<StressSums>,
-    /// How the AVX-512 gather walks the neighbour list (rebuilt with it,
-    /// and after a restart).
+    /// How the AVX-512 gather walks the neighbour list (built for each list
+    /// where that copy runs, and after a restart).
     #[serde(skip)]
     gather_plan: GatherPlan,
+    /// Where the team's shares of the pair phase and of the gather phase
+    /// are cut (learned as it runs; no part of the state).
+    #[serde(skip)]
+    pair_balance: team::Balance,
+    #[serde(skip)]
+    gather_balance: team::Balance,
     #[serde(skip)]
     timings: PhaseTimes,
     #[serde(skip)]
@@ -215,6 +222,8 @@ impl System {
             tracking_stress: false,
             contact_stress: None,
             gather_plan: GatherPlan::default(),
+            pair_balance: team::Balance::default(),
+            gather_balance: team::Balance::default(),
             timings: PhaseTimes::default(),
             stability: StabilityCheck::default(),
             particles,
@@ -935,7 +944,9 @@ impl System {
         };
         let h = &mut self.history;
         // a share of whole stress chunks per member of the team
-        let points = team::split_points(nl.len(), STRESS_CHUNK, MIN_PAIRS_PER_MEMBER);
+        let points = self
+            .pair_balance
+            .points(nl.len(), STRESS_CHUNK, MIN_PAIRS_PER_MEMBER);
         let mut partials = if self.tracking_stress {
             vec![StressSums::default(); nl.len().div_ceil(STRESS_CHUNK)]
         } else {
@@ -959,7 +970,7 @@ impl System {
             .zip(team::split_at_points(&mut self.output, &points))
             .zip(stress)
             .collect();
-        let worst = team::map_pieces(pieces, |k, (((tangential, delta), output), stress)| {
+        let results = team::map_pieces(pieces, |k, (((tangential, delta), output), stress)| {
             let pairs = PairsMut {
                 first: points[k],
                 tangential,
@@ -967,11 +978,16 @@ impl System {
                 output,
                 stress,
             };
-            kernel::evaluate_chunk(&scene, pairs)
-        })
-        .into_iter()
-        .flatten()
-        .min_by_key(|(pair, _)| *pair);
+            let start = Instant::now();
+            let bad = kernel::evaluate_chunk(&scene, pairs);
+            (bad, start.elapsed().as_secs_f64())
+        });
+        let seconds: Vec<f64> = results.iter().map(|r| r.1).collect();
+        self.pair_balance.learn(&points, &seconds);
+        let worst = results
+            .into_iter()
+            .filter_map(|r| r.0)
+            .min_by_key(|(pair, _)| *pair);
         if worst.is_none() && self.tracking_stress {
             // added in chunk order, as `stress` adds them
             self.contact_stress = Some(sum_of_partials(partials, StressSums::default()));
@@ -1020,7 +1036,8 @@ impl System {
         kick_dt: f64,
         drift_dt: Option<f64>,
     ) -> Result<f64, PhysicsError> {
-        if !self.gather_plan.is_for(&self.neighbors) {
+        // only the AVX-512 gather walks a plan
+        if simd::active() == Isa::Avx512 && !self.gather_plan.is_for(&self.neighbors) {
             self.gather_plan = GatherPlan::build(&self.neighbors);
         }
         let half = 0.5 * kick_dt;
@@ -1041,7 +1058,9 @@ impl System {
         let reference = &self.neighbors.reference;
         // the shares of both parts (the same alignment and minimum)
         const _: () = assert!(gather::GROUP == integrate::GROUP);
-        let points = team::split_points(p.len(), gather::GROUP, MIN_PARTICLES_PER_MEMBER);
+        let points = self
+            .gather_balance
+            .points(p.len(), gather::GROUP, MIN_PARTICLES_PER_MEMBER);
         let pieces: Vec<_> = team::split_at_points(&mut p.force, &points)
             .into_iter()
             .zip(team::split_at_points(&mut p.torque, &points))
@@ -1052,6 +1071,7 @@ impl System {
         let results = team::map_pieces(
             pieces,
             |k, ((((force, torque), velocity), spin), position)| {
+                let start = Instant::now();
                 let first = points[k];
                 let mine = gather::ParticlesMut {
                     force: &mut *force,
@@ -1061,7 +1081,7 @@ impl System {
                 };
                 let bad = gather::gather_and_kick::<FRICTIONAL>(&pairs, &kick, first, mine);
                 let Some(dt) = drift_dt else {
-                    return (bad, 0.0);
+                    return (bad, 0.0, 0.0);
                 };
                 // the drift of this share's particles, indexed from its first
                 let end = first + force.len();
@@ -1077,9 +1097,15 @@ impl System {
                     frictional: FRICTIONAL,
                 };
                 let max2 = integrate::kick_drift(&drift, 0, position, velocity, spin);
-                (bad, max2)
+                (bad, max2, start.elapsed().as_secs_f64())
             },
         );
+        if drift_dt.is_some() {
+            // learned from the phase of `run`'s steps only: without the
+            // drift the shares' costs differ in another proportion
+            let seconds: Vec<f64> = results.iter().map(|r| r.2).collect();
+            self.gather_balance.learn(&points, &seconds);
+        }
         let bad = results.iter().filter_map(|r| r.0).min();
         if let Some(i) = bad {
             return Err(PhysicsError::NonFinite {

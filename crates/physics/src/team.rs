@@ -115,6 +115,80 @@ pub fn split_points(n: usize, align: usize, min_share: usize) -> Vec<usize> {
         .collect()
 }
 
+/// Where a phase's shares are cut, learned from how long each took: the
+/// same work is not the same time on every member. In a step's pair
+/// phase the first share holds the pairs that cross to the next share's
+/// particles (the list keeps a pair with its lower-numbered particle, and
+/// the cell wraps), whose particles that member's cache does not hold; in
+/// the gather it is the other way round. With even cuts the caller waited
+/// for the slower member in each phase (N = 1000 on two threads: 83 against
+/// 59 us a step in the pair phase, 23 against 38 in the gather).
+///
+/// Where the cuts lie never changes a result (a share's results do not
+/// depend on where it starts or ends), only how long the phase takes; so
+/// it is no part of a checkpoint.
+#[derive(Debug, Clone, Default)]
+pub struct Balance {
+    /// Each share's fraction of the work, for the share count last seen
+    /// (empty: even shares).
+    fractions: Vec<f64>,
+}
+
+impl Balance {
+    /// How much of a step's measured rates the fractions take on: enough to
+    /// settle in a few tens of steps, little enough that one share slowed
+    /// by something else (another process on its core) moves little.
+    const RATE: f64 = 0.2;
+
+    /// [`split_points`], with the shares cut by the learned fractions
+    /// where their count is the one learned for (still aligned, each share
+    /// at least one unit of `align`).
+    pub fn points(&self, n: usize, align: usize, min_share: usize) -> Vec<usize> {
+        let even = split_points(n, align, min_share);
+        let shares = even.len() - 1;
+        if shares < 2 || self.fractions.len() != shares {
+            return even;
+        }
+        let align = align.max(1);
+        let units = n.div_ceil(align);
+        let mut points = vec![0];
+        let mut sum = 0.0;
+        for (k, f) in self.fractions[..shares - 1].iter().enumerate() {
+            sum += f;
+            let cut = (sum * units as f64).round() as usize;
+            // every share keeps at least one unit
+            let cut = cut.clamp(points[k] / align + 1, units - (shares - 1 - k));
+            points.push((cut * align).min(n));
+        }
+        points.push(n);
+        points
+    }
+
+    /// Learn from one phase: the shares cut at `points` took `seconds`.
+    /// Each share's rate (items a second) sets its next fraction.
+    pub fn learn(&mut self, points: &[usize], seconds: &[f64]) {
+        let shares = points.len() - 1;
+        if shares < 2 || seconds.len() != shares || seconds.iter().any(|&t| !(t > 0.0)) {
+            return;
+        }
+        let rates: Vec<f64> = points
+            .windows(2)
+            .zip(seconds)
+            .map(|(w, t)| (w[1] - w[0]) as f64 / t)
+            .collect();
+        let total: f64 = rates.iter().sum();
+        if !(total > 0.0 && total.is_finite()) {
+            return;
+        }
+        if self.fractions.len() != shares {
+            self.fractions = vec![1.0 / shares as f64; shares];
+        }
+        for (f, r) in self.fractions.iter_mut().zip(&rates) {
+            *f += Self::RATE * (r / total - *f);
+        }
+    }
+}
+
 /// `s` cut at `points` (ascending, from 0 to `s.len()`): one piece between
 /// each two points.
 pub fn split_at_points<'a, T>(mut s: &'a mut [T], points: &[usize]) -> Vec<&'a mut [T]> {
@@ -402,6 +476,52 @@ mod tests {
                 assert_eq!(piece.len(), points[k + 1] - points[k]);
             }
         }
+    }
+
+    /// Cuts learned from shares of unequal speed give each share work in
+    /// proportion to its speed, stay aligned and ascending, leave every
+    /// share some work however lopsided the speeds, and ignore a phase
+    /// that was not timed.
+    #[test]
+    fn a_balance_cuts_shares_in_proportion_to_their_speed() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let (n, align) = (8000, 8);
+            let mut balance = Balance::default();
+            assert_eq!(balance.points(n, align, 1), split_points(n, align, 1));
+            let well_formed = |points: &[usize]| {
+                assert_eq!((points[0], *points.last().unwrap(), points.len()), (0, n, 4));
+                assert!(points.windows(2).all(|w| w[0] < w[1] && w[0] % align == 0));
+            };
+            // items a second of each share
+            let settle = |balance: &mut Balance, speed: [f64; 3]| {
+                for _ in 0..100 {
+                    let points = balance.points(n, align, 1);
+                    well_formed(&points);
+                    let seconds: Vec<f64> = (0..3)
+                        .map(|k| (points[k + 1] - points[k]) as f64 / speed[k])
+                        .collect();
+                    balance.learn(&points, &seconds);
+                }
+                balance.points(n, align, 1)
+            };
+            let points = settle(&mut balance, [1.0, 2.0, 2.0]);
+            for (got, want) in points[1..3].iter().zip([0.2, 0.6]) {
+                assert!(got.abs_diff((want * n as f64) as usize) <= align, "{points:?}");
+            }
+            let lopsided = settle(&mut balance, [1.0, 1e12, 1.0]);
+            assert!(lopsided[1] <= align && lopsided[2] >= n - align, "{lopsided:?}");
+            // untimed phases change nothing
+            for seconds in [[0.0, 1.0, 1.0], [f64::NAN, 1.0, 1.0]] {
+                balance.learn(&lopsided, &seconds);
+                assert_eq!(balance.points(n, align, 1), lopsided);
+            }
+            balance.learn(&lopsided, &[1.0, 1.0]);
+            assert_eq!(balance.points(n, align, 1), lopsided);
+        });
     }
 
     #[test]
