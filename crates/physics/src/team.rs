@@ -168,7 +168,7 @@ impl Balance {
     /// Each share's rate (items a second) sets its next fraction.
     pub fn learn(&mut self, points: &[usize], seconds: &[f64]) {
         let shares = points.len() - 1;
-        if shares < 2 || seconds.len() != shares || seconds.iter().any(|&t| !(t > 0.0)) {
+        if shares < 2 || seconds.len() != shares || seconds.iter().any(|&t| t.is_nan() || t <= 0.0) {
             return;
         }
         let rates: Vec<f64> = points
@@ -177,7 +177,7 @@ impl Balance {
             .map(|(w, t)| (w[1] - w[0]) as f64 / t)
             .collect();
         let total: f64 = rates.iter().sum();
-        if !(total > 0.0 && total.is_finite()) {
+        if total.is_nan() || total <= 0.0 || total.is_infinite() {
             return;
         }
         if self.fractions.len() != shares {
