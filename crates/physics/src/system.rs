@@ -943,10 +943,17 @@ impl System {
             uniform_radius: kernel::uniform_radius(&self.particles.radius),
         };
         let h = &mut self.history;
-        // a share of whole stress chunks per member of the team
+        // a share of whole stress chunks per member of the team where the
+        // kernel sums the stress, else of whole blocks (finer cuts balance
+        // the members better on small systems)
+        let align = if self.tracking_stress {
+            STRESS_CHUNK
+        } else {
+            kernel::LANES
+        };
         let points = self
             .pair_balance
-            .points(nl.len(), STRESS_CHUNK, MIN_PAIRS_PER_MEMBER);
+            .points(nl.len(), align, MIN_PAIRS_PER_MEMBER);
         let mut partials = if self.tracking_stress {
             vec![StressSums::default(); nl.len().div_ceil(STRESS_CHUNK)]
         } else {
