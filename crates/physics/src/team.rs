@@ -168,7 +168,8 @@ impl Balance {
     /// Each share's rate (items a second) sets its next fraction.
     pub fn learn(&mut self, points: &[usize], seconds: &[f64]) {
         let shares = points.len() - 1;
-        if shares < 2 || seconds.len() != shares || seconds.iter().any(|&t| t.is_nan() || t <= 0.0) {
+        if shares < 2 || seconds.len() != shares || seconds.iter().any(|&t| t.is_nan() || t <= 0.0)
+        {
             return;
         }
         let rates: Vec<f64> = points
@@ -493,7 +494,10 @@ mod tests {
             let mut balance = Balance::default();
             assert_eq!(balance.points(n, align, 1), split_points(n, align, 1));
             let well_formed = |points: &[usize]| {
-                assert_eq!((points[0], *points.last().unwrap(), points.len()), (0, n, 4));
+                assert_eq!(
+                    (points[0], *points.last().unwrap(), points.len()),
+                    (0, n, 4)
+                );
                 assert!(points.windows(2).all(|w| w[0] < w[1] && w[0] % align == 0));
             };
             // items a second of each share
@@ -510,10 +514,16 @@ mod tests {
             };
             let points = settle(&mut balance, [1.0, 2.0, 2.0]);
             for (got, want) in points[1..3].iter().zip([0.2, 0.6]) {
-                assert!(got.abs_diff((want * n as f64) as usize) <= align, "{points:?}");
+                assert!(
+                    got.abs_diff((want * n as f64) as usize) <= align,
+                    "{points:?}"
+                );
             }
             let lopsided = settle(&mut balance, [1.0, 1e12, 1.0]);
-            assert!(lopsided[1] <= align && lopsided[2] >= n - align, "{lopsided:?}");
+            assert!(
+                lopsided[1] <= align && lopsided[2] >= n - align,
+                "{lopsided:?}"
+            );
             // untimed phases change nothing
             for seconds in [[0.0, 1.0, 1.0], [f64::NAN, 1.0, 1.0]] {
                 balance.learn(&lopsided, &seconds);
