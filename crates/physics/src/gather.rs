@@ -5,15 +5,17 @@
 //! on the thread count.
 //!
 //! One particle at a time, the two loops end after a varying number of
-//! pairs, and most loop ends are mispredicted branches. On CPUs with AVX2 or
-//! AVX-512, eight consecutive particles are summed together instead, one per
-//! vector lane (one register of eight, or two of four), in lockstep: a
-//! [`GatherPlan`] lists each group's pairs step by step, a lane whose
-//! particle has no pair left is masked off, and so every
+//! pairs, and most loop ends are mispredicted branches. With AVX-512,
+//! eight consecutive particles are summed together instead, one per vector
+//! lane, in lockstep: a [`GatherPlan`] lists each group's pairs step by
+//! step, a lane whose particle has no pair left is masked off, and so every
 //! lane does exactly the adds of the one-at-a-time loop, in its order, and
-//! gives its bits (the test below and `tests/engine.rs` check it). The
-//! second half kick of velocity Verlet follows the sums in the same pass,
-//! while they are in registers.
+//! gives its bits (the test below and `tests/engine.rs` check it). With
+//! AVX2 only, whose gathers are loads lane by lane, the lockstep cost more
+//! than it saved: that copy takes one particle at a time, each 3-vector in
+//! one register ([`gather_and_kick_triples`]). The second half kick of
+//! velocity Verlet follows the sums in the same pass, while they are in
+//! registers.
 
 use super::kernel::PairOutput;
 use super::neighbor::NeighborList;
@@ -22,7 +24,7 @@ use super::simd::{self, Isa};
 use super::simd::{Avx2, Avx512, Lanes};
 use nalgebra::Vector3;
 
-/// Particles summed together: one AVX-512 register of doubles, two of AVX2.
+/// Particles summed together: one AVX-512 register of doubles.
 pub(crate) const GROUP: usize = 8;
 
 /// The pairs of each group of [`GROUP`] consecutive particles, step by step:
@@ -485,9 +487,9 @@ unsafe fn gather_and_kick_avx512<const FRICTIONAL: bool>(
 /// the same order, so the same bits. Measured faster here than the lockstep
 /// of [`gather_and_kick_lanes`]: without AVX-512's gather instruction, a
 /// lane of a group costs four loads and a masked lane costs as much as a
-/// used one (on an AMD EPYC, Zen 3, N = 8000: the lockstep's sums took
-/// 0.058 us a particle, the scalar loop's 0.031, this one's see
-/// docs/performance.md).
+/// used one (on an AMD EPYC, Zen 3, N = 8000, frozen: the lockstep's sums
+/// and kick took 0.056-0.059 us a particle, the scalar loop's 0.030-0.034,
+/// this one's 0.027-0.032; docs/performance.md).
 ///
 /// # Safety
 /// As [`gather_and_kick_lanes`] (checked by [`gather_and_kick`]).
