@@ -1,5 +1,6 @@
 //! The linear-response task of one stored state, timed column by column:
-//! `cargo run --release --example linear_timing -- pipelines/paper.toml STORE 0.4 [elastic|sliding|both]`
+//! `cargo run --release --example linear_timing -- pipelines/paper.toml STORE 0.4 [elastic|sliding|both] [moduli]`
+//! (`moduli`: every modulus too, to compare solvers beyond the bits)
 use shearband::physics::linear_response::Branch;
 use shearband::pipeline::TaskKind;
 use shearband::pipeline::plan::plan;
@@ -58,6 +59,12 @@ fn main() {
                     (h ^ v.to_bits()).wrapping_mul(0x100000001b3)
                 });
             println!("  tensor bits {bits:016x}");
+            if args.get(5).map(String::as_str) == Some("moduli") {
+                for row in &r.voigt {
+                    let row: Vec<String> = row.iter().map(|v| format!("{v:.17e}")).collect();
+                    println!("  moduli {}", row.join(" "));
+                }
+            }
             for c in &r.columns {
                 println!(
                     "  {} sets {} krylov {} settled {} undecided {} unloading {} sliding {} residual {:.1e}",

@@ -49,8 +49,8 @@ use faer::perm::PermRef;
 use faer::sparse::linalg::cholesky::{
     LdltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
 };
-use faer::sparse::{Pair, SparseColMat, SymbolicSparseColMat};
-use faer::{Conj, Mat, MatMut, Par, Side};
+use faer::sparse::{Pair, SparseColMat, SparseColMatRef, SymbolicSparseColMat};
+use faer::{Accum, Conj, Mat, MatMut, Par, Side};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -649,7 +649,7 @@ pub fn linear_responses(
 }
 
 /// The solve, in words (for provenance).
-pub const SOLVER: &str = "GMRES(300), right-preconditioned by the sparse LDL^T factor (faer 0.24, sequential, nested-dissection order from the particles' positions) of the symmetric part of the elastic tangent with every contact sticking and none unloading, on the sliding branch with each sliding set's rank-one terms by the Woodbury identity; a branch's six columns in lockstep, sharing each application; every solve's matrix summed in place on one sparsity pattern; sets found at relative residual 1e-6 (a cycle of sets of any length holding its changing contacts sticking), the last solve at 1e-12";
+pub const SOLVER: &str = "GMRES(300), right-preconditioned by the sparse LDL^T factor in single precision (faer 0.24, sequential, nested-dissection order from the particles' positions) of the symmetric part of the elastic tangent with every contact sticking and none unloading, on the sliding branch with each sliding set's rank-one terms by the Woodbury identity (in double precision); a branch's six columns in lockstep, sharing each application; every solve's matrix summed in place on one sparsity pattern; sets found at relative residual 1e-6 (a cycle of sets of any length holding its changing contacts sticking), the last solve at 1e-12";
 
 /// Relative residual |K x + b|_2 / |b|_2 the Krylov solve stops at.
 pub const TOLERANCE: f64 = 1e-12;
@@ -659,11 +659,13 @@ const SET_TOLERANCE: f64 = 1e-6;
 /// Krylov iterations per solve before giving up.
 pub const MAX_KRYLOV_ITERATIONS: usize = 2000;
 const RESTART: usize = 300;
-/// Relative diagonal shift of the preconditioner (see [`Preconditioner::new`]).
+/// What a floored pivot of the preconditioner's factor becomes, relative
+/// to the largest diagonal entry (see [`Preconditioner::new`]).
 const SHIFT: f64 = 1e-9;
 /// A pivot of the preconditioner's factor within this fraction of the
-/// largest diagonal entry of zero is a zero to rounding (a mode the shift
-/// did not lift) and is set to SHIFT times that entry, with its sign: on
+/// largest diagonal entry of zero is a zero to rounding and is set to
+/// SHIFT times that entry, with its sign (measured with a double-precision
+/// factor whose diagonal was raised by SHIFT of itself): on
 /// the paper's N = 4000 state (in faer's AMD order), floors from 1e-14 to
 /// 1e-12 all gave the fewest Krylov iterations (2e-16: a third more;
 /// 1e-10: 40% more).
@@ -781,9 +783,18 @@ impl Pattern {
 /// indefinite (a frictionless cubic lattice, whose planes slide under
 /// their load), so the pivots may have either sign; on the paper's state
 /// forcing them positive changed nothing.
+///
+/// The factor is computed and applied in single precision: it only
+/// preconditions, while every residual the Krylov solve tests is of the
+/// true tangent in double precision, so the answer meets the same
+/// tolerance. On the paper's N = 4000 state (gamma/Delta0 = 0.4) every
+/// column of both branches took the same Krylov iterations as with a
+/// double-precision factor, the factor's time fell from 1.27 to 0.70 s
+/// and the tensors moved by at most 6e-13 (elastic) and 2e-11 (sliding)
+/// of their largest modulus (docs/linear-response.md, "Cost").
 struct Preconditioner {
     symbolic: SymbolicCholesky<usize>,
-    values: Vec<f64>,
+    values: Vec<f32>,
 }
 
 impl Preconditioner {
@@ -794,22 +805,24 @@ impl Preconditioner {
         k: &SparseColMat<usize, f64>,
         order: &[usize],
     ) -> Result<Self, String> {
-        // K is d(net force)/dx: factor -(K + K^T)/2, its diagonal raised by
-        // SHIFT of itself so that a zero mode the pre-stress leaves (a
-        // particle with two contacts rolling between them) does not stop
-        // the factorization, and a pivot still within PIVOT_FLOOR of zero
-        // set to SHIFT (relative to the largest diagonal entry, with its
-        // sign). Only the preconditioner changes, not the answer.
-        let mut a = pattern.template.clone();
+        // K is d(net force)/dx: factor -(K + K^T)/2 (summed in double
+        // precision, then rounded to single), a pivot within PIVOT_FLOOR
+        // of zero set to SHIFT (both relative to the largest diagonal
+        // entry, with its sign) so that a zero mode the pre-stress leaves
+        // (a particle with two contacts rolling between them) does not
+        // stop the factorization. Only the preconditioner changes, not the
+        // answer.
         let kv = k.val();
         let mut largest = 0.0f64;
-        for (idx, (v, &m)) in a.val_mut().iter_mut().zip(&pattern.mirror).enumerate() {
-            *v = -0.5 * (kv[idx] + kv[m]);
+        let mut values = Vec::with_capacity(kv.len());
+        for (idx, &m) in pattern.mirror.iter().enumerate() {
+            let v = -0.5 * (kv[idx] + kv[m]);
             if m == idx {
-                *v *= 1.0 + SHIFT;
-                largest = largest.max(*v);
+                largest = largest.max(v);
             }
+            values.push(v as f32);
         }
+        let a = SparseColMatRef::new(pattern.template.symbolic(), &values);
         let mut inverse = vec![0; order.len()];
         for (new, &old) in order.iter().enumerate() {
             inverse[old] = new;
@@ -821,20 +834,20 @@ impl Preconditioner {
             Default::default(),
         )
         .map_err(|e| format!("ordering: {e:?}"))?;
-        let mut values = vec![0.0; symbolic.len_val()];
+        let mut values = vec![0.0f32; symbolic.len_val()];
         let regularization = LdltRegularization {
             dynamic_regularization_signs: None,
-            dynamic_regularization_delta: SHIFT * largest,
-            dynamic_regularization_epsilon: PIVOT_FLOOR * largest,
+            dynamic_regularization_delta: (SHIFT * largest) as f32,
+            dynamic_regularization_epsilon: (PIVOT_FLOOR * largest) as f32,
         };
         let mut scratch = MemBuffer::try_new(
-            symbolic.factorize_numeric_ldlt_scratch::<f64>(Par::Seq, Default::default()),
+            symbolic.factorize_numeric_ldlt_scratch::<f32>(Par::Seq, Default::default()),
         )
         .map_err(|e| format!("factorization: {e:?}"))?;
         symbolic
             .factorize_numeric_ldlt(
                 &mut values,
-                a.as_ref(),
+                a,
                 Side::Lower,
                 regularization,
                 Par::Seq,
@@ -845,21 +858,28 @@ impl Preconditioner {
         Ok(Self { symbolic, values })
     }
 
-    /// rhs <- (-(K + K^T)/2)^-1 rhs, every column at once.
-    fn solve_in_place(&self, rhs: MatMut<'_, f64>) {
+    /// rhs <- (-(K + K^T)/2)^-1 rhs, every column at once (in single
+    /// precision).
+    fn solve_in_place(&self, mut rhs: MatMut<'_, f64>) {
+        let mut single = Mat::<f32>::from_fn(rhs.nrows(), rhs.ncols(), |r, c| rhs[(r, c)] as f32);
         let mut scratch = MemBuffer::new(
             self.symbolic
-                .solve_in_place_scratch::<f64>(rhs.ncols(), Par::Seq),
+                .solve_in_place_scratch::<f32>(rhs.ncols(), Par::Seq),
         );
         LdltRef::new(&self.symbolic, &self.values).solve_in_place_with_conj(
             Conj::No,
-            rhs,
+            single.as_mut(),
             Par::Seq,
             MemStack::new(&mut scratch),
         );
+        for c in 0..rhs.ncols() {
+            for r in 0..rhs.nrows() {
+                rhs[(r, c)] = f64::from(single[(r, c)]);
+            }
+        }
     }
 
-    /// z = K_0^-1 r, K_0 = (K + K^T)/2 with its shifted diagonal, for
+    /// z = K_0^-1 r, K_0 = (K + K^T)/2 with its floored pivots, for
     /// every r at once (one triangular solve with a right-hand side per
     /// vector).
     fn apply(&self, rs: &[&[f64]]) -> Vec<Vec<f64>> {
@@ -952,15 +972,6 @@ impl SlipCorrection {
         Self { term, h, y }
     }
 
-    /// Y's column of term `t`.
-    fn column(&self, t: usize) -> &[f64] {
-        self.y
-            .col(t)
-            .try_as_col_major()
-            .expect("a matrix's columns are contiguous")
-            .as_slice()
-    }
-
     /// The factored small system of the contacts `sets` lets slide; None
     /// where none slides or it is singular (the solve then goes on with
     /// K_0 alone: only the preconditioner changes, not the answer).
@@ -985,20 +996,32 @@ impl SlipCorrection {
         lu.is_invertible().then_some(SlipFactor { terms, lu })
     }
 
-    /// z <- z - Y (I + H^T Y)^-1 H^T z over the factor's terms.
-    fn correct(&self, f: &SlipFactor, z: &mut [f64]) {
-        let w = nalgebra::DVector::from_iterator(
-            f.terms.len(),
-            f.terms
-                .iter()
-                .map(|&t| self.h[t].iter().map(|&(r, v)| v * z[r]).sum::<f64>()),
-        );
-        let Some(coef) = f.lu.solve(&w) else {
-            return;
-        };
-        for (&t, &c) in f.terms.iter().zip(coef.iter()) {
-            for (a, y) in z.iter_mut().zip(self.column(t)) {
-                *a -= c * y;
+    /// z <- z - Y (I + H^T Y)^-1 H^T z over each factor's terms, for every
+    /// (factor, z) at once: one product Z -= Y C, C holding each column's
+    /// coefficients at its terms and zeros elsewhere, so that Y (61 MB at
+    /// N = 4000) is read once for all columns, by a blocked matrix product.
+    /// One column at a time, term by term, this took 13% of the sliding
+    /// branch's time on the paper's state (perf), the product 6%.
+    fn correct(&self, columns: &mut [(&SlipFactor, &mut [f64])]) {
+        let mut c = Mat::<f64>::zeros(self.y.ncols(), columns.len());
+        for (col, (f, z)) in columns.iter().enumerate() {
+            let w = nalgebra::DVector::from_iterator(
+                f.terms.len(),
+                f.terms
+                    .iter()
+                    .map(|&t| self.h[t].iter().map(|&(r, v)| v * z[r]).sum::<f64>()),
+            );
+            if let Some(coef) = f.lu.solve(&w) {
+                for (&t, &v) in f.terms.iter().zip(coef.iter()) {
+                    c[(t, col)] = v;
+                }
+            }
+        }
+        let mut zs = Mat::<f64>::from_fn(self.y.nrows(), columns.len(), |r, col| columns[col].1[r]);
+        faer::linalg::matmul::matmul(zs.as_mut(), Accum::Add, &self.y, &c, -1.0, Par::Seq);
+        for (col, (_, z)) in columns.iter_mut().enumerate() {
+            for (r, v) in z.iter_mut().enumerate() {
+                *v = zs[(r, col)];
             }
         }
     }
@@ -1020,7 +1043,15 @@ fn solve_in_lockstep(problem: &Problem, solves: &mut [ColumnSolve], pre: &Precon
             .iter()
             .map(|&c| solves[c].pending().expect("waiting"))
             .collect();
-        let zs = pre.apply(&rs);
+        let mut zs = pre.apply(&rs);
+        if let Some(slip) = &problem.slip {
+            let mut corrected: Vec<(&SlipFactor, &mut [f64])> = waiting
+                .iter()
+                .zip(zs.iter_mut())
+                .filter_map(|(&c, z)| solves[c].slip.as_ref().map(|f| (f, z.as_mut_slice())))
+                .collect();
+            slip.correct(&mut corrected);
+        }
         for (c, z) in waiting.into_iter().zip(zs) {
             solves[c].resume(problem, z);
         }
@@ -1103,11 +1134,9 @@ impl ColumnSolve {
         }
     }
 
-    /// Go on with the preconditioned vector `z`, until the next wait or the end.
-    fn resume(&mut self, problem: &Problem, mut z: Vec<f64>) {
-        if let (Some(slip), Some(f)) = (&problem.slip, &self.slip) {
-            slip.correct(f, &mut z);
-        }
+    /// Go on with the preconditioned vector `z` (with the sliding set's
+    /// correction, [`solve_in_lockstep`]), until the next wait or the end.
+    fn resume(&mut self, problem: &Problem, z: Vec<f64>) {
         self.gmres.resume(&self.k, z);
         self.advance(problem);
     }
@@ -1769,30 +1798,36 @@ mod tests {
         };
         let sticking = dense(&of(&|c, _| tangent(c, false, false, &net)));
         let change = dense(&of(&|c, s| tangent(c, false, s, &net))) - &sticking;
-        // the preconditioner factors -K_0, K_0 = (K + K^T)/2 with its
-        // diagonal raised by SHIFT
-        let mut k0 = (&sticking + sticking.transpose()) * 0.5;
-        for r in 0..u.count {
-            k0[(r, r)] *= 1.0 + SHIFT;
-        }
+        // the preconditioner factors -K_0, K_0 = (K + K^T)/2
+        let k0 = (&sticking + sticking.transpose()) * 0.5;
         assert!(
             (&k0 - &sticking).norm() > 1e-6 * sticking.norm(),
             "the stored forces' turning should make K unsymmetric here"
         );
-        let target = k0 + change;
+        let target = &k0 + change;
+        // against dense LU solves in double precision: the factor is single
+        // precision (a preconditioner), so the corrected solve can be only
+        // as exact as the factor's own solve of K_0 (a few 1e-7 here), and
+        // the sliding set's solves must be that close, not K_0's (order 1)
         let r: Vec<f64> = (0..u.count).map(|_| rng.uniform() - 0.5).collect();
+        let rv = nalgebra::DVector::from_column_slice(&r);
+        let error = |z: &[f64], exact: &nalgebra::DVector<f64>| {
+            (nalgebra::DVector::from_column_slice(z) - exact).norm() / exact.norm()
+        };
+        let exact_k0 = k0.lu().solve(&rv).expect("K_0 regular");
+        let exact = target.lu().solve(&rv).expect("the sliding tangent regular");
         let mut z = pre.apply(&[&r]).remove(0);
-        let before = (&target * nalgebra::DVector::from_column_slice(&z)
-            - nalgebra::DVector::from_column_slice(&r))
-        .norm();
-        slip.correct(&factor, &mut z);
-        let after = (&target * nalgebra::DVector::from_column_slice(&z)
-            - nalgebra::DVector::from_column_slice(&r))
-        .norm();
-        let rn = norm(&r);
-        assert!(after < 1e-8 * rn, "residual {after:e} of {rn:e}");
+        let of_factor = error(&z, &exact_k0);
+        let uncorrected = error(&z, &exact);
+        slip.correct(&mut [(&factor, z.as_mut_slice())]);
+        let corrected = error(&z, &exact);
+        assert!(of_factor < 1e-5, "the factor's own error {of_factor:e}");
+        assert!(
+            corrected < 100.0 * of_factor,
+            "corrected {corrected:e}, the factor's own {of_factor:e}"
+        );
         // and the correction mattered: K_0 alone is far from it
-        assert!(before > 1e-3 * rn, "sticking alone: {before:e} of {rn:e}");
+        assert!(uncorrected > 1e-2, "sticking alone: {uncorrected:e}");
     }
 
     /// The set iteration's cycles: back to the sets of two solves ago
