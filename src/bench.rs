@@ -177,9 +177,128 @@ pub fn time_steps(system: &System, threads: usize, steps: u64) -> anyhow::Result
     })
 }
 
+/// Median, least and largest of some measurements.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Spread {
+    pub median: f64,
+    pub min: f64,
+    pub max: f64,
+}
+
+impl Spread {
+    /// Of `values` (None where there are none or one is not a number); the
+    /// median of an even count is the mean of the middle two.
+    pub fn of(values: &[f64]) -> Option<Self> {
+        if values.is_empty() || values.iter().any(|v| v.is_nan()) {
+            return None;
+        }
+        let mut v = values.to_vec();
+        v.sort_by(f64::total_cmp);
+        let m = v.len() / 2;
+        let median = if v.len() % 2 == 1 {
+            v[m]
+        } else {
+            0.5 * (v[m - 1] + v[m])
+        };
+        Some(Self {
+            median,
+            min: v[0],
+            max: v[v.len() - 1],
+        })
+    }
+}
+
+impl std::fmt::Display for Spread {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:.4} ({:.4}-{:.4})", self.median, self.min, self.max)
+    }
+}
+
+/// The summary of interleaved rounds of one case (N, mu) on several thread
+/// counts: each count's time per particle-step, and its speed-up over the
+/// first count within each round (a noisy machine slows whole rounds, so
+/// a speed-up is taken between runs next to each other, not between
+/// medians). `rounds[r]` holds round r's results, one per thread count,
+/// in the same order every round.
+pub fn summarize_rounds(rounds: &[Vec<BenchResult>]) -> Vec<String> {
+    let Some(first) = rounds.first() else {
+        return Vec::new();
+    };
+    let mut lines = Vec::new();
+    for (k, case) in first.iter().enumerate() {
+        let times: Vec<f64> = rounds.iter().map(|r| r[k].us_per_particle_step).collect();
+        let speedups: Vec<f64> = rounds
+            .iter()
+            .map(|r| r[0].us_per_particle_step / r[k].us_per_particle_step)
+            .collect();
+        let (Some(t), Some(s)) = (Spread::of(&times), Spread::of(&speedups)) else {
+            continue;
+        };
+        lines.push(format!(
+            "summary N={} threads={} mu={} isa={} rounds={} us_per_particle_step={} speedup_over_threads={}: {}",
+            case.n,
+            case.threads,
+            case.friction,
+            case.isa,
+            rounds.len(),
+            t,
+            first[0].threads,
+            s
+        ));
+    }
+    lines
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Median of odd and even counts, the range, and no spread of nothing.
+    #[test]
+    fn a_spread_is_the_median_and_range() {
+        let s = Spread::of(&[3.0, 1.0, 2.0]).unwrap();
+        assert_eq!((s.median, s.min, s.max), (2.0, 1.0, 3.0));
+        let s = Spread::of(&[4.0, 1.0, 3.0, 2.0]).unwrap();
+        assert_eq!((s.median, s.min, s.max), (2.5, 1.0, 4.0));
+        assert_eq!(Spread::of(&[]), None);
+        assert_eq!(Spread::of(&[1.0, f64::NAN]), None);
+    }
+
+    /// A round's speed-up is taken within the round: two rounds, the second
+    /// twice as slow on both counts, give the same speed-up twice.
+    #[test]
+    fn speedups_are_taken_within_rounds() {
+        let case = |threads, us| BenchResult {
+            n: 8000,
+            threads,
+            friction: 0.5,
+            z: 5.9,
+            pressure: 2e5,
+            us_per_particle_step: us,
+            us_per_contact_step: us / 3.0,
+            bytes_per_particle: 539.0,
+            neighbor_builds: 0,
+            isa: "avx2",
+            peak_rss_bytes: None,
+        };
+        let rounds = vec![
+            vec![case(1, 0.12), case(2, 0.075)],
+            vec![case(1, 0.24), case(2, 0.15)],
+        ];
+        let lines = summarize_rounds(&rounds);
+        assert_eq!(lines.len(), 2);
+        assert!(lines[0].contains("threads=1 ") && lines[0].contains(": 1.0000 (1.0000-1.0000)"));
+        assert!(
+            lines[1].contains("us_per_particle_step=0.1125 (0.0750-0.1500)"),
+            "{}",
+            lines[1]
+        );
+        assert!(
+            lines[1].contains(": 1.6000 (1.6000-1.6000)"),
+            "{}",
+            lines[1]
+        );
+    }
 
     /// The peak follows a 64 MiB allocation, and a reset brings it back down
     /// once the allocation is freed.

@@ -140,6 +140,11 @@ enum Command {
         /// Target pressure (Pa).
         #[arg(long, default_value_t = 2e5)]
         pressure: f64,
+        /// Rounds of the thread counts, interleaved (1, 2, 1, 2, ...); with
+        /// more than one, a summary line per case gives the median and
+        /// range of each count's time and of its speed-up within a round.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+        rounds: u32,
     },
 }
 
@@ -620,6 +625,7 @@ fn run_cli() -> Result<()> {
             steps,
             friction,
             pressure,
+            rounds,
         } => {
             use shearband::bench;
             use shearband::physics::simd;
@@ -644,8 +650,20 @@ fn run_cli() -> Result<()> {
                     let system = pool
                         .install(|| bench::with_friction(&base, mu, pressure))
                         .context("relaxing the benchmark packing")?;
-                    for &t in &threads {
-                        println!("{}", bench::time_steps(&system, t, steps)?);
+                    let mut results = Vec::new();
+                    for _ in 0..rounds {
+                        let mut round = Vec::new();
+                        for &t in &threads {
+                            let r = bench::time_steps(&system, t, steps)?;
+                            println!("{r}");
+                            round.push(r);
+                        }
+                        results.push(round);
+                    }
+                    if rounds > 1 {
+                        for line in bench::summarize_rounds(&results) {
+                            println!("{line}");
+                        }
                     }
                 }
             }
