@@ -192,18 +192,10 @@ impl Spread {
         if values.is_empty() || values.iter().any(|v| v.is_nan()) {
             return None;
         }
-        let mut v = values.to_vec();
-        v.sort_by(f64::total_cmp);
-        let m = v.len() / 2;
-        let median = if v.len() % 2 == 1 {
-            v[m]
-        } else {
-            0.5 * (v[m - 1] + v[m])
-        };
         Some(Self {
-            median,
-            min: v[0],
-            max: v[v.len() - 1],
+            median: crate::analysis::plateau::median(values),
+            min: values.iter().copied().fold(f64::INFINITY, f64::min),
+            max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
         })
     }
 }

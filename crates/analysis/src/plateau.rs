@@ -162,7 +162,9 @@ pub struct PlateauReport {
     pub notes: Vec<String>,
 }
 
-fn median(values: &[f64]) -> f64 {
+/// The median of `values` (the mean of the middle two for an even count;
+/// not for an empty slice).
+pub fn median(values: &[f64]) -> f64 {
     let mut v = values.to_vec();
     v.sort_by(f64::total_cmp);
     let n = v.len();
