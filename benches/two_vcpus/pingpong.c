@@ -1,9 +1,10 @@
 // How long one cache line takes to go from one vCPU to the other and back:
 // two threads, pinned to cpus 0 and 1, hand a counter to each other through
-// one shared line, 2 million times. The two-thread step moves about a
-// thousand such lines a step at N = 1000 (the particles and pair outputs at
-// the shares' boundary), so this time bounds what a second thread can give
-// there (docs/performance.md, 2026-12-22 second session):
+// one shared line, 2 million times. The two-thread step moves hundreds of
+// such lines a step at N = 1000 (the particles and pair outputs at the
+// shares' boundary: 13% of the contacts cross it), so this time weighs on
+// what a second thread can give there (docs/performance.md, 2026-12-22
+// second session):
 //   gcc -O2 -pthread -o /tmp/pingpong benches/two_vcpus/pingpong.c
 //   /tmp/pingpong        # prints "<ns> ns/roundtrip"
 #define _GNU_SOURCE
