@@ -1,5 +1,6 @@
 """Medians and ranges of a campaign.sh log: each code's time per
-particle-step on 1 and 2 threads (ranks), the speed-up within each round,
+particle-step (shearband's per path) on 1 and 2 threads (ranks), the
+speed-up within each round,
 the best-of ratio (fastest 1-thread over fastest 2-thread time), the
 1-thread ratio to LAMMPS round by round, and the ping-pong times.
 
@@ -19,11 +20,13 @@ def read(path):
             rounds.append(collections.defaultdict(list))
         elif rounds:
             m = re.match(
-                r"(bench|lammps) N=(\d+) (?:threads|ranks)=(\d) .*us_per_particle_step=([0-9.]+)",
+                r"(bench|lammps) N=(\d+) (?:threads|ranks)=(\d) .*?(?:isa=(\w+) .*)?"
+                r"us_per_particle_step=([0-9.]+)",
                 line,
             )
             if m:
-                rounds[-1][(m[1], int(m[2]), int(m[3]))].append(float(m[4]))
+                code = f"shearband {m[4]}" if m[1] == "bench" else m[1]
+                rounds[-1][(code, int(m[2]), int(m[3]))].append(float(m[5]))
             m = re.match(r"([0-9.]+) ns/roundtrip", line)
             if m:
                 rounds[-1]["pingpong"].append(float(m[1]))
@@ -38,7 +41,9 @@ def show(name, xs):
 
 def main(path):
     rounds = read(path)
-    for code in ["bench", "lammps"]:
+    codes = sorted({key[0] for r in rounds for key in r if key != "pingpong"})
+    shearband = [c for c in codes if c != "lammps"]
+    for code in codes:
         for n in [8000, 1000]:
             one = [t for r in rounds for t in r[(code, n, 1)]]
             two = [t for r in rounds for t in r[(code, n, 2)]]
@@ -49,13 +54,14 @@ def main(path):
             speedup = [a / b for r in rounds for a, b in zip(r[(code, n, 1)], r[(code, n, 2)])]
             show(f"{code} N={n} speed-up", speedup)
             print(f"{code} N={n} best-of speed-up: {min(one) / min(two):.3f}")
-    for n in [8000, 1000]:
-        ratio = [
-            statistics.median(r[("bench", n, 1)]) / statistics.median(r[("lammps", n, 1)])
-            for r in rounds
-            if r[("bench", n, 1)] and r[("lammps", n, 1)]
-        ]
-        show(f"shearband / LAMMPS, 1 thread, N={n}, per round", ratio)
+    for code in shearband:
+        for n in [8000, 1000]:
+            ratio = [
+                statistics.median(r[(code, n, 1)]) / statistics.median(r[("lammps", n, 1)])
+                for r in rounds
+                if r[(code, n, 1)] and r[("lammps", n, 1)]
+            ]
+            show(f"{code} / LAMMPS, 1 thread, N={n}, per round", ratio)
     show("ping-pong (ns)", [t for r in rounds for t in r["pingpong"]])
 
 

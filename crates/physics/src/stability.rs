@@ -47,6 +47,33 @@ pub struct ModeContact {
     pub k_t: f64,
 }
 
+/// What [`omega2_upper_bound`] needs of a touching contact: no normal, so
+/// that the check that clears most steps can stream the contacts without
+/// building them.
+#[derive(Debug, Clone, Copy)]
+pub struct BoundContact {
+    pub i: u32,
+    pub j: u32,
+    /// Lever arms (m) and stiffnesses (N/m), as in [`ModeContact`].
+    pub arm_i: f64,
+    pub arm_j: f64,
+    pub k_n: f64,
+    pub k_t: f64,
+}
+
+impl From<&ModeContact> for BoundContact {
+    fn from(c: &ModeContact) -> Self {
+        BoundContact {
+            i: c.i,
+            j: c.j,
+            arm_i: c.arm_i,
+            arm_j: c.arm_j,
+            k_n: c.k_n,
+            k_t: c.k_t,
+        }
+    }
+}
+
 /// A rigorous upper bound on omega_max^2 (rad^2/s^2), one pass over the
 /// contacts. Each contact's relative displacement is a sum of at most four
 /// terms, one per degree-of-freedom block b (the translation and the rotation
@@ -59,7 +86,7 @@ pub struct ModeContact {
 /// limit it implies is about 1.8 times too small), which still clears the
 /// default steps of the paper's scene without an estimate.
 pub fn omega2_upper_bound(
-    contacts: &[ModeContact],
+    contacts: impl IntoIterator<Item = BoundContact>,
     inv_mass: &[f64],
     inv_inertia: &[f64],
     rotations: bool,
@@ -202,8 +229,11 @@ mod tests {
         assert_eq!(max_omega2(&[], &inv_m, &inv_i, true), 0.0);
         // the bound holds, and is exact for the single normal spring
         assert!(
-            (omega2_upper_bound(&[c], &inv_m, &inv_i, false) / (2.0 * 3.0 / m) - 1.0).abs() < 1e-12
+            (omega2_upper_bound([BoundContact::from(&c)], &inv_m, &inv_i, false) / (2.0 * 3.0 / m)
+                - 1.0)
+                .abs()
+                < 1e-12
         );
-        assert!(omega2_upper_bound(&[ct], &inv_m, &inv_i, true) >= w2);
+        assert!(omega2_upper_bound([BoundContact::from(&ct)], &inv_m, &inv_i, true) >= w2);
     }
 }

@@ -23,7 +23,7 @@ use super::pair_passes::{self, PairView};
 use super::par::{chunked_sum, sum_of_chunks, sum_of_partials};
 use super::particles::Particles;
 use super::simd::{self, Isa};
-use super::stability::{ModeContact, max_omega2, omega2_upper_bound};
+use super::stability::{BoundContact, ModeContact, max_omega2, omega2_upper_bound};
 use super::stress::{STRESS_CHUNK, Stress, StressSums};
 use super::team;
 use nalgebra::{Matrix3, Vector3};
@@ -355,12 +355,18 @@ impl System {
     /// have changed by 10% in number or 20% in mean overlap.
     pub fn check_time_step(&mut self, dt: f64, stepper: &'static str) -> Result<(), PhysicsError> {
         self.stability.due = false;
-        let contacts = self.mode_contacts();
         let p = &self.particles;
         let frictional = self.frictional();
-        if dt * dt * omega2_upper_bound(&contacts, &p.inv_mass, &p.inv_inertia, frictional) <= 4.0 {
+        let bound = with_law!(self.law(), |law| omega2_upper_bound(
+            self.bound_contacts_of(&law),
+            &p.inv_mass,
+            &p.inv_inertia,
+            frictional
+        ));
+        if dt * dt * bound <= 4.0 {
             return Ok(());
         }
+        let contacts = self.mode_contacts();
         let count = contacts.len();
         let mean = if count > 0 {
             contacts.iter().map(|c| c.delta).sum::<f64>() / count as f64
@@ -397,6 +403,31 @@ impl System {
             });
         }
         Ok(())
+    }
+
+    /// The touching contacts as the stability bound sees them, in the order
+    /// of [`Self::mode_contacts`]: no normals, nothing collected.
+    fn bound_contacts_of<'a, L: ContactLaw>(
+        &'a self,
+        law: &'a L,
+    ) -> impl Iterator<Item = BoundContact> + 'a {
+        let (nl, p) = (&self.neighbors, &self.particles);
+        self.history
+            .iter()
+            .enumerate()
+            .filter(|(_, h)| h.delta > 0.0)
+            .map(move |(q, h)| {
+                let r_star = pair_r_star(nl, &p.radius, q);
+                let (i, j) = (nl.pair_i[q], nl.pair_j[q]);
+                BoundContact {
+                    i,
+                    j,
+                    arm_i: p.radius[i as usize] - 0.5 * h.delta,
+                    arm_j: p.radius[j as usize] - 0.5 * h.delta,
+                    k_n: law.normal_stiffness(r_star, h.delta),
+                    k_t: law.tangential_stiffness(r_star, h.delta),
+                }
+            })
     }
 
     /// The touching contacts, linearized.
