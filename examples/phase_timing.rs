@@ -1,7 +1,7 @@
 //! Where a step's time goes, on 1 and 2 threads, and what the two other
 //! passes over the pairs that a relaxation under a servo runs every
 //! iteration cost beside a step (the stress, the affine slip of a strain
-//! increment):
+//! increment), and the time-step check:
 //! `cargo run --release --example phase_timing -- 8000 [CACHE_FILE]`.
 //! With a cache file the packing is built once and read back on later runs
 //! (a quick loop for work on the kernel); it also prints a checksum of the
@@ -94,8 +94,15 @@ fn main() {
             s.deform(&deps).unwrap();
         }
         let deform = per_call(t);
+        // the check every 128th step runs on the caller alone
+        let dt = s.dt();
+        let t = std::time::Instant::now();
+        for _ in 0..calls {
+            s.check_time_step(dt, "velocity-Verlet").unwrap();
+        }
+        let check = per_call(t);
         println!(
-            "threads 1, one call: step {step:.0} us, stress {stress:.0} us, deform {deform:.0} us (mean pressure {:.6e} Pa)",
+            "threads 1, one call: step {step:.0} us, stress {stress:.0} us, deform {deform:.0} us, time-step check {check:.1} us (mean pressure {:.6e} Pa)",
             pressure / calls as f64
         );
     });
