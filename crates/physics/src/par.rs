@@ -29,9 +29,9 @@ where
     T: Send + Sync + Copy + std::ops::Add<Output = T>,
     F: Fn(std::ops::Range<usize>) -> T + Sync,
 {
-    let chunks: Vec<usize> = (0..n.div_ceil(CHUNK)).collect();
-    let partials =
-        super::team::map_pieces(chunks, |_, c| partial(c * CHUNK..((c + 1) * CHUNK).min(n)));
+    let partials = super::team::map_pieces(0..n.div_ceil(CHUNK), |_, c| {
+        partial(c * CHUNK..((c + 1) * CHUNK).min(n))
+    });
     sum_of_partials(partials, zero)
 }
 

@@ -3,7 +3,7 @@
 //! with one vector load or store instead of gathering them from 24-byte
 //! records.
 
-use super::team::split_at_points;
+use super::team::{PerShare, split_at_points};
 use nalgebra::Vector3;
 
 /// `len` vectors as three arrays of components.
@@ -51,7 +51,7 @@ impl Vec3s {
     }
 
     /// The runs between consecutive `points` (from 0 to the length).
-    pub fn split_at_points(&mut self, points: &[usize]) -> Vec<Vec3sMut<'_>> {
+    pub fn split_at_points(&mut self, points: &[usize]) -> PerShare<Vec3sMut<'_>> {
         let [x, y, z] = &mut self.0;
         let [x, y, z] = [x, y, z].map(|c| split_at_points(c, points));
         x.into_iter()

@@ -25,7 +25,7 @@ use super::particles::Particles;
 use super::simd::{self, Isa};
 use super::stability::{BoundContact, ModeContact, max_omega2, omega2_upper_bound};
 use super::stress::{STRESS_CHUNK, Stress, StressSums};
-use super::team;
+use super::team::{self, PerShare};
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -990,8 +990,8 @@ impl System {
         } else {
             Vec::new()
         };
-        let stress: Vec<Option<&mut [StressSums]>> = if self.tracking_stress {
-            let chunk_points: Vec<usize> =
+        let stress: PerShare<Option<&mut [StressSums]>> = if self.tracking_stress {
+            let chunk_points: PerShare<usize> =
                 points.iter().map(|p| p.div_ceil(STRESS_CHUNK)).collect();
             team::split_at_points(&mut partials, &chunk_points)
                 .into_iter()
@@ -1000,7 +1000,7 @@ impl System {
         } else {
             points.windows(2).map(|_| None).collect()
         };
-        let pieces: Vec<_> = h
+        let pieces: PerShare<_> = h
             .tangential
             .split_at_points(&points)
             .into_iter()
@@ -1020,7 +1020,7 @@ impl System {
             let bad = kernel::evaluate_chunk(&scene, pairs);
             (bad, start.elapsed().as_secs_f64())
         });
-        let seconds: Vec<f64> = results.iter().map(|r| r.1).collect();
+        let seconds: PerShare<f64> = results.iter().map(|r| r.1).collect();
         self.pair_balance.learn(&points, &seconds);
         let worst = results
             .into_iter()
@@ -1099,7 +1099,7 @@ impl System {
         let points = self
             .gather_balance
             .points(p.len(), gather::GROUP, MIN_PARTICLES_PER_MEMBER);
-        let pieces: Vec<_> = team::split_at_points(&mut p.force, &points)
+        let pieces: PerShare<_> = team::split_at_points(&mut p.force, &points)
             .into_iter()
             .zip(team::split_at_points(&mut p.torque, &points))
             .zip(team::split_at_points(&mut p.velocity, &points))
@@ -1141,7 +1141,7 @@ impl System {
         if drift_dt.is_some() {
             // learned from the phase of `run`'s steps only: without the
             // drift the shares' costs differ in another proportion
-            let seconds: Vec<f64> = results.iter().map(|r| r.2).collect();
+            let seconds: PerShare<f64> = results.iter().map(|r| r.2).collect();
             self.gather_balance.learn(&points, &seconds);
         }
         let bad = results.iter().filter_map(|r| r.0).min();
@@ -1173,7 +1173,7 @@ impl System {
             frictional,
         };
         let points = team::split_points(p.len(), integrate::GROUP, MIN_PARTICLES_PER_MEMBER);
-        let pieces: Vec<_> = team::split_at_points(&mut p.position, &points)
+        let pieces: PerShare<_> = team::split_at_points(&mut p.position, &points)
             .into_iter()
             .zip(team::split_at_points(&mut p.velocity, &points))
             .zip(team::split_at_points(&mut p.spin, &points))

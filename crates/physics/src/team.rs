@@ -29,6 +29,7 @@
 //! Shares must not wait for each other (no barrier or channel between
 //! them): on a caller running alone they run one after another.
 
+use smallvec::{SmallVec, smallvec};
 use std::any::Any;
 use std::cell::UnsafeCell;
 use std::ops::Range;
@@ -38,6 +39,12 @@ use std::sync::{Arc, Mutex, OnceLock, TryLockError};
 use std::thread::{self, Thread};
 use std::time::{Duration, Instant};
 
+/// A phase's per-share lists (cut points, pieces, results), on the stack for
+/// teams of up to eight: a step cuts and hands out its work a few times, and
+/// with `Vec`s that set-up was most of a step's 32 allocations (N = 1000, two
+/// threads; `examples/step_allocations.rs`). Larger teams spill to the heap.
+pub type PerShare<T> = SmallVec<[T; 8]>;
+
 /// How long a helper spins for the next phase before it sleeps: longer than
 /// the serial gaps inside a step and between steps, short enough that an
 /// idle helper costs nothing noticeable.
@@ -46,12 +53,12 @@ const SPIN: Duration = Duration::from_micros(50);
 /// Run each share `k` of `0..shares` as `f(k)`, on the team where it is free
 /// and [`size`] is above 1 (else one after another on the caller), and
 /// return the results in share order. `shares` is normally [`size`].
-pub fn map_shares<R, F>(shares: usize, f: F) -> Vec<R>
+pub fn map_shares<R, F>(shares: usize, f: F) -> PerShare<R>
 where
     R: Send,
     F: Fn(usize) -> R + Sync,
 {
-    let slots: Vec<Slot<R>> = (0..shares).map(|_| Slot(UnsafeCell::new(None))).collect();
+    let slots: PerShare<Slot<R>> = (0..shares).map(|_| Slot(UnsafeCell::new(None))).collect();
     let run = |k: usize| {
         let r = f(k);
         // SAFETY: share k is run exactly once, by one thread, and the slots
@@ -74,18 +81,18 @@ where
 /// `f(i, piece)` for every piece, the team's members each taking a
 /// contiguous run of them (normally the same run phase after phase), and the
 /// results in piece order.
-pub fn map_pieces<P, R, F>(pieces: Vec<P>, f: F) -> Vec<R>
+pub fn map_pieces<P, R, F>(pieces: impl IntoIterator<Item = P>, f: F) -> PerShare<R>
 where
     P: Send,
     R: Send,
     F: Fn(usize, P) -> R + Sync,
 {
-    let n = pieces.len();
-    let shares = size().min(n).max(1);
-    let cells: Vec<Slot<P>> = pieces
+    let cells: PerShare<Slot<P>> = pieces
         .into_iter()
         .map(|p| Slot(UnsafeCell::new(Some(p))))
         .collect();
+    let n = cells.len();
+    let shares = size().min(n).max(1);
     let runs = map_shares(shares, |k| {
         share(n, shares, k)
             .map(|i| {
@@ -94,7 +101,7 @@ where
                 let piece = unsafe { (*cells[i].0.get()).take() }.expect("piece taken once");
                 f(i, piece)
             })
-            .collect::<Vec<R>>()
+            .collect::<PerShare<R>>()
     });
     runs.into_iter().flatten().collect()
 }
@@ -105,7 +112,7 @@ where
 /// `n / min_share` (fewer members for less work: below about `min_share`
 /// items a share costs more to hand out than it saves; the last share may
 /// hold fewer).
-pub fn split_points(n: usize, align: usize, min_share: usize) -> Vec<usize> {
+pub fn split_points(n: usize, align: usize, min_share: usize) -> PerShare<usize> {
     let align = align.max(1);
     let units = n.div_ceil(align);
     let shares = size().min(n / min_share.max(1)).min(units).max(1);
@@ -143,7 +150,7 @@ impl Balance {
     /// [`split_points`], with the shares cut by the learned fractions
     /// where their count is the one learned for (still aligned, each share
     /// at least one unit of `align`).
-    pub fn points(&self, n: usize, align: usize, min_share: usize) -> Vec<usize> {
+    pub fn points(&self, n: usize, align: usize, min_share: usize) -> PerShare<usize> {
         let even = split_points(n, align, min_share);
         let shares = even.len() - 1;
         if shares < 2 || self.fractions.len() != shares {
@@ -151,7 +158,7 @@ impl Balance {
         }
         let align = align.max(1);
         let units = n.div_ceil(align);
-        let mut points = vec![0];
+        let mut points: PerShare<usize> = smallvec![0];
         let mut sum = 0.0;
         for (k, f) in self.fractions[..shares - 1].iter().enumerate() {
             sum += f;
@@ -172,7 +179,7 @@ impl Balance {
         {
             return;
         }
-        let rates: Vec<f64> = points
+        let rates: PerShare<f64> = points
             .windows(2)
             .zip(seconds)
             .map(|(w, t)| (w[1] - w[0]) as f64 / t)
@@ -192,7 +199,7 @@ impl Balance {
 
 /// `s` cut at `points` (ascending, from 0 to `s.len()`): one piece between
 /// each two points.
-pub fn split_at_points<'a, T>(mut s: &'a mut [T], points: &[usize]) -> Vec<&'a mut [T]> {
+pub fn split_at_points<'a, T>(mut s: &'a mut [T], points: &[usize]) -> PerShare<&'a mut [T]> {
     assert!(
         points.first() == Some(&0) && points.last() == Some(&s.len()),
         "split points must run from 0 to the length"
@@ -539,7 +546,7 @@ mod tests {
         for shares in [1, 2, 3, 4, MAX_SIZE + 1] {
             for _ in 0..200 {
                 let r = map_shares(shares, |k| k * k);
-                assert_eq!(r, (0..shares).map(|k| k * k).collect::<Vec<_>>());
+                assert_eq!(r[..], (0..shares).map(|k| k * k).collect::<Vec<_>>()[..]);
             }
         }
     }
@@ -557,7 +564,7 @@ mod tests {
             });
             assert!(r.is_err(), "share {bad}'s panic was lost");
         }
-        assert_eq!(map_shares(2, |k| k + 1), vec![1, 2]);
+        assert_eq!(map_shares(2, |k| k + 1)[..], [1, 2]);
     }
 
     /// Two helpers' panics in one phase, with payloads whose drop panics
@@ -595,7 +602,7 @@ mod tests {
                 });
                 // the payload is a Bomb, from the caller or a helper
                 std::mem::forget(r.expect_err("the helpers' panics were lost"));
-                assert_eq!(map_shares(3, |k| 2 * k), vec![0, 2, 4]);
+                assert_eq!(map_shares(3, |k| 2 * k)[..], [0, 2, 4]);
             }
         });
     }
@@ -625,7 +632,7 @@ mod tests {
                                 .enumerate()
                                 .map(|(i, p)| (i, p + round))
                                 .collect();
-                            assert_eq!(r, want);
+                            assert_eq!(r[..], want[..]);
                         }
                     });
                 }
