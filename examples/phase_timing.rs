@@ -7,7 +7,6 @@
 //! (a quick loop for work on the kernel); it also prints a checksum of the
 //! particles and contacts after the timed steps, so a kernel change that alters a single bit
 //! of the trajectory shows.
-use shearband::physics::System;
 use shearband::store::codec;
 
 fn main() {
@@ -18,22 +17,9 @@ fn main() {
         .num_threads(2)
         .build()
         .unwrap();
-    let cached: Option<System> = cache
-        .as_ref()
-        .and_then(|path| std::fs::read(path).ok())
-        .and_then(|bytes| codec::decode(&bytes).ok());
-    let sys = match cached {
-        Some(s) if s.len() == n => s,
-        _ => {
-            let s = pool2
-                .install(|| shearband::bench::dense_glass_packing(n, 2e5, 0.5, 1))
-                .unwrap();
-            if let Some(path) = &cache {
-                std::fs::write(path, codec::encode(&s).unwrap()).unwrap();
-            }
-            s
-        }
-    };
+    let sys = pool2
+        .install(|| shearband::bench::cached_dense_glass_packing(n, cache.as_deref()))
+        .unwrap();
     println!(
         "N={n}: {} pairs in the list, {} touching, {} sliding",
         sys.neighbor_pairs(),

@@ -4,8 +4,6 @@
 //! Each allocation is a call into malloc and a free later, often on the
 //! other member's thread; the count is exact where a timing drowns in a
 //! VM's noise.
-use shearband::physics::System;
-use shearband::store::codec;
 use std::alloc::{GlobalAlloc, Layout, System as SystemAlloc};
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -41,14 +39,7 @@ fn main() {
     let mut args = std::env::args().skip(1);
     let n: usize = args.next().map(|s| s.parse().unwrap()).unwrap_or(1000);
     let cache = args.next();
-    let cached: Option<System> = cache
-        .as_ref()
-        .and_then(|path| std::fs::read(path).ok())
-        .and_then(|bytes| codec::decode(&bytes).ok());
-    let sys = match cached {
-        Some(s) if s.len() == n => s,
-        _ => shearband::bench::dense_glass_packing(n, 2e5, 0.5, 1).unwrap(),
-    };
+    let sys = shearband::bench::cached_dense_glass_packing(n, cache.as_deref()).unwrap();
     let steps = 1280; // ten time-step checks
     for threads in [1, 2] {
         let pool = rayon::ThreadPoolBuilder::new()

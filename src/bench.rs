@@ -81,6 +81,25 @@ pub fn dense_glass_packing(
     with_friction(&base, friction, pressure)
 }
 
+/// [`dense_glass_packing`] (200 kPa, mu = 0.5, seed 1) read back from
+/// `cache` where that file holds one of `n` spheres, else built and written
+/// there: the timing examples' quick loop for work on the kernel.
+pub fn cached_dense_glass_packing(n: usize, cache: Option<&str>) -> anyhow::Result<System> {
+    let cached: Option<System> = cache
+        .and_then(|path| std::fs::read(path).ok())
+        .and_then(|bytes| crate::store::codec::decode(&bytes).ok());
+    match cached {
+        Some(s) if s.len() == n => Ok(s),
+        _ => {
+            let s = dense_glass_packing(n, 2e5, 0.5, 1)?;
+            if let Some(path) = cache {
+                std::fs::write(path, crate::store::codec::encode(&s)?)?;
+            }
+            Ok(s)
+        }
+    }
+}
+
 /// The frictionless compression of [`dense_glass_packing`], loosely relaxed.
 pub fn compressed_glass_packing(n: usize, pressure: f64, seed: u64) -> anyhow::Result<System> {
     let spec = PackingSpec {

@@ -358,7 +358,7 @@ impl System {
         let p = &self.particles;
         let frictional = self.frictional();
         let bound = with_law!(self.law(), |law| omega2_upper_bound(
-            self.bound_contacts_of(&law),
+            self.bound_contacts_of(&law).map(|(_, _, c)| c),
             &p.inv_mass,
             &p.inv_inertia,
             frictional
@@ -405,12 +405,14 @@ impl System {
         Ok(())
     }
 
-    /// The touching contacts as the stability bound sees them, in the order
-    /// of [`Self::mode_contacts`]: no normals, nothing collected.
+    /// The touching contacts as the stability bound sees them: each one's
+    /// pair index, overlap (m) and [`BoundContact`], in pair order, with no
+    /// normal and nothing collected ([`Self::mode_contacts_of`] adds the
+    /// normals).
     fn bound_contacts_of<'a, L: ContactLaw>(
         &'a self,
         law: &'a L,
-    ) -> impl Iterator<Item = BoundContact> + 'a {
+    ) -> impl Iterator<Item = (usize, f64, BoundContact)> + 'a {
         let (nl, p) = (&self.neighbors, &self.particles);
         self.history
             .iter()
@@ -419,14 +421,15 @@ impl System {
             .map(move |(q, h)| {
                 let r_star = pair_r_star(nl, &p.radius, q);
                 let (i, j) = (nl.pair_i[q], nl.pair_j[q]);
-                BoundContact {
+                let contact = BoundContact {
                     i,
                     j,
                     arm_i: p.radius[i as usize] - 0.5 * h.delta,
                     arm_j: p.radius[j as usize] - 0.5 * h.delta,
                     k_n: law.normal_stiffness(r_star, h.delta),
                     k_t: law.tangential_stiffness(r_star, h.delta),
-                }
+                };
+                (q, h.delta, contact)
             })
     }
 
@@ -436,24 +439,18 @@ impl System {
     }
 
     fn mode_contacts_of<L: ContactLaw>(&self, law: &L) -> Vec<ModeContact> {
-        let (nl, p) = (&self.neighbors, &self.particles);
-        self.history
-            .iter()
-            .enumerate()
-            .filter(|(_, h)| h.delta > 0.0)
-            .map(|(q, h)| {
+        self.bound_contacts_of(law)
+            .map(|(q, delta, c)| {
                 let l = self.pair_branch(q);
-                let r_star = pair_r_star(nl, &p.radius, q);
-                let (i, j) = (nl.pair_i[q], nl.pair_j[q]);
                 ModeContact {
-                    i,
-                    j,
+                    i: c.i,
+                    j: c.j,
                     normal: l / l.norm(),
-                    delta: h.delta,
-                    arm_i: p.radius[i as usize] - 0.5 * h.delta,
-                    arm_j: p.radius[j as usize] - 0.5 * h.delta,
-                    k_n: law.normal_stiffness(r_star, h.delta),
-                    k_t: law.tangential_stiffness(r_star, h.delta),
+                    delta,
+                    arm_i: c.arm_i,
+                    arm_j: c.arm_j,
+                    k_n: c.k_n,
+                    k_t: c.k_t,
                 }
             })
             .collect()
