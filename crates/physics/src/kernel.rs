@@ -223,10 +223,17 @@ pub struct Scene<'a, L> {
     pub uniform_radius: Option<f64>,
 }
 
-/// The common radius, if all particles have one.
+/// The common radius, if all particles have one. Every force evaluation asks
+/// (the radii are the caller's to change): the comparisons run without a
+/// branch inside each run of 64, so they vectorize, where a test that stops
+/// at the first difference compared one radius a cycle (0.8 us of a step at
+/// N = 1000, on the caller alone while the team's other members wait).
 pub fn uniform_radius(radius: &[f64]) -> Option<f64> {
     let r = *radius.first()?;
-    radius.iter().all(|&x| x == r).then_some(r)
+    radius
+        .chunks(64)
+        .all(|run| run.iter().fold(true, |same, &x| same & (x == r)))
+        .then_some(r)
 }
 
 /// The part of the pair arrays one team member owns: pairs
@@ -560,8 +567,9 @@ unsafe fn chunk_body<L: ContactLaw, const UNIFORM: bool, V: Lanes>(
     bad
 }
 
-/// The first `valid` lanes of a block's row into `dst` (a whole block in one
-/// fixed-size copy, which compiles to vector moves, not a call).
+/// The first `valid` lanes of a block's row into `dst`. A whole row (512
+/// bytes) compiles to a call of libc's `memcpy`; copies in register moves
+/// instead took the same share of a step (docs/performance.md, 2026-12-25).
 #[inline(always)]
 fn copy_lanes(dst: &mut [f64], src: &[f64; LANES], valid: usize) {
     if valid == LANES {
@@ -1057,6 +1065,22 @@ mod tests {
     use crate::rng::SplitMix64;
     use crate::simd::{Isa, LIMIT_TEST_LOCK, detected, set_isa_limit};
     use nalgebra::Matrix3;
+
+    /// One radius anywhere unlike the rest (in the first run of 64, at a
+    /// run's edge, in a short last run), or a NaN, makes the radii not
+    /// uniform.
+    #[test]
+    fn uniform_radius_finds_any_radius_unlike_the_first() {
+        assert_eq!(uniform_radius(&[]), None);
+        assert_eq!(uniform_radius(&[2.5e-4; 130]), Some(2.5e-4));
+        for odd in [1, 63, 64, 127, 128, 129] {
+            let mut radius = vec![1e-4; 130];
+            radius[odd] = 1.0000000000000002e-4;
+            assert_eq!(uniform_radius(&radius), None, "radius {odd} differs");
+            radius[odd] = f64::NAN;
+            assert_eq!(uniform_radius(&radius), None, "radius {odd} is NaN");
+        }
+    }
 
     /// A dense random scene: polydisperse spheres at random places in a
     /// sheared cell (so overlaps reach far beyond any physical packing),
