@@ -1005,6 +1005,10 @@ impl System {
             .zip(team::split_at_points(&mut self.output, &points))
             .zip(stress)
             .collect();
+        // each share is timed to its end from the phase's start (see
+        // `team::Balance`: cuts learned from those times even out when the
+        // shares end, which is what the caller waits for)
+        let phase_start = Instant::now();
         let results = team::map_pieces(pieces, |k, (((tangential, delta), output), stress)| {
             let pairs = PairsMut {
                 first: points[k],
@@ -1013,9 +1017,8 @@ impl System {
                 output,
                 stress,
             };
-            let start = Instant::now();
             let bad = kernel::evaluate_chunk(&scene, pairs);
-            (bad, start.elapsed().as_secs_f64())
+            (bad, phase_start.elapsed().as_secs_f64())
         });
         let seconds: PerShare<f64> = results.iter().map(|r| r.1).collect();
         self.pair_balance.learn(&points, &seconds);
@@ -1103,10 +1106,11 @@ impl System {
             .zip(team::split_at_points(&mut p.spin, &points))
             .zip(team::split_at_points(&mut p.position, &points))
             .collect();
+        // timed to each share's end from the phase's start, as the pairs are
+        let phase_start = Instant::now();
         let results = team::map_pieces(
             pieces,
             |k, ((((force, torque), velocity), spin), position)| {
-                let start = Instant::now();
                 let first = points[k];
                 let mine = gather::ParticlesMut {
                     force: &mut *force,
@@ -1132,7 +1136,7 @@ impl System {
                     frictional: FRICTIONAL,
                 };
                 let max2 = integrate::kick_drift(&drift, 0, position, velocity, spin);
-                (bad, max2, start.elapsed().as_secs_f64())
+                (bad, max2, phase_start.elapsed().as_secs_f64())
             },
         );
         if drift_dt.is_some() {

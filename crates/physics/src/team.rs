@@ -131,6 +131,16 @@ pub fn split_points(n: usize, align: usize, min_share: usize) -> PerShare<usize>
 /// for the slower member in each phase (N = 1000 on two threads: 83 against
 /// 59 us a step in the pair phase, 23 against 38 in the gather).
 ///
+/// The time to learn from is each share's end, counted from the phase's
+/// start on the caller. A helper starts its share a few cache-line
+/// transfers after the caller starts its own (the phase word, the job, the
+/// claim), so its own duration alone would leave the caller waiting for
+/// that delay every phase; at the fixed point of [`Balance::learn`] the
+/// times it learns from are equal, so the shares then end together. Where
+/// the shares ran one after another (a caller running alone), those times
+/// hold the earlier shares' too: the cuts then move, which costs nothing
+/// there, and settle again once the team runs the phases.
+///
 /// Where the cuts lie never changes a result (a share's results do not
 /// depend on where it starts or ends), only how long the phase takes; so
 /// it is no part of a checkpoint.
@@ -171,7 +181,8 @@ impl Balance {
         points
     }
 
-    /// Learn from one phase: the shares cut at `points` took `seconds`.
+    /// Learn from one phase: the shares cut at `points` ended `seconds`
+    /// after it started.
     /// Each share's rate (items a second) sets its next fraction.
     pub fn learn(&mut self, points: &[usize], seconds: &[f64]) {
         let shares = points.len() - 1;
@@ -538,6 +549,39 @@ mod tests {
             }
             balance.learn(&lopsided, &[1.0, 1.0]);
             assert_eq!(balance.points(n, align, 1), lopsided);
+        });
+    }
+
+    /// Timed from the phase's start, a share that starts late (a helper,
+    /// a few cache-line transfers after the caller) gets less work, so that
+    /// the shares end together rather than the caller waiting for the
+    /// delay every phase.
+    #[test]
+    fn a_balance_of_end_times_lets_the_shares_end_together() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let (n, align) = (4000, 8);
+            // items a second, and when each share starts (s)
+            let (speed, start) = ([1e7, 1e7], [0.0, 50e-6]);
+            let ends = |points: &[usize]| -> Vec<f64> {
+                (0..2)
+                    .map(|k| start[k] + (points[k + 1] - points[k]) as f64 / speed[k])
+                    .collect()
+            };
+            let mut balance = Balance::default();
+            for _ in 0..200 {
+                let points = balance.points(n, align, 1);
+                balance.learn(&points, &ends(&points));
+            }
+            let points = balance.points(n, align, 1);
+            let end = ends(&points);
+            // within one aligned unit of work (0.8 us) of each other, the
+            // late share with 250 items fewer
+            assert!((end[0] - end[1]).abs() <= align as f64 / 1e7, "{end:?}");
+            assert!(points[1].abs_diff(2250) <= align, "{points:?}");
         });
     }
 
