@@ -578,8 +578,8 @@ mod tests {
             }
             let points = balance.points(n, align, 1);
             let end = ends(&points);
-            // within one aligned unit of work (0.8 us) of each other, the
-            // late share with 250 items fewer
+            // within one aligned unit of work (8 items, 0.8 us) of each
+            // other, the late share with 1750 of the 4000 items
             assert!((end[0] - end[1]).abs() <= align as f64 / 1e7, "{end:?}");
             assert!(points[1].abs_diff(2250) <= align, "{points:?}");
         });
