@@ -309,6 +309,168 @@ unsafe fn slip_body<L: ContactLaw>(
     }
 }
 
+/// [`omega2_upper_bound`](crate::stability::omega2_upper_bound) of the
+/// touching pairs (rad^2/s^2), to the bit: each pair's four terms in the
+/// operations of that function, then each particle's sums in list order
+/// (a pair apart adds zeros, which leaves a sum of nonnegative terms as it
+/// is). The time-step check runs it on the caller every 128 steps; written
+/// contact by contact through an iterator, its six square roots a pair in
+/// series took as long as half a step.
+pub fn omega2_bound<L: ContactLaw>(
+    view: &PairView,
+    law: &L,
+    inv_mass: &[f64],
+    inv_inertia: &[f64],
+    rotations: bool,
+) -> f64 {
+    let pairs = view.delta.len();
+    view.check(&(0..pairs));
+    let n = view.position.len();
+    assert!(
+        inv_mass.len() == n && inv_inertia.len() == n,
+        "particle arrays disagree"
+    );
+    match (simd::active(), rotations) {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU has the features the copy was built for; checked above.
+        (Isa::Avx512, true) => unsafe { bound_avx512::<true, L>(view, law, inv_mass, inv_inertia) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        (Isa::Avx512, false) => unsafe {
+            bound_avx512::<false, L>(view, law, inv_mass, inv_inertia)
+        },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        (Isa::Avx2, true) => unsafe { bound_avx2::<true, L>(view, law, inv_mass, inv_inertia) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        (Isa::Avx2, false) => unsafe { bound_avx2::<false, L>(view, law, inv_mass, inv_inertia) },
+        // SAFETY: checked above.
+        (_, true) => unsafe { bound_body::<true, L>(view, law, inv_mass, inv_inertia) },
+        // SAFETY: as above.
+        (_, false) => unsafe { bound_body::<false, L>(view, law, inv_mass, inv_inertia) },
+    }
+}
+
+/// # Safety
+/// The CPU has AVX-512F; all pairs passed the view's check, and the mass
+/// arrays have an entry per particle.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn bound_avx512<const ROTATIONS: bool, L: ContactLaw>(
+    view: &PairView,
+    law: &L,
+    inv_mass: &[f64],
+    inv_inertia: &[f64],
+) -> f64 {
+    // SAFETY: the caller's promise
+    unsafe { bound_body::<ROTATIONS, L>(view, law, inv_mass, inv_inertia) }
+}
+
+/// # Safety
+/// The CPU has AVX2; all pairs passed the view's check, and the mass arrays
+/// have an entry per particle.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn bound_avx2<const ROTATIONS: bool, L: ContactLaw>(
+    view: &PairView,
+    law: &L,
+    inv_mass: &[f64],
+    inv_inertia: &[f64],
+) -> f64 {
+    // SAFETY: the caller's promise
+    unsafe { bound_body::<ROTATIONS, L>(view, law, inv_mass, inv_inertia) }
+}
+
+/// # Safety
+/// All pairs passed the view's check, and the mass arrays have an entry per
+/// particle.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // lane loops index rows of lanes
+unsafe fn bound_body<const ROTATIONS: bool, L: ContactLaw>(
+    view: &PairView,
+    law: &L,
+    inv_mass: &[f64],
+    inv_inertia: &[f64],
+) -> f64 {
+    let (nl, radius) = (view.neighbors, view.radius);
+    let n = inv_mass.len();
+    let pairs = view.delta.len();
+    let mut translation = vec![0.0f64; n];
+    let mut rotation = vec![0.0f64; n];
+    // a block's inputs, one row of lanes each (gathered first, so that the
+    // arithmetic runs on rows and vectorizes): the overlap, then the radius,
+    // inverse mass and inverse inertia of i and of j
+    let mut inputs = [[0.0f64; BLOCK]; 7];
+    // its terms S_c sqrt(lambda_b), one row per block b (the translation of
+    // i, of j, the rotation of i, of j); zeros for a pair apart
+    let mut terms = [[0.0f64; BLOCK]; 4];
+    for start in (0..pairs).step_by(BLOCK) {
+        let count = BLOCK.min(pairs - start);
+        for lane in 0..count {
+            let p = start + lane;
+            // SAFETY: p < pairs, and the pair's particles exist (the
+            // caller's promise)
+            unsafe {
+                let i = *nl.pair_i.get_unchecked(p) as usize;
+                let j = *nl.pair_j.get_unchecked(p) as usize;
+                inputs[0][lane] = *view.delta.get_unchecked(p);
+                inputs[1][lane] = *radius.get_unchecked(i);
+                inputs[2][lane] = *radius.get_unchecked(j);
+                inputs[3][lane] = *inv_mass.get_unchecked(i);
+                inputs[4][lane] = *inv_mass.get_unchecked(j);
+                inputs[5][lane] = *inv_inertia.get_unchecked(i);
+                inputs[6][lane] = *inv_inertia.get_unchecked(j);
+            }
+        }
+        for lane in 0..BLOCK {
+            // (named one by one: the vectorizer takes only innermost loops)
+            let (delta, ri, rj) = (inputs[0][lane], inputs[1][lane], inputs[2][lane]);
+            let (mi, mj) = (inputs[3][lane], inputs[4][lane]);
+            let (ii, ij) = (inputs[5][lane], inputs[6][lane]);
+            let r_star = effective_radius(ri, rj);
+            let (k_n, k_t) = (
+                law.normal_stiffness(r_star, delta),
+                law.tangential_stiffness(r_star, delta),
+            );
+            let k = k_n.max(k_t);
+            let (ti, tj) = ((k * mi).sqrt(), (k * mj).sqrt());
+            let (wi, wj) = if ROTATIONS {
+                (
+                    (k_t * ii).sqrt() * (ri - 0.5 * delta),
+                    (k_t * ij).sqrt() * (rj - 0.5 * delta),
+                )
+            } else {
+                (0.0, 0.0)
+            };
+            let s = ti + tj + wi + wj;
+            let touching = delta > 0.0;
+            let term = |t: f64| if touching { s * t } else { 0.0 };
+            terms[0][lane] = term(ti);
+            terms[1][lane] = term(tj);
+            terms[2][lane] = term(wi);
+            terms[3][lane] = term(wj);
+        }
+        for lane in 0..count {
+            let p = start + lane;
+            // SAFETY: as above
+            unsafe {
+                let i = *nl.pair_i.get_unchecked(p) as usize;
+                let j = *nl.pair_j.get_unchecked(p) as usize;
+                *translation.get_unchecked_mut(i) += terms[0][lane];
+                *translation.get_unchecked_mut(j) += terms[1][lane];
+                *rotation.get_unchecked_mut(i) += terms[2][lane];
+                *rotation.get_unchecked_mut(j) += terms[3][lane];
+            }
+        }
+    }
+    translation
+        .iter()
+        .chain(&rotation)
+        .cloned()
+        .fold(0.0, f64::max)
+}
+
 #[cfg(test)]
 mod tests {
     //! Each pass against its per-pair formula applied pair by pair with
@@ -319,6 +481,7 @@ mod tests {
     use crate::rng::SplitMix64;
     use crate::simd::{LIMIT_TEST_LOCK, detected, set_isa_limit};
     use crate::soa::Vec3s;
+    use crate::stability::{BoundContact, omega2_upper_bound};
     use crate::stress::pair_stress;
 
     struct Scene {
@@ -424,6 +587,60 @@ mod tests {
                     if range.len() > 100 && frictional {
                         assert!(expected.1.norm() > 0.0 && expected.0.norm() > 0.0);
                     }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_stability_bound_has_the_bits_of_the_contact_by_contact_one() {
+        let frictional = HertzMindlin {
+            e_star: 3.5e10,
+            g_star: 1.5e10,
+            friction: 0.5,
+            damping: None,
+            variant: TangentialVariant::Rescale,
+        };
+        let frictionless = HertzMindlin {
+            friction: 0.0,
+            ..frictional
+        };
+        for seed in 1..4 {
+            let s = scene(seed);
+            let mut rng = SplitMix64::new(seed + 100);
+            // unlike masses and inertias, so that a mixed-up index shows
+            let inv_mass: Vec<f64> = (0..s.radius.len())
+                .map(|_| 1e8 * (0.5 + rng.uniform()))
+                .collect();
+            let inv_inertia: Vec<f64> = inv_mass
+                .iter()
+                .map(|m| m * 1e9 * (0.5 + rng.uniform()))
+                .collect();
+            for (law, rotations) in [(frictional, true), (frictionless, false)] {
+                let touching = (0..s.nl.len()).filter(|&p| s.delta[p] > 0.0).map(|p| {
+                    let (i, j) = (s.nl.pair_i[p] as usize, s.nl.pair_j[p] as usize);
+                    let r_star = effective_radius(s.radius[i], s.radius[j]);
+                    BoundContact {
+                        i: i as u32,
+                        j: j as u32,
+                        arm_i: s.radius[i] - 0.5 * s.delta[p],
+                        arm_j: s.radius[j] - 0.5 * s.delta[p],
+                        k_n: law.normal_stiffness(r_star, s.delta[p]),
+                        k_t: law.tangential_stiffness(r_star, s.delta[p]),
+                    }
+                });
+                let expected = omega2_upper_bound(touching, &inv_mass, &inv_inertia, rotations);
+                assert!(expected > 0.0 && expected.is_finite());
+                let _only_us = LIMIT_TEST_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+                for isa in isas() {
+                    set_isa_limit(isa);
+                    let got = omega2_bound(&view(&s), &law, &inv_mass, &inv_inertia, rotations);
+                    set_isa_limit(Isa::Avx512);
+                    assert_eq!(
+                        got.to_bits(),
+                        expected.to_bits(),
+                        "{isa:?} {got} {expected}"
+                    );
                 }
             }
         }

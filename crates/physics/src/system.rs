@@ -23,7 +23,7 @@ use super::pair_passes::{self, PairView};
 use super::par::{chunked_sum, sum_of_chunks, sum_of_partials};
 use super::particles::Particles;
 use super::simd::{self, Isa};
-use super::stability::{BoundContact, ModeContact, max_omega2, omega2_upper_bound};
+use super::stability::{BoundContact, ModeContact, max_omega2};
 use super::stress::{STRESS_CHUNK, Stress, StressSums};
 use super::team::{self, PerShare};
 use nalgebra::{Matrix3, Vector3};
@@ -151,9 +151,38 @@ struct StabilityCheck {
     /// contacts.
     contacts: usize,
     mean_overlap: f64,
-    /// Check at the next step (a new system, a rebuild, a larger dt, a
-    /// change of friction).
+    /// What the last check passed its time step with, while its contacts
+    /// last: a larger time step that this also clears needs no new pass
+    /// before the next periodic check (FIRE raises its step a little after
+    /// each restart, and checking each raise ran a pass in a fifth of its
+    /// steps). A rebuild or a change of friction drops it.
+    cleared: Option<Clearance>,
+    /// Check at the next step (a new system, a rebuild, a larger dt than
+    /// the last check cleared, a change of friction).
     due: bool,
+}
+
+/// The omega_max^2 (rad^2/s^2) that a check's time step passed against,
+/// and which test it passed: the one-pass bound, or the estimate.
+#[derive(Debug, Clone, Copy)]
+enum Clearance {
+    Bound(f64),
+    Estimate(f64),
+}
+
+impl Clearance {
+    /// Whether `dt` passes the test this clearance came from (the same
+    /// comparison as [`System::check_time_step`]'s, NaN included).
+    fn clears(self, dt: f64) -> bool {
+        match self {
+            Clearance::Bound(w2) => dt * dt * w2 <= 4.0,
+            // a NaN estimate clears, as it always has (the state's own
+            // checks name a non-finite state)
+            Clearance::Estimate(w2) => {
+                (dt * w2.sqrt()).partial_cmp(&2.0) != Some(std::cmp::Ordering::Greater)
+            }
+        }
+    }
 }
 
 impl Default for StabilityCheck {
@@ -163,6 +192,7 @@ impl Default for StabilityCheck {
             omega2: None,
             contacts: 0,
             mean_overlap: 0.0,
+            cleared: None,
             due: true,
         }
     }
@@ -295,6 +325,7 @@ impl System {
         self.friction = friction;
         // the stiffest mode is a rotational one only with friction
         self.stability.omega2 = None;
+        self.stability.cleared = None;
         self.stability.due = true;
         if !self.frictional() {
             self.history.tangential.fill_zero();
@@ -310,7 +341,7 @@ impl System {
     pub fn set_dt(&mut self, dt: f64) -> Result<(), PhysicsError> {
         let t_r = self.rayleigh_time();
         check("dt", dt, dt > 0.0 && dt <= t_r, "must lie in (0, t_R] s")?;
-        if dt > self.dt {
+        if dt > self.dt && !self.stability.cleared.is_some_and(|c| c.clears(dt)) {
             self.stability.due = true;
         }
         self.dt = dt;
@@ -352,18 +383,22 @@ impl System {
     /// `stepper` names the step in the message. A rigorous upper bound on
     /// omega_max (one pass over the contacts) clears most steps; only above it
     /// is omega_max estimated, and the estimate is kept until the contacts
-    /// have changed by 10% in number or 20% in mean overlap.
+    /// have changed by 10% in number or 20% in mean overlap. What it passed
+    /// against also clears a larger step of [`Self::set_dt`] until the next
+    /// rebuild or periodic check.
     pub fn check_time_step(&mut self, dt: f64, stepper: &'static str) -> Result<(), PhysicsError> {
         self.stability.due = false;
         let p = &self.particles;
         let frictional = self.frictional();
-        let bound = with_law!(self.law(), |law| omega2_upper_bound(
-            self.bound_contacts_of(&law).map(|(_, _, c)| c),
+        let bound = with_law!(self.law(), |law| pair_passes::omega2_bound(
+            &self.pair_view(),
+            &law,
             &p.inv_mass,
             &p.inv_inertia,
             frictional
         ));
-        if dt * dt * bound <= 4.0 {
+        if Clearance::Bound(bound).clears(dt) {
+            self.stability.cleared = Some(Clearance::Bound(bound));
             return Ok(());
         }
         let contacts = self.mode_contacts();
@@ -388,12 +423,14 @@ impl System {
                     omega2: Some(w2),
                     contacts: count,
                     mean_overlap: mean,
+                    cleared: None,
                     due: false,
                 };
                 w2
             }
         };
-        if dt * omega2.sqrt() > 2.0 {
+        if !Clearance::Estimate(omega2).clears(dt) {
+            self.stability.cleared = None;
             let t_r = self.rayleigh_time();
             return Err(PhysicsError::UnstableTimeStep {
                 step: self.step,
@@ -402,6 +439,7 @@ impl System {
                 limit_fraction: 2.0 / omega2.sqrt() / t_r,
             });
         }
+        self.stability.cleared = Some(Clearance::Estimate(omega2));
         Ok(())
     }
 
@@ -517,8 +555,8 @@ impl System {
 
     /// One velocity-Verlet step of length dt. Fails before moving anything if
     /// dt exceeds the stability limit of the contacts (checked on the first
-    /// step, after each neighbour rebuild or increase of dt, and every
-    /// 128 steps).
+    /// step, after each neighbour rebuild or increase of dt beyond what the
+    /// last check cleared, and every 128 steps).
     pub fn step(&mut self) -> Result<(), PhysicsError> {
         let dt = self.dt;
         self.check_time_step_if_due(dt)?;
@@ -630,7 +668,8 @@ impl System {
     }
 
     /// [`Self::check_time_step`] where [`Self::step`] would run it: after a
-    /// neighbour rebuild or a change of dt, and every 128 steps.
+    /// neighbour rebuild or an increase of dt beyond what the last check
+    /// cleared, and every 128 steps.
     fn check_time_step_if_due(&mut self, dt: f64) -> Result<(), PhysicsError> {
         if self.stability.due || self.step.is_multiple_of(STABILITY_INTERVAL) {
             self.check_time_step(dt, "velocity-Verlet")?;
@@ -1221,6 +1260,7 @@ impl System {
         self.neighbors = fresh;
         self.history = history;
         self.output = output;
+        self.stability.cleared = None;
         self.stability.due = true;
         Ok(())
     }
@@ -1408,8 +1448,17 @@ mod validate_tests {
     use crate::cell::Cell;
 
     fn small() -> System {
+        let mut system = lattice(2.05);
+        system.particles.velocity[5] = Vector3::new(1e-3, 0.0, 0.0);
+        system.run(20).unwrap();
+        system
+    }
+
+    /// 64 glass spheres of R = 0.1 mm on a jittered cubic lattice of
+    /// `spacing` radii.
+    pub(super) fn lattice(spacing: f64) -> System {
         let r = 1e-4;
-        let a = 2.05 * r;
+        let a = spacing * r;
         let k = 4;
         let mut s = Vec::new();
         for x in 0..k {
@@ -1427,11 +1476,7 @@ mod validate_tests {
         let radius = vec![r; s.len()];
         let p = Particles::new(s, radius, &Material::GLASS).unwrap();
         let cell = Cell::cubic(a * k as f64).unwrap();
-        let mut system =
-            System::new(cell, p, Material::GLASS, 0.5, EngineParams::default()).unwrap();
-        system.particles.velocity[5] = Vector3::new(1e-3, 0.0, 0.0);
-        system.run(20).unwrap();
-        system
+        System::new(cell, p, Material::GLASS, 0.5, EngineParams::default()).unwrap()
     }
 
     /// The cell with matrix `field` scaled by `factor` (its fields are
@@ -1583,5 +1628,56 @@ mod validate_tests {
             edit(&mut s, n, pairs);
             refused(&s, what, needle);
         }
+    }
+}
+
+#[cfg(test)]
+mod time_step_tests {
+    use super::validate_tests::lattice;
+    use super::*;
+
+    /// FIRE lowers its step at each restart and raises it again: a raise
+    /// back within what the last check cleared needs no new pass, one beyond
+    /// it is checked at the next step, and a rebuild or a change of friction
+    /// drops what was cleared.
+    #[test]
+    fn a_raised_time_step_is_checked_again_only_beyond_what_the_last_check_cleared() {
+        // 2% overlaps: the stability limit lies below t_R
+        let mut s = lattice(1.98);
+        let dt = s.dt();
+        s.step().unwrap();
+        let cleared = s.stability.cleared.expect("the first step's check");
+        let Clearance::Bound(bound) = cleared else {
+            panic!("the one-pass bound clears the default step: {cleared:?}")
+        };
+        assert!(cleared.clears(dt) && !s.stability.due);
+        s.set_dt(0.5 * dt).unwrap();
+        s.set_dt(dt).unwrap();
+        assert!(!s.stability.due, "raised back within what was cleared");
+        s.run(3).unwrap();
+
+        // just past the largest step the bound clears
+        let beyond = 1.01 * 2.0 / bound.sqrt();
+        assert!(beyond > dt && beyond < s.rayleigh_time(), "{beyond:e}");
+        s.set_dt(beyond).unwrap();
+        assert!(s.stability.due, "raised past what was cleared");
+        // the estimate now decides, on the contacts of this step
+        let stable = beyond <= s.stable_time_step();
+        assert_eq!(
+            s.step().is_ok(),
+            stable,
+            "{beyond:e} against {:e}",
+            s.stable_time_step()
+        );
+        assert!(!s.stability.due);
+
+        s.set_dt(dt).unwrap();
+        s.check_time_step(dt, "test").unwrap();
+        assert!(s.stability.cleared.is_some());
+        s.rebuild_neighbors().unwrap();
+        assert!(s.stability.cleared.is_none() && s.stability.due);
+        s.check_time_step(dt, "test").unwrap();
+        s.set_friction(0.0).unwrap();
+        assert!(s.stability.cleared.is_none() && s.stability.due);
     }
 }
