@@ -1,7 +1,8 @@
 //! The passes over the pair list besides the force kernel: the contact part
-//! of the stress, and the affine slip a strain increment gives each contact.
-//! A relaxation under a stress servo runs both every iteration, so they cost
-//! as much as the force evaluation when written pair by pair with branches.
+//! of the stress, the affine slip a strain increment gives each contact, and
+//! the time-step check's one-pass bound on omega_max^2. A relaxation under a
+//! stress servo runs the first two every iteration, so they cost as much as
+//! the force evaluation when written pair by pair with branches.
 //!
 //! Here each pass takes its pairs in blocks of [`BLOCK`] with no branch per
 //! pair, so that the compiler vectorizes it (in a copy built for AVX2 and
@@ -310,12 +311,8 @@ unsafe fn slip_body<L: ContactLaw>(
 }
 
 /// [`omega2_upper_bound`](crate::stability::omega2_upper_bound) of the
-/// touching pairs (rad^2/s^2), to the bit: each pair's four terms in the
-/// operations of that function, then each particle's sums in list order
-/// (a pair apart adds zeros, which leaves a sum of nonnegative terms as it
-/// is). The time-step check runs it on the caller every 128 steps; written
-/// contact by contact through an iterator, its six square roots a pair in
-/// series took as long as half a step.
+/// touching pairs (rad^2/s^2), to the bit: the largest of
+/// [`omega2_bound_sums`].
 pub fn omega2_bound<L: ContactLaw>(
     view: &PairView,
     law: &L,
@@ -323,6 +320,36 @@ pub fn omega2_bound<L: ContactLaw>(
     inv_inertia: &[f64],
     rotations: bool,
 ) -> f64 {
+    let (translation, rotation) = omega2_bound_sums(view, law, inv_mass, inv_inertia, rotations);
+    largest(&translation, &rotation)
+}
+
+/// The largest of the sums, as [`omega2_upper_bound`](crate::stability::omega2_upper_bound) takes it.
+fn largest(translation: &[f64], rotation: &[f64]) -> f64 {
+    translation
+        .iter()
+        .chain(rotation)
+        .cloned()
+        .fold(0.0, f64::max)
+}
+
+/// Each particle's sums of the bound's terms over its touching pairs, for
+/// its translation and its rotation, with the bits of
+/// [`omega2_bound_sums`](crate::stability::omega2_bound_sums): each pair's
+/// four terms in the operations of that function, then added to the sums
+/// in list order. A pair apart adds +0.0, which leaves any sum as it is
+/// but -0.0, and a sum from +0.0 never is -0.0. The time-step check runs
+/// this on the caller (on the first step, after a rebuild or a raise of dt
+/// past what the last check cleared, and every 128 steps); written contact
+/// by contact through an iterator, its six square roots a pair in series
+/// took about as long as a one-thread step.
+pub fn omega2_bound_sums<L: ContactLaw>(
+    view: &PairView,
+    law: &L,
+    inv_mass: &[f64],
+    inv_inertia: &[f64],
+    rotations: bool,
+) -> (Vec<f64>, Vec<f64>) {
     let pairs = view.delta.len();
     view.check(&(0..pairs));
     let n = view.position.len();
@@ -362,7 +389,7 @@ unsafe fn bound_avx512<const ROTATIONS: bool, L: ContactLaw>(
     law: &L,
     inv_mass: &[f64],
     inv_inertia: &[f64],
-) -> f64 {
+) -> (Vec<f64>, Vec<f64>) {
     // SAFETY: the caller's promise
     unsafe { bound_body::<ROTATIONS, L>(view, law, inv_mass, inv_inertia) }
 }
@@ -377,7 +404,7 @@ unsafe fn bound_avx2<const ROTATIONS: bool, L: ContactLaw>(
     law: &L,
     inv_mass: &[f64],
     inv_inertia: &[f64],
-) -> f64 {
+) -> (Vec<f64>, Vec<f64>) {
     // SAFETY: the caller's promise
     unsafe { bound_body::<ROTATIONS, L>(view, law, inv_mass, inv_inertia) }
 }
@@ -392,7 +419,7 @@ unsafe fn bound_body<const ROTATIONS: bool, L: ContactLaw>(
     law: &L,
     inv_mass: &[f64],
     inv_inertia: &[f64],
-) -> f64 {
+) -> (Vec<f64>, Vec<f64>) {
     let (nl, radius) = (view.neighbors, view.radius);
     let n = inv_mass.len();
     let pairs = view.delta.len();
@@ -464,11 +491,7 @@ unsafe fn bound_body<const ROTATIONS: bool, L: ContactLaw>(
             }
         }
     }
-    translation
-        .iter()
-        .chain(&rotation)
-        .cloned()
-        .fold(0.0, f64::max)
+    (translation, rotation)
 }
 
 #[cfg(test)]
@@ -481,7 +504,7 @@ mod tests {
     use crate::rng::SplitMix64;
     use crate::simd::{LIMIT_TEST_LOCK, detected, set_isa_limit};
     use crate::soa::Vec3s;
-    use crate::stability::{BoundContact, omega2_upper_bound};
+    use crate::stability::{self, BoundContact, omega2_upper_bound};
     use crate::stress::pair_stress;
 
     struct Scene {
@@ -592,6 +615,11 @@ mod tests {
         }
     }
 
+    /// Each particle's sums, and their largest, on every instruction set,
+    /// over whole lists (whose last blocks are partial) and the first 1, 63,
+    /// 64, 65 and 130 pairs; unlike masses and inertias show a mixed-up
+    /// index, and the NaN overlap of pair 77 would turn its particles' sums
+    /// to NaN if it counted as touching.
     #[test]
     fn the_stability_bound_has_the_bits_of_the_contact_by_contact_one() {
         let frictional = HertzMindlin {
@@ -605,42 +633,63 @@ mod tests {
             friction: 0.0,
             ..frictional
         };
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         for seed in 1..4 {
-            let s = scene(seed);
+            let whole = scene(seed);
             let mut rng = SplitMix64::new(seed + 100);
-            // unlike masses and inertias, so that a mixed-up index shows
-            let inv_mass: Vec<f64> = (0..s.radius.len())
+            let inv_mass: Vec<f64> = (0..whole.radius.len())
                 .map(|_| 1e8 * (0.5 + rng.uniform()))
                 .collect();
             let inv_inertia: Vec<f64> = inv_mass
                 .iter()
                 .map(|m| m * 1e9 * (0.5 + rng.uniform()))
                 .collect();
-            for (law, rotations) in [(frictional, true), (frictionless, false)] {
-                let touching = (0..s.nl.len()).filter(|&p| s.delta[p] > 0.0).map(|p| {
-                    let (i, j) = (s.nl.pair_i[p] as usize, s.nl.pair_j[p] as usize);
-                    let r_star = effective_radius(s.radius[i], s.radius[j]);
-                    BoundContact {
-                        i: i as u32,
-                        j: j as u32,
-                        arm_i: s.radius[i] - 0.5 * s.delta[p],
-                        arm_j: s.radius[j] - 0.5 * s.delta[p],
-                        k_n: law.normal_stiffness(r_star, s.delta[p]),
-                        k_t: law.tangential_stiffness(r_star, s.delta[p]),
-                    }
-                });
-                let expected = omega2_upper_bound(touching, &inv_mass, &inv_inertia, rotations);
-                assert!(expected > 0.0 && expected.is_finite());
-                let _only_us = LIMIT_TEST_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-                for isa in isas() {
-                    set_isa_limit(isa);
-                    let got = omega2_bound(&view(&s), &law, &inv_mass, &inv_inertia, rotations);
-                    set_isa_limit(Isa::Avx512);
-                    assert_eq!(
-                        got.to_bits(),
-                        expected.to_bits(),
-                        "{isa:?} {got} {expected}"
+            for pairs in [whole.nl.len(), 1, 63, 64, 65, 130] {
+                let mut nl = whole.nl.clone();
+                nl.pair_i.truncate(pairs);
+                nl.pair_j.truncate(pairs);
+                let delta = &whole.delta[..pairs];
+                let view = PairView {
+                    neighbors: &nl,
+                    delta,
+                    ..view(&whole)
+                };
+                for (law, rotations) in [(frictional, true), (frictionless, false)] {
+                    let touching = (0..pairs).filter(|&p| delta[p] > 0.0).map(|p| {
+                        let (i, j) = (nl.pair_i[p] as usize, nl.pair_j[p] as usize);
+                        let r_star = effective_radius(whole.radius[i], whole.radius[j]);
+                        BoundContact {
+                            i: i as u32,
+                            j: j as u32,
+                            arm_i: whole.radius[i] - 0.5 * delta[p],
+                            arm_j: whole.radius[j] - 0.5 * delta[p],
+                            k_n: law.normal_stiffness(r_star, delta[p]),
+                            k_t: law.tangential_stiffness(r_star, delta[p]),
+                        }
+                    });
+                    let (t, r) = stability::omega2_bound_sums(
+                        touching.clone(),
+                        &inv_mass,
+                        &inv_inertia,
+                        rotations,
                     );
+                    let largest = omega2_upper_bound(touching, &inv_mass, &inv_inertia, rotations);
+                    // (pair 0 is apart: one pair has no touching contact)
+                    assert!(largest.is_finite() && (pairs == 1 || largest > 0.0));
+                    assert!(t.iter().chain(&r).all(|x| x.is_finite()));
+                    let _only_us = LIMIT_TEST_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+                    for isa in isas() {
+                        set_isa_limit(isa);
+                        let got =
+                            omega2_bound_sums(&view, &law, &inv_mass, &inv_inertia, rotations);
+                        let got_largest =
+                            omega2_bound(&view, &law, &inv_mass, &inv_inertia, rotations);
+                        set_isa_limit(Isa::Avx512);
+                        let what = format!("{isa:?}, seed {seed}, {pairs} pairs");
+                        assert_eq!(bits(&got.0), bits(&t), "translation, {what}");
+                        assert_eq!(bits(&got.1), bits(&r), "rotation, {what}");
+                        assert_eq!(got_largest.to_bits(), largest.to_bits(), "{what}");
+                    }
                 }
             }
         }

@@ -91,6 +91,23 @@ pub fn omega2_upper_bound(
     inv_inertia: &[f64],
     rotations: bool,
 ) -> f64 {
+    let (translation, rotation) = omega2_bound_sums(contacts, inv_mass, inv_inertia, rotations);
+    translation
+        .iter()
+        .chain(&rotation)
+        .cloned()
+        .fold(0.0, f64::max)
+}
+
+/// The sums of [`omega2_upper_bound`] for each particle's translation and
+/// rotation: sum over its contacts of S_c sqrt(lambda_b), in the contacts'
+/// order.
+pub fn omega2_bound_sums(
+    contacts: impl IntoIterator<Item = BoundContact>,
+    inv_mass: &[f64],
+    inv_inertia: &[f64],
+    rotations: bool,
+) -> (Vec<f64>, Vec<f64>) {
     let n = inv_mass.len();
     let mut translation = vec![0.0f64; n];
     let mut rotation = vec![0.0f64; n];
@@ -112,11 +129,7 @@ pub fn omega2_upper_bound(
         rotation[i] += s * ri;
         rotation[j] += s * rj;
     }
-    translation
-        .iter()
-        .chain(&rotation)
-        .cloned()
-        .fold(0.0, f64::max)
+    (translation, rotation)
 }
 
 /// Largest omega^2 (rad^2/s^2) of the linearized packing: translations with

@@ -151,11 +151,13 @@ struct StabilityCheck {
     /// contacts.
     contacts: usize,
     mean_overlap: f64,
-    /// What the last check passed its time step with, while its contacts
-    /// last: a larger time step that this also clears needs no new pass
-    /// before the next periodic check (FIRE raises its step a little after
-    /// each restart, and checking each raise ran a pass in a fifth of its
-    /// steps). A rebuild or a change of friction drops it.
+    /// What the last check passed its time step with, while the contacts
+    /// change only by steps: a larger time step that this also clears needs
+    /// no new pass before the next periodic check (FIRE raises its step a
+    /// little after each restart, and checking each raise ran a pass in a
+    /// fifth of the smoke pipeline's steps). Every check that passes renews
+    /// it; a failed check, a rebuild, an affine strain step
+    /// ([`System::apply_affine_strain`]) or a change of friction drops it.
     cleared: Option<Clearance>,
     /// Check at the next step (a new system, a rebuild, a larger dt than
     /// the last check cleared, a change of friction).
@@ -385,7 +387,8 @@ impl System {
     /// is omega_max estimated, and the estimate is kept until the contacts
     /// have changed by 10% in number or 20% in mean overlap. What it passed
     /// against also clears a larger step of [`Self::set_dt`] until the next
-    /// rebuild or periodic check.
+    /// check, rebuild, affine strain step or change of friction. A failure leaves the
+    /// check due, so that a retry at the same step is checked again.
     pub fn check_time_step(&mut self, dt: f64, stepper: &'static str) -> Result<(), PhysicsError> {
         self.stability.due = false;
         let p = &self.particles;
@@ -431,6 +434,7 @@ impl System {
         };
         if !Clearance::Estimate(omega2).clears(dt) {
             self.stability.cleared = None;
+            self.stability.due = true;
             let t_r = self.rayleigh_time();
             return Err(PhysicsError::UnstableTimeStep {
                 step: self.step,
@@ -680,6 +684,13 @@ impl System {
     /// Impose an affine strain increment dEps on the cell and every particle
     /// (H <- (I + dEps) H, s fixed) and re-evaluate the forces. See [`Self::deform`].
     pub fn apply_affine_strain(&mut self, deps: &Matrix3<f64>) -> Result<(), PhysicsError> {
+        // a probe's or a loading step's strain moves every overlap at once
+        // (1e-3 moves them by several times their size at 200 kPa): a raise
+        // of dt after it is checked on the strained contacts. [`Self::deform`]
+        // keeps the clearance: a minimiser that strains the cell every
+        // iteration checks its own largest step (FIRE every 100 iterations,
+        // from the first).
+        self.stability.cleared = None;
         self.deform(deps)?;
         if self.neighbors.needs_rebuild(&self.cell, 0.0) {
             self.rebuild_neighbors()?;
@@ -1637,14 +1648,16 @@ mod time_step_tests {
     use super::*;
 
     /// FIRE lowers its step at each restart and raises it again: a raise
-    /// back within what the last check cleared needs no new pass, one beyond
-    /// it is checked at the next step, and a rebuild or a change of friction
-    /// drops what was cleared.
+    /// back within what the last check cleared needs no new pass, one past
+    /// it is checked at the next step (where the estimate may clear it, or
+    /// refuse it and stay due), and a rebuild, an affine strain step or a
+    /// change of friction drops what was cleared (a minimiser's own strain
+    /// increments do not).
     #[test]
     fn a_raised_time_step_is_checked_again_only_beyond_what_the_last_check_cleared() {
         // 2% overlaps: the stability limit lies below t_R
         let mut s = lattice(1.98);
-        let dt = s.dt();
+        let (dt, t_r) = (s.dt(), s.rayleigh_time());
         s.step().unwrap();
         let cleared = s.stability.cleared.expect("the first step's check");
         let Clearance::Bound(bound) = cleared else {
@@ -1656,27 +1669,49 @@ mod time_step_tests {
         assert!(!s.stability.due, "raised back within what was cleared");
         s.run(3).unwrap();
 
-        // just past the largest step the bound clears
-        let beyond = 1.01 * 2.0 / bound.sqrt();
-        assert!(beyond > dt && beyond < s.rayleigh_time(), "{beyond:e}");
-        s.set_dt(beyond).unwrap();
-        assert!(s.stability.due, "raised past what was cleared");
-        // the estimate now decides, on the contacts of this step
-        let stable = beyond <= s.stable_time_step();
-        assert_eq!(
-            s.step().is_ok(),
-            stable,
-            "{beyond:e} against {:e}",
-            s.stable_time_step()
+        // the bound clears up to 2 / sqrt(bound), the estimate further
+        let (by_bound, limit) = (2.0 / bound.sqrt(), s.stable_time_step());
+        assert!(
+            dt < by_bound && 1.1 * by_bound < 0.9 * limit && limit < 0.9 * t_r,
+            "dt {dt:e}, bound's {by_bound:e}, limit {limit:e}, t_R {t_r:e}"
         );
-        assert!(!s.stability.due);
+        // past the bound's: checked, and cleared by the estimate
+        s.set_dt(1.1 * by_bound).unwrap();
+        assert!(s.stability.due, "raised past what was cleared");
+        s.step().unwrap();
+        let cleared = s.stability.cleared.expect("cleared by the estimate");
+        assert!(matches!(cleared, Clearance::Estimate(_)) && !s.stability.due);
+        s.set_dt(0.9 * limit).unwrap();
+        assert!(!s.stability.due, "within the estimate's clearance");
+        s.step().unwrap();
+        // past the limit: refused, and still due for the next try
+        s.set_dt(0.9 * t_r).unwrap();
+        assert!(s.stability.due);
+        let before = s.steps();
+        assert!(matches!(
+            s.step(),
+            Err(PhysicsError::UnstableTimeStep { .. })
+        ));
+        assert_eq!(s.steps(), before, "nothing may move");
+        assert!(s.stability.cleared.is_none() && s.stability.due);
+        assert!(s.step().is_err(), "a retry is checked again");
 
+        // what drops a clearance
+        let renewed = |s: &mut System| {
+            s.check_time_step(dt, "test").unwrap();
+            assert!(s.stability.cleared.is_some());
+        };
         s.set_dt(dt).unwrap();
-        s.check_time_step(dt, "test").unwrap();
-        assert!(s.stability.cleared.is_some());
+        renewed(&mut s);
         s.rebuild_neighbors().unwrap();
         assert!(s.stability.cleared.is_none() && s.stability.due);
-        s.check_time_step(dt, "test").unwrap();
+        renewed(&mut s);
+        s.deform(&(Matrix3::identity() * -1e-6)).unwrap();
+        assert!(s.stability.cleared.is_some());
+        s.apply_affine_strain(&(Matrix3::identity() * -1e-4))
+            .unwrap();
+        assert!(s.stability.cleared.is_none());
+        renewed(&mut s);
         s.set_friction(0.0).unwrap();
         assert!(s.stability.cleared.is_none() && s.stability.due);
     }
