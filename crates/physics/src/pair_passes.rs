@@ -321,16 +321,7 @@ pub fn omega2_bound<L: ContactLaw>(
     rotations: bool,
 ) -> f64 {
     let (translation, rotation) = omega2_bound_sums(view, law, inv_mass, inv_inertia, rotations);
-    largest(&translation, &rotation)
-}
-
-/// The largest of the sums, as [`omega2_upper_bound`](crate::stability::omega2_upper_bound) takes it.
-fn largest(translation: &[f64], rotation: &[f64]) -> f64 {
-    translation
-        .iter()
-        .chain(rotation)
-        .cloned()
-        .fold(0.0, f64::max)
+    crate::stability::largest_sum(&translation, &rotation)
 }
 
 /// Each particle's sums of the bound's terms over its touching pairs, for

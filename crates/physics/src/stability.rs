@@ -92,9 +92,15 @@ pub fn omega2_upper_bound(
     rotations: bool,
 ) -> f64 {
     let (translation, rotation) = omega2_bound_sums(contacts, inv_mass, inv_inertia, rotations);
+    largest_sum(&translation, &rotation)
+}
+
+/// The bound from its sums ([`omega2_bound_sums`]): the largest of them, 0
+/// with none (a NaN sum is passed over).
+pub fn largest_sum(translation: &[f64], rotation: &[f64]) -> f64 {
     translation
         .iter()
-        .chain(&rotation)
+        .chain(rotation)
         .cloned()
         .fold(0.0, f64::max)
 }

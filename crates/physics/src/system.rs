@@ -160,7 +160,7 @@ struct StabilityCheck {
     /// ([`System::apply_affine_strain`]) or a change of friction drops it.
     cleared: Option<Clearance>,
     /// Check at the next step (a new system, a rebuild, a larger dt than
-    /// the last check cleared, a change of friction).
+    /// the last check cleared, a change of friction, a failed check).
     due: bool,
 }
 
